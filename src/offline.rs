@@ -1,0 +1,381 @@
+//! A scenario run through the filter offline, as fast as the machine allows, and its CSV.
+//! Shared by `sans sim`, the tests and the benchmarks.
+
+use crate::estimator::angles::wrap_2pi;
+use crate::estimator::geo::LocalFrame;
+use crate::estimator::{ComplementaryFilter, Counters, Estimator, FilterConfig, NavState};
+use crate::measurement::{Sample, Sensor};
+use crate::params::{deviation_name, ParamError, Params};
+use crate::sim::{find_scenario, Simulation, Truth, SCENARIOS};
+use std::io::Write;
+
+/// A window of simulated time in which GPS is withheld from the filter, s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+impl Outage {
+    pub fn contains(&self, t_s: f64) -> bool {
+        t_s >= self.start_s && t_s < self.end_s
+    }
+}
+
+impl std::str::FromStr for Outage {
+    type Err = RunError;
+    /// `START_S:END_S`.
+    fn from_str(s: &str) -> Result<Self, RunError> {
+        let bad = || RunError::BadOutage(s.to_string());
+        let (a, b) = s.split_once(':').ok_or_else(bad)?;
+        let start_s: f64 = a.trim().parse().map_err(|_| bad())?;
+        let end_s: f64 = b.trim().parse().map_err(|_| bad())?;
+        if !(start_s.is_finite() && end_s.is_finite() && start_s >= 0.0 && end_s > start_s) {
+            return Err(bad());
+        }
+        Ok(Outage { start_s, end_s })
+    }
+}
+
+/// Why a run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("unknown scenario '{0}' (known: {known})", known = scenario_names())]
+    UnknownScenario(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    #[error("duration {0} s is not a positive number of seconds of at most 30 days")]
+    BadDuration(f64),
+    #[error("GPS outage '{0}' is not START_S:END_S with 0 <= START_S < END_S")]
+    BadOutage(String),
+}
+
+fn scenario_names() -> String {
+    SCENARIOS
+        .iter()
+        .map(|s| s.name)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// What to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunRequest {
+    pub scenario: String,
+    pub seed: u64,
+    /// `None`: the scenario's own length.
+    pub duration_s: Option<f64>,
+    /// `NAME=VALUE` overrides, applied last, in order.
+    pub sets: Vec<(String, f64)>,
+    pub gps_outages: Vec<Outage>,
+    /// Sensors whose every sample is withheld from the filter (a sensor that is not fitted).
+    pub withheld_sensors: Vec<Sensor>,
+}
+
+impl RunRequest {
+    pub fn new(scenario: &str) -> Self {
+        RunRequest {
+            scenario: scenario.to_string(),
+            seed: 1,
+            duration_s: None,
+            sets: Vec::new(),
+            gps_outages: Vec::new(),
+            withheld_sensors: Vec::new(),
+        }
+    }
+    /// Checks everything a run would refuse (scenario, duration, parameters) without running.
+    pub fn validate(&self) -> Result<(), RunError> {
+        let scenario = find_scenario(&self.scenario)
+            .ok_or_else(|| RunError::UnknownScenario(self.scenario.clone()))?;
+        let d = self
+            .duration_s
+            .unwrap_or(scenario.build().default_duration_s);
+        if !(d.is_finite() && d > 0.0 && d <= 30.0 * 86_400.0) {
+            return Err(RunError::BadDuration(d));
+        }
+        let mut p = Params::default();
+        for (name, value) in &self.sets {
+            p.set(name, *value)?;
+        }
+        Ok(())
+    }
+
+    pub fn without(mut self, sensor: Sensor) -> Self {
+        self.withheld_sensors.push(sensor);
+        self
+    }
+    pub fn seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+    pub fn duration(mut self, s: f64) -> Self {
+        self.duration_s = Some(s);
+        self
+    }
+    pub fn set(mut self, name: &str, value: f64) -> Self {
+        self.sets.push((name.to_string(), value));
+        self
+    }
+    pub fn outage(mut self, start_s: f64, end_s: f64) -> Self {
+        self.gps_outages.push(Outage { start_s, end_s });
+        self
+    }
+}
+
+/// One output row: the estimate and the truth at one instant. Angles in degrees, yaw in
+/// [0, 360); positions in the filter's NED frame, m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    pub t_s: f64,
+    pub roll_deg: f64,
+    pub pitch_deg: f64,
+    pub yaw_deg: f64,
+    pub vel_n_m_s: f64,
+    pub vel_e_m_s: f64,
+    pub pos_n_m: f64,
+    pub pos_e_m: f64,
+    pub depth_m: f64,
+    pub lat_deg: Option<f64>,
+    pub lon_deg: Option<f64>,
+    pub cur_n_m_s: f64,
+    pub cur_e_m_s: f64,
+    /// A GPS fix was fused since the previous row.
+    pub gps_used: bool,
+    pub true_roll_deg: f64,
+    pub true_pitch_deg: f64,
+    pub true_yaw_deg: f64,
+    pub true_pos_n_m: f64,
+    pub true_pos_e_m: f64,
+    pub true_depth_m: f64,
+    pub true_cur_n_m_s: f64,
+    pub true_cur_e_m_s: f64,
+}
+
+impl Row {
+    /// Horizontal distance from the estimate to the truth, m.
+    pub fn horizontal_error_m(&self) -> f64 {
+        (self.pos_n_m - self.true_pos_n_m).hypot(self.pos_e_m - self.true_pos_e_m)
+    }
+}
+
+/// The CSV header, in column order.
+pub const CSV_HEADER: [&str; 22] = [
+    "t_s",
+    "roll_deg",
+    "pitch_deg",
+    "yaw_deg",
+    "vel_n_m_s",
+    "vel_e_m_s",
+    "pos_n_m",
+    "pos_e_m",
+    "depth_m",
+    "lat_deg",
+    "lon_deg",
+    "cur_n_m_s",
+    "cur_e_m_s",
+    "gps_used",
+    "true_roll_deg",
+    "true_pitch_deg",
+    "true_yaw_deg",
+    "true_pos_n_m",
+    "true_pos_e_m",
+    "true_depth_m",
+    "true_cur_n_m_s",
+    "true_cur_e_m_s",
+];
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    pub rows: Vec<Row>,
+    /// The parameters the filter ran with.
+    pub params: Params,
+    /// The filter's final state.
+    pub last: NavState,
+    pub counters: Counters,
+    /// GPS fixes withheld by --gps-outage.
+    pub gps_withheld: u64,
+}
+
+impl RunOutput {
+    /// Root mean square of the horizontal error over rows with `t_s >= from_s`, m.
+    pub fn horizontal_rms_m(&self, from_s: f64) -> f64 {
+        let e: Vec<f64> = self
+            .rows
+            .iter()
+            .filter(|r| r.t_s >= from_s)
+            .map(|r| r.horizontal_error_m().powi(2))
+            .collect();
+        (e.iter().sum::<f64>() / e.len().max(1) as f64).sqrt()
+    }
+}
+
+/// Parameters for a scenario: registry defaults, then the experiment's own values, then its
+/// compass table when its compass was calibrated, then the user's.
+fn compose_params(
+    scenario_params: &[(&'static str, f64)],
+    table: Option<[f64; crate::params::DEVIATION_ENTRIES]>,
+    sets: &[(String, f64)],
+) -> Result<Params, ParamError> {
+    let mut p = Params::default();
+    for (name, value) in scenario_params {
+        p.set(name, *value)?;
+    }
+    if let Some(t) = table {
+        for (i, v) in t.iter().enumerate() {
+            p.set(deviation_name(i), *v)?;
+        }
+    }
+    for (name, value) in sets {
+        p.set(name, *value)?;
+    }
+    Ok(p)
+}
+
+/// Runs a scenario through the complementary filter.
+pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
+    req.validate()?;
+    let spec = find_scenario(&req.scenario).expect("validated").build();
+    let duration_s = req.duration_s.unwrap_or(spec.default_duration_s);
+    let origin_given = spec.origin_given;
+    let calibrated = spec.calibrated_compass;
+    let scenario_params = spec.params.clone();
+    let mut sim = Simulation::new(spec, req.seed);
+    let table = calibrated.then(|| sim.sensors().calibrated_deviation_table_deg());
+    let params = compose_params(&scenario_params, table, &req.sets)?;
+    let mut cfg = FilterConfig::from_params(&params);
+    if origin_given {
+        cfg.origin = Some(sim.start());
+    }
+    cfg.utc_at_t0_s = Some(sim.utc_at_t0_s());
+    let mut filter = ComplementaryFilter::new(cfg);
+
+    let dt_s = sim.dt_s();
+    let ticks = (duration_s / dt_s).round() as u64;
+    let out_every = ((1.0 / params.get("SANS_OUT_HZ")) / dt_s).round().max(1.0) as u64;
+    let mut rows = Vec::with_capacity((ticks / out_every + 1) as usize);
+    let mut buf = Vec::with_capacity(8);
+    let mut gps_withheld = 0;
+    let mut fixes_at_last_row = 0;
+    let mut frame_cache: Option<LocalFrame> = None;
+    for tick in 0..ticks {
+        buf.clear();
+        let truth = sim.step(&mut buf);
+        for m in &buf {
+            if req.withheld_sensors.contains(&m.sample.sensor()) {
+                continue;
+            }
+            if matches!(m.sample, Sample::Gps(_))
+                && req.gps_outages.iter().any(|o| o.contains(m.t_s))
+            {
+                gps_withheld += 1;
+                continue;
+            }
+            filter.handle(m);
+        }
+        if tick % out_every == 0 {
+            let s = filter.state();
+            if frame_cache.map(|f| f.origin) != s.origin {
+                frame_cache = s.origin.map(LocalFrame::new);
+            }
+            rows.push(make_row(
+                &s,
+                &truth,
+                &sim,
+                frame_cache.as_ref(),
+                s.gps_fixes_used > fixes_at_last_row,
+            ));
+            fixes_at_last_row = s.gps_fixes_used;
+        }
+    }
+    let last = filter.state();
+    Ok(RunOutput {
+        rows,
+        params,
+        counters: last.counters,
+        last,
+        gps_withheld,
+    })
+}
+
+fn make_row(
+    s: &NavState,
+    truth: &Truth,
+    sim: &Simulation,
+    frame: Option<&LocalFrame>,
+    gps_used: bool,
+) -> Row {
+    let v = &truth.vehicle;
+    // The truth in the filter's frame, so that an error is absolute. Before the filter has an
+    // origin it navigates from where it started, which is the simulator's own origin.
+    let true_ned = match frame {
+        Some(f) if f.origin != sim.start() => {
+            f.to_ned(
+                &sim.frame()
+                    .to_geo([v.pos_ned_m.x, v.pos_ned_m.y, v.pos_ned_m.z]),
+            )
+        }
+        _ => [v.pos_ned_m.x, v.pos_ned_m.y, v.pos_ned_m.z],
+    };
+    Row {
+        t_s: s.t_s,
+        roll_deg: s.roll_rad.to_degrees(),
+        pitch_deg: s.pitch_rad.to_degrees(),
+        yaw_deg: wrap_2pi(s.yaw_rad).to_degrees(),
+        vel_n_m_s: s.vel_ne_m_s.x,
+        vel_e_m_s: s.vel_ne_m_s.y,
+        pos_n_m: s.pos_ne_m.x,
+        pos_e_m: s.pos_ne_m.y,
+        depth_m: s.depth_m,
+        lat_deg: s.position.map(|p| p.lat_deg),
+        lon_deg: s.position.map(|p| p.lon_deg),
+        cur_n_m_s: s.current_ne_m_s.x,
+        cur_e_m_s: s.current_ne_m_s.y,
+        gps_used,
+        true_roll_deg: v.euler_rad.x.to_degrees(),
+        true_pitch_deg: v.euler_rad.y.to_degrees(),
+        true_yaw_deg: wrap_2pi(v.euler_rad.z).to_degrees(),
+        true_pos_n_m: true_ned[0],
+        true_pos_e_m: true_ned[1],
+        true_depth_m: v.pos_ned_m.z,
+        true_cur_n_m_s: truth.current_ne_m_s.x,
+        true_cur_e_m_s: truth.current_ne_m_s.y,
+    }
+}
+
+/// Writes rows as CSV with [`CSV_HEADER`]; latitude and longitude are empty before the filter
+/// has an origin.
+pub fn write_csv<W: Write>(rows: &[Row], out: W) -> std::io::Result<()> {
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(CSV_HEADER)?;
+    let f3 = |x: f64| format!("{x:.3}");
+    let f4 = |x: f64| format!("{x:.4}");
+    let opt = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.8}"));
+    for r in rows {
+        w.write_record([
+            f3(r.t_s),
+            f4(r.roll_deg),
+            f4(r.pitch_deg),
+            f4(r.yaw_deg),
+            f4(r.vel_n_m_s),
+            f4(r.vel_e_m_s),
+            f3(r.pos_n_m),
+            f3(r.pos_e_m),
+            f3(r.depth_m),
+            opt(r.lat_deg),
+            opt(r.lon_deg),
+            f4(r.cur_n_m_s),
+            f4(r.cur_e_m_s),
+            (r.gps_used as u8).to_string(),
+            f4(r.true_roll_deg),
+            f4(r.true_pitch_deg),
+            f4(r.true_yaw_deg),
+            f3(r.true_pos_n_m),
+            f3(r.true_pos_e_m),
+            f3(r.true_depth_m),
+            f4(r.true_cur_n_m_s),
+            f4(r.true_cur_e_m_s),
+        ])?;
+    }
+    w.flush()
+}

@@ -1,0 +1,330 @@
+//! The one parameter registry.
+//!
+//! Every tunable value of the unit is declared here once, with its default, range, unit and
+//! description. `sans params`, `--set NAME=VALUE`, the config file, the MAVLink parameter service
+//! and the tuning tools all read and write values through [`Params`], so a name, a range or a
+//! default can never disagree between two of them.
+//!
+//! Names are at most 16 characters (the MAVLink `param_id` limit). Values are `f64` here; on
+//! MAVLink they travel as REAL32, which is why nothing that needs more than 7 significant digits
+//! (a latitude, say) is a parameter: those live in the configuration.
+
+use std::fmt;
+use std::sync::LazyLock;
+
+/// The kind of value a parameter holds. Every parameter is a number; some must be whole numbers
+/// (flags, counts), which is checked on every set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamKind {
+    /// Any finite value in range.
+    Real,
+    /// A whole number in range (flags are 0 or 1).
+    Integer,
+}
+
+/// The declaration of one parameter.
+#[derive(Debug, Clone)]
+pub struct ParamDef {
+    /// At most 16 ASCII characters, upper case.
+    pub name: &'static str,
+    pub default: f64,
+    pub min: f64,
+    pub max: f64,
+    pub kind: ParamKind,
+    /// Unit as printed by `sans params` ("1/s", "deg", "m/s", "" for pure numbers).
+    pub unit: &'static str,
+    pub description: &'static str,
+}
+
+/// Heading step of the compass deviation table, in degrees: the paper swung the compass
+/// "taking measurements every 10°".
+pub const DEVIATION_STEP_DEG: usize = 10;
+/// Number of entries in the deviation table (0°, 10°, ..., 350°).
+pub const DEVIATION_ENTRIES: usize = 360 / DEVIATION_STEP_DEG;
+
+const fn p(
+    name: &'static str,
+    default: f64,
+    min: f64,
+    max: f64,
+    kind: ParamKind,
+    unit: &'static str,
+    description: &'static str,
+) -> ParamDef {
+    ParamDef {
+        name,
+        default,
+        min,
+        max,
+        kind,
+        unit,
+        description,
+    }
+}
+
+use ParamKind::{Integer, Real};
+
+const BASE: &[ParamDef] = &[
+    p("SANS_K1", 0.1, 0.0, 10.0, Real, "1/s",
+      "Gain of the accelerometer tilt reference on roll and pitch (1/K1 is the time constant; paper: 0.1)"),
+    p("SANS_K2", 0.1, 0.0, 10.0, Real, "1/s",
+      "Gain of the compass on heading (paper: 0.5, lowered to 0.1 = 10 s after the compass work)"),
+    p("SANS_K3", 2.0, 0.0, 50.0, Real, "1/s",
+      "Gain of the water speed on the inertial velocity (paper: 2.0)"),
+    p("SANS_K4", 0.02, 0.0, 1.0, Real, "",
+      "Fraction of each GPS fix's mean velocity error (position error / time since the last fix) added to the current estimate (paper: 0.01 to 1.0)"),
+    p("SANS_KP", 0.5, 0.01, 1.0, Real, "",
+      "Weight of the position reset at a GPS fix (1 = hard reset to the fix; below 1 smooths GPS noise)"),
+    p("SANS_BIAS_TAU", 1000.0, 10.0, 100000.0, Real, "s",
+      "Time constant of the gyro bias low-pass filter (paper: 1000 s)"),
+    p("SANS_CAL_S", 20.0, 0.0, 600.0, Real, "s",
+      "Length of the calibration at rest at start: gyro rates averaged into the biases, attitude from the averaged accelerometers and compass (0 = none)"),
+    p("SANS_ACC_COMP", 1.0, 0.0, 1.0, Integer, "",
+      "1 = remove the vehicle's own acceleration (du/dt along x, u*r along y, -u*q along z) from the accelerometer tilt reference"),
+    p("SANS_ACC_GATE", 2.0, 0.1, 50.0, Real, "m/s^2",
+      "The tilt reference is ignored while the specific force magnitude differs from g by more than this"),
+    p("SANS_DECL_AUTO", 1.0, 0.0, 1.0, Integer, "",
+      "1 = magnetic declination from the World Magnetic Model at the unit's position and date; 0 = SANS_DECL_DEG"),
+    p("SANS_DECL_DEG", 0.0, -180.0, 180.0, Real, "deg",
+      "Magnetic declination, east positive (used when SANS_DECL_AUTO = 0 or no position and date are known yet)"),
+    p("SANS_DEV_EN", 1.0, 0.0, 1.0, Integer, "",
+      "1 = apply the compass deviation table SANS_DEV_000 .. SANS_DEV_350"),
+    p("SANS_GPS_HDOP", 5.0, 0.5, 99.0, Real, "",
+      "GPS fixes with a larger HDOP are rejected"),
+    p("SANS_GPS_SATS", 4.0, 0.0, 30.0, Integer, "",
+      "GPS fixes with fewer satellites are rejected"),
+    p("SANS_GPS_VMAX", 15.0, 0.5, 100.0, Real, "m/s",
+      "A fix further from the last accepted one than this speed allows (plus 25 m) is rejected as a jump"),
+    p("SANS_CUR_MAX", 5.0, 0.1, 20.0, Real, "m/s",
+      "Largest current the filter will estimate; the estimate is clamped to it"),
+    p("SANS_OUT_HZ", 10.0, 0.1, 100.0, Real, "Hz",
+      "Rate of output rows of `sans sim`"),
+];
+
+macro_rules! deviation_defs {
+    ($($deg:literal),*) => {
+        [$(p(concat!("SANS_DEV_", $deg), 0.0, -30.0, 30.0, Real, "deg",
+             concat!("Compass deviation at compass reading ", $deg,
+                     " deg, added to the reading (magnetic = reading + deviation); linear between entries"))),*]
+    };
+}
+
+const DEVIATION: [ParamDef; DEVIATION_ENTRIES] = deviation_defs!(
+    "000", "010", "020", "030", "040", "050", "060", "070", "080", "090", "100", "110", "120",
+    "130", "140", "150", "160", "170", "180", "190", "200", "210", "220", "230", "240", "250",
+    "260", "270", "280", "290", "300", "310", "320", "330", "340", "350"
+);
+
+static REGISTRY: LazyLock<Vec<ParamDef>> = LazyLock::new(|| {
+    let mut all: Vec<ParamDef> = BASE.to_vec();
+    all.extend_from_slice(&DEVIATION);
+    all
+});
+
+/// Every parameter, in a fixed order (the MAVLink `param_index`).
+pub fn registry() -> &'static [ParamDef] {
+    &REGISTRY
+}
+
+/// Index of a parameter by name (case-sensitive, as on MAVLink).
+pub fn index_of(name: &str) -> Option<usize> {
+    registry().iter().position(|d| d.name == name)
+}
+
+/// Name of the deviation-table entry `i` (0 = 000°, 35 = 350°).
+pub fn deviation_name(i: usize) -> &'static str {
+    DEVIATION[i].name
+}
+
+/// Why a value was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("unknown parameter '{0}' (see `sans params`)")]
+    Unknown(String),
+    #[error("{name} = {value} is not a finite number")]
+    NotFinite { name: &'static str, value: f64 },
+    #[error("{name} = {value} is out of range [{min}, {max}]")]
+    OutOfRange {
+        name: &'static str,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    #[error("{name} = {value} must be a whole number")]
+    NotInteger { name: &'static str, value: f64 },
+    #[error("'{0}' is not NAME=VALUE with a number as VALUE")]
+    Syntax(String),
+}
+
+impl ParamDef {
+    /// Checks a candidate value against this declaration.
+    pub fn validate(&self, value: f64) -> Result<f64, ParamError> {
+        if !value.is_finite() {
+            return Err(ParamError::NotFinite {
+                name: self.name,
+                value,
+            });
+        }
+        if value < self.min || value > self.max {
+            return Err(ParamError::OutOfRange {
+                name: self.name,
+                value,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        if self.kind == ParamKind::Integer && value.fract() != 0.0 {
+            return Err(ParamError::NotInteger {
+                name: self.name,
+                value,
+            });
+        }
+        Ok(value)
+    }
+}
+
+/// A full set of parameter values, always valid: every value passed its declaration's checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Params {
+    values: Vec<f64>,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            values: registry().iter().map(|d| d.default).collect(),
+        }
+    }
+}
+
+impl Params {
+    /// Value by name; panics only on a name that is not in the registry, which is a programming
+    /// error (names used in code are checked by the `every_name_used_in_code_exists` test).
+    pub fn get(&self, name: &str) -> f64 {
+        match index_of(name) {
+            Some(i) => self.values[i],
+            None => panic!("parameter {name} is not in the registry"),
+        }
+    }
+
+    /// Value by registry index.
+    pub fn get_index(&self, i: usize) -> Option<f64> {
+        self.values.get(i).copied()
+    }
+
+    /// Sets a value after validating it; on error nothing changes.
+    pub fn set(&mut self, name: &str, value: f64) -> Result<(), ParamError> {
+        let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        self.values[i] = registry()[i].validate(value)?;
+        Ok(())
+    }
+
+    /// Parses and applies `NAME=VALUE`.
+    pub fn set_from_str(&mut self, assignment: &str) -> Result<(), ParamError> {
+        let (name, value) = parse_assignment(assignment)?;
+        self.set(name, value)
+    }
+
+    /// The deviation table, degrees, entry i at compass reading `i * 10°`.
+    pub fn deviation_table_deg(&self) -> [f64; DEVIATION_ENTRIES] {
+        let first = index_of(DEVIATION[0].name).expect("deviation table is registered");
+        let mut table = [0.0; DEVIATION_ENTRIES];
+        table.copy_from_slice(&self.values[first..first + DEVIATION_ENTRIES]);
+        table
+    }
+
+    /// `(definition, value)` for every parameter, in registry order.
+    pub fn iter(&self) -> impl Iterator<Item = (&'static ParamDef, f64)> + '_ {
+        registry().iter().zip(self.values.iter().copied())
+    }
+}
+
+/// Splits `NAME=VALUE` and parses the number.
+pub fn parse_assignment(assignment: &str) -> Result<(&str, f64), ParamError> {
+    let (name, value) = assignment
+        .split_once('=')
+        .ok_or_else(|| ParamError::Syntax(assignment.to_string()))?;
+    let name = name.trim();
+    let value: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| ParamError::Syntax(assignment.to_string()))?;
+    Ok((name, value))
+}
+
+/// `sans params`: one line per parameter.
+pub struct Listing;
+
+impl fmt::Display for Listing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{:<16} {:>10} {:>23} {:<6} description",
+            "name", "default", "range", "unit"
+        )?;
+        for d in registry() {
+            let range = format!("[{}, {}]", d.min, d.max);
+            writeln!(
+                f,
+                "{:<16} {:>10} {:>23} {:<6} {}",
+                d.name, d.default, range, d.unit, d.description
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_fit_mavlink_and_are_unique() {
+        let mut seen = std::collections::HashSet::new();
+        for d in registry() {
+            assert!(d.name.len() <= 16, "{} is longer than 16", d.name);
+            assert!(d.name.is_ascii());
+            assert!(seen.insert(d.name), "{} declared twice", d.name);
+            assert!(
+                d.validate(d.default).is_ok(),
+                "default of {} invalid",
+                d.name
+            );
+        }
+    }
+
+    #[test]
+    fn set_validates_and_leaves_value_on_error() {
+        let mut p = Params::default();
+        assert!(p.set("SANS_K1", 0.3).is_ok());
+        assert_eq!(p.get("SANS_K1"), 0.3);
+        assert!(matches!(
+            p.set("SANS_K1", f64::NAN),
+            Err(ParamError::NotFinite { .. })
+        ));
+        assert!(matches!(
+            p.set("SANS_K1", 11.0),
+            Err(ParamError::OutOfRange { .. })
+        ));
+        assert!(matches!(
+            p.set("SANS_ACC_COMP", 0.5),
+            Err(ParamError::NotInteger { .. })
+        ));
+        assert!(matches!(p.set("NOPE", 1.0), Err(ParamError::Unknown(_))));
+        assert!(matches!(
+            p.set_from_str("SANS_K1"),
+            Err(ParamError::Syntax(_))
+        ));
+        assert_eq!(p.get("SANS_K1"), 0.3);
+    }
+
+    #[test]
+    fn deviation_table_round_trips() {
+        let mut p = Params::default();
+        p.set("SANS_DEV_090", 2.5).unwrap();
+        let t = p.deviation_table_deg();
+        assert_eq!(t[9], 2.5);
+        assert_eq!(deviation_name(9), "SANS_DEV_090");
+        assert_eq!(t.iter().filter(|v| **v != 0.0).count(), 1);
+    }
+}

@@ -1,0 +1,206 @@
+//! The `sans` command line, run as a user runs it.
+
+use std::process::{Command, Output};
+
+fn sans(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sans"))
+        .args(args)
+        .output()
+        .expect("sans runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("sans-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn scenarios_lists_one_line_each() {
+    let o = sans(&["scenarios"]);
+    assert!(o.status.success());
+    let text = String::from_utf8(o.stdout).unwrap();
+    let names: Vec<&str> = text
+        .lines()
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "tilt-table",
+            "bench-still",
+            "bench-current",
+            "golf-cart",
+            "golf-cart-dr",
+            "auv-survey"
+        ]
+    );
+}
+
+#[test]
+fn params_lists_every_parameter_with_default_range_unit_and_description() {
+    let o = sans(&["params"]);
+    assert!(o.status.success());
+    let text = String::from_utf8(o.stdout).unwrap();
+    let k2 = text
+        .lines()
+        .find(|l| l.starts_with("SANS_K2 "))
+        .expect("SANS_K2 listed");
+    assert!(
+        k2.contains("0.1")
+            && k2.contains("[0, 10]")
+            && k2.contains("1/s")
+            && k2.contains("compass"),
+        "{k2}"
+    );
+    for name in [
+        "SANS_K1",
+        "SANS_K3",
+        "SANS_K4",
+        "SANS_KP",
+        "SANS_BIAS_TAU",
+        "SANS_DEV_350",
+    ] {
+        assert!(text.lines().any(|l| l.starts_with(name)), "{name} missing");
+    }
+    assert_eq!(text.lines().count(), 1 + sans::params::registry().len());
+}
+
+#[test]
+fn sim_writes_the_documented_csv_at_10_hz() {
+    let path = tmp("golf.csv");
+    let o = sans(&[
+        "sim",
+        "golf-cart",
+        "--seed",
+        "3",
+        "--duration",
+        "60",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut r = csv::Reader::from_path(&path).unwrap();
+    let header: Vec<String> = r.headers().unwrap().iter().map(str::to_string).collect();
+    for col in [
+        "t_s",
+        "roll_deg",
+        "pitch_deg",
+        "yaw_deg",
+        "vel_n_m_s",
+        "vel_e_m_s",
+        "pos_n_m",
+        "pos_e_m",
+        "depth_m",
+        "lat_deg",
+        "lon_deg",
+        "cur_n_m_s",
+        "cur_e_m_s",
+        "gps_used",
+        "true_roll_deg",
+        "true_pitch_deg",
+        "true_yaw_deg",
+        "true_pos_n_m",
+        "true_pos_e_m",
+        "true_depth_m",
+        "true_cur_n_m_s",
+        "true_cur_e_m_s",
+    ] {
+        assert!(header.iter().any(|h| h == col), "column {col} missing");
+    }
+    let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 600);
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let t: Vec<f64> = rows
+        .iter()
+        .map(|x| x[col("t_s")].parse().unwrap())
+        .collect();
+    assert!((t[1] - t[0] - 0.1).abs() < 1e-9);
+    for x in &rows {
+        let yaw: f64 = x[col("yaw_deg")].parse().unwrap();
+        assert!((0.0..360.0).contains(&yaw));
+        assert!(["0", "1"].contains(&&x[col("gps_used")]));
+    }
+    // Latitude appears with the first fix, near Monterey.
+    let lat: f64 = rows.last().unwrap()[col("lat_deg")].parse().unwrap();
+    assert!((lat - 36.6).abs() < 0.01);
+    assert!(stderr(&o).contains("horizontal error RMS"));
+}
+
+#[test]
+fn gps_outage_withholds_fixes_in_its_window_only() {
+    let path = tmp("outage.csv");
+    let o = sans(&[
+        "sim",
+        "bench-still",
+        "--gps-outage",
+        "60:120",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut r = csv::Reader::from_path(&path).unwrap();
+    let used: Vec<(f64, bool)> = r
+        .records()
+        .map(|x| {
+            let x = x.unwrap();
+            (x[0].parse().unwrap(), &x[13] == "1")
+        })
+        .collect();
+    assert!(used
+        .iter()
+        .filter(|(t, _)| (60.0..120.0).contains(t))
+        .all(|(_, u)| !u));
+    assert!(used.iter().filter(|(t, _)| *t >= 120.0).any(|(_, u)| *u));
+    assert!(used.iter().filter(|(t, _)| *t < 60.0).any(|(_, u)| *u));
+}
+
+#[test]
+fn bad_arguments_get_a_one_line_error_naming_the_problem_and_a_nonzero_exit() {
+    let out = tmp("bad.csv");
+    let out = out.to_str().unwrap();
+    for (args, needle) in [
+        (
+            vec!["sim", "submarine", "--out", out],
+            "unknown scenario 'submarine'",
+        ),
+        (
+            vec!["sim", "golf-cart", "--set", "SANS_K9=1", "--out", out],
+            "unknown parameter 'SANS_K9'",
+        ),
+        (
+            vec!["sim", "golf-cart", "--set", "SANS_K1=50", "--out", out],
+            "SANS_K1 = 50 is out of range [0, 10]",
+        ),
+        (
+            vec!["sim", "golf-cart", "--set", "SANS_K1=abc", "--out", out],
+            "'SANS_K1=abc' is not NAME=VALUE",
+        ),
+        (
+            vec!["sim", "golf-cart", "--set", "SANS_K1=NaN", "--out", out],
+            "SANS_K1 = NaN is not a finite number",
+        ),
+        (
+            vec!["sim", "golf-cart", "--duration", "-5", "--out", out],
+            "duration -5 s",
+        ),
+        (
+            vec!["sim", "golf-cart", "--gps-outage", "50:10", "--out", out],
+            "GPS outage '50:10'",
+        ),
+        (
+            vec!["sim", "golf-cart", "--out", "/nonexistent-dir/x.csv"],
+            "cannot write '/nonexistent-dir/x.csv'",
+        ),
+    ] {
+        let o = sans(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        let e = stderr(&o);
+        assert_eq!(e.trim_end().lines().count(), 1, "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}

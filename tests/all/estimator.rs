@@ -1,0 +1,275 @@
+//! The estimator on hand-made inputs: bad readings rejected and counted, angles wrapped, the
+//! state never NaN, the order of simultaneous measurements irrelevant.
+
+use nalgebra::Vector3;
+use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use sans::measurement::*;
+
+const G: f64 = 9.80665;
+
+fn imu(t_s: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::Imu(ImuSample {
+            gyro_rad_s: Vector3::new(0.001, -0.002, 0.003),
+            accel_m_s2: Vector3::new(0.0, 0.0, -G),
+        }),
+    }
+}
+
+fn compass(t_s: f64, heading_deg: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::Compass(CompassSample {
+            heading_mag_rad: heading_deg.to_radians(),
+            pitch_rad: None,
+            roll_rad: None,
+        }),
+    }
+}
+
+fn speed(t_s: f64, speed_m_s: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s }),
+    }
+}
+
+fn depth(t_s: f64, depth_m: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::Depth(DepthSample { depth_m }),
+    }
+}
+
+fn gps(t_s: f64, lat_deg: f64, lon_deg: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::Gps(GpsFix {
+            lat_deg,
+            lon_deg,
+            alt_m: 0.0,
+            fix: FixType::Dgps,
+            hdop: 1.0,
+            satellites: 9,
+            cog_rad: None,
+            sog_m_s: None,
+            utc_unix_s: None,
+        }),
+    }
+}
+
+fn fixed_declination() -> FilterConfig {
+    let mut p = sans::params::Params::default();
+    p.set("SANS_DECL_AUTO", 0.0).unwrap();
+    FilterConfig::from_params(&p)
+}
+
+/// 40 s at rest: IMU at 100 Hz, compass and speed at 10 Hz, GPS at 1 Hz.
+fn at_rest(f: &mut ComplementaryFilter, heading: impl Fn(u32) -> f64, seconds: u32) {
+    for k in 0..seconds * 100 {
+        let t = k as f64 * 0.01;
+        f.handle(&imu(t));
+        if k % 10 == 0 {
+            f.handle(&compass(t, heading(k)));
+            f.handle(&speed(t, 0.0));
+            f.handle(&depth(t, 1.0));
+        }
+        if k % 100 == 0 {
+            f.handle(&gps(t, 36.6, -121.9));
+        }
+    }
+}
+
+fn assert_finite(s: &NavState) {
+    let v = [
+        s.roll_rad,
+        s.pitch_rad,
+        s.yaw_rad,
+        s.vel_ne_m_s.x,
+        s.vel_ne_m_s.y,
+        s.pos_ne_m.x,
+        s.pos_ne_m.y,
+        s.depth_m,
+        s.current_ne_m_s.x,
+        s.current_ne_m_s.y,
+        s.gyro_bias_rad_s.x,
+        s.gyro_bias_rad_s.y,
+        s.gyro_bias_rad_s.z,
+    ];
+    assert!(v.iter().all(|x| x.is_finite()), "{s:?}");
+}
+
+#[test]
+fn calibration_at_rest_finds_the_gyro_biases_and_the_heading() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    at_rest(&mut f, |_| 123.0, 40);
+    let s = f.state();
+    assert!(s.aligned);
+    assert!((s.gyro_bias_rad_s - Vector3::new(0.001, -0.002, 0.003)).norm() < 1e-6);
+    assert!(
+        (s.yaw_rad.to_degrees() - 123.0).abs() < 0.01,
+        "{}",
+        s.yaw_rad.to_degrees()
+    );
+    assert!(s.roll_rad.abs() < 1e-6 && s.pitch_rad.abs() < 1e-6);
+    assert!(s.origin.is_some() && s.pos_ne_m.norm() < 1e-6);
+}
+
+#[test]
+fn heading_wraps_across_north() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    // Readings alternate between 359° and 1°: the truth is north, not south.
+    at_rest(&mut f, |k| if (k / 10) % 2 == 0 { 359.0 } else { 1.0 }, 60);
+    let yaw = f.state().yaw_rad.to_degrees();
+    let off = yaw.min(360.0 - yaw);
+    assert!(off < 1.5 && (0.0..360.0).contains(&yaw), "yaw {yaw}");
+}
+
+#[test]
+fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    at_rest(&mut f, |_| 90.0, 40);
+    let before = f.state();
+    let t = 40.0;
+    let nan_gyro = Measurement {
+        t_s: t,
+        sample: Sample::Imu(ImuSample {
+            gyro_rad_s: Vector3::new(f64::NAN, 0.0, 0.0),
+            accel_m_s2: Vector3::new(0.0, 0.0, -G),
+        }),
+    };
+    let huge_accel = Measurement {
+        t_s: t,
+        sample: Sample::Imu(ImuSample {
+            gyro_rad_s: Vector3::zeros(),
+            accel_m_s2: Vector3::new(1000.0, 0.0, -G),
+        }),
+    };
+    for m in [
+        imu(f64::NAN),
+        nan_gyro,
+        huge_accel,
+        imu(10.0), // out of order
+        compass(t, 720.0),
+        compass(t, f64::INFINITY),
+        speed(t, -1.0),
+        speed(t, f64::NAN),
+        depth(t, f64::NAN),
+        depth(t, -500.0),
+        gps(t, 200.0, 0.0),
+        gps(t, f64::NAN, 0.0),
+        gps(39.5, 36.6, -121.9), // older than the state
+    ] {
+        f.handle(&m);
+    }
+    let s = f.state();
+    assert_finite(&s);
+    let rejected =
+        |sensor: Sensor| s.counters.of(sensor).rejected - before.counters.of(sensor).rejected;
+    assert_eq!(rejected(Sensor::Imu), 4);
+    assert_eq!(rejected(Sensor::Compass), 2);
+    assert_eq!(rejected(Sensor::WaterSpeed), 2);
+    assert_eq!(rejected(Sensor::Depth), 2);
+    assert_eq!(rejected(Sensor::Gps), 3);
+    // Nothing moved.
+    assert!((s.pos_ne_m - before.pos_ne_m).norm() < 1e-3);
+    assert!((s.yaw_rad - before.yaw_rad).abs() < 1e-3);
+}
+
+#[test]
+fn a_500_m_gps_jump_a_second_later_is_rejected_and_a_persistent_one_accepted_after_five() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    at_rest(&mut f, |_| 0.0, 40);
+    let jumped_lat = 36.6 + 500.0 / 111_000.0;
+    let mut t = 40.0;
+    for i in 0..5 {
+        // Keep the IMU and the other sensors coming between fixes.
+        for k in 1..=100 {
+            f.handle(&imu(t + k as f64 * 0.01));
+        }
+        t += 1.0;
+        f.handle(&gps(t, jumped_lat, -121.9));
+        let s = f.state();
+        if i < 4 {
+            assert!(
+                s.pos_ne_m.norm() < 1.0,
+                "fix {i} moved the position to {:?}",
+                s.pos_ne_m
+            );
+            assert_eq!(s.counters.of(Sensor::Gps).rejected, i + 1);
+        } else {
+            assert!(
+                (s.pos_ne_m.x - 500.0).abs() < 5.0,
+                "five agreeing fixes are believed"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_order_of_simultaneous_measurements_does_not_matter() {
+    let run = |reverse: bool| {
+        let mut f = ComplementaryFilter::new(fixed_declination());
+        for k in 0..4000u32 {
+            let t = k as f64 * 0.01;
+            let mut batch = vec![imu(t)];
+            if k % 10 == 0 {
+                batch.push(compass(t, 10.0 + (k as f64 * 0.01).sin()));
+                batch.push(speed(t, if k > 3000 { 1.0 } else { 0.0 }));
+                batch.push(depth(t, 2.0));
+            }
+            if reverse {
+                batch.reverse();
+            }
+            for m in &batch {
+                f.handle(m);
+            }
+        }
+        f.state()
+    };
+    assert_eq!(run(false), run(true));
+}
+
+#[test]
+fn a_clock_that_jumps_back_for_good_is_followed_after_fifty_samples() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    at_rest(&mut f, |_| 45.0, 40);
+    let mut taken_before = 0;
+    for k in 0..200u32 {
+        let t = 5.0 + k as f64 * 0.01;
+        f.handle(&imu(t));
+        if k == 48 {
+            taken_before = f.state().counters.of(Sensor::Imu).rejected;
+        }
+    }
+    let s = f.state();
+    assert_eq!(taken_before, 49);
+    assert_eq!(s.counters.time_rebases, 1);
+    assert!((s.t_s - (5.0 + 199.0 * 0.01)).abs() < 1e-9);
+    assert_finite(&s);
+}
+
+#[test]
+fn with_no_imu_at_all_attitude_is_the_compass_straight_away() {
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    for k in 0..400u32 {
+        let t = k as f64 * 0.1;
+        f.handle(&Measurement {
+            t_s: t,
+            sample: Sample::Compass(CompassSample {
+                heading_mag_rad: (200.0 + k as f64 * 0.1).to_radians(),
+                pitch_rad: Some(0.05),
+                roll_rad: Some(-0.1),
+            }),
+        });
+    }
+    let s = f.state();
+    assert!(s.aligned);
+    assert!(
+        (s.yaw_rad.to_degrees() - (200.0 + 39.9)).abs() < 1e-6,
+        "{}",
+        s.yaw_rad.to_degrees()
+    );
+    assert!((s.pitch_rad - 0.05).abs() < 1e-9 && (s.roll_rad + 0.1).abs() < 1e-9);
+}

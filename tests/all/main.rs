@@ -1,0 +1,7 @@
+//! One integration-test binary with a module per topic (it links once).
+
+mod cli;
+mod common;
+mod estimator;
+mod paper;
+mod robustness;
