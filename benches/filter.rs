@@ -1,1 +1,91 @@
-fn main() {}
+//! Speed of the estimator and of a whole simulated mission.
+//!
+//! Targets (issue 2, on the 2-core CI machine): at most 300 ns per IMU step, and a 1-hour mission
+//! at 100 Hz simulated and filtered in under 1 s. The README holds the measured figures.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use nalgebra::Vector3;
+use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig};
+use sans::measurement::{CompassSample, ImuSample, Measurement, Sample, WaterSpeedSample};
+use sans::offline::{run, RunRequest};
+use std::time::Duration;
+
+fn imu(t_s: f64, k: u64) -> Measurement {
+    let wobble = (k % 7) as f64 * 1e-4;
+    Measurement {
+        t_s,
+        sample: Sample::Imu(ImuSample {
+            gyro_rad_s: Vector3::new(0.01 + wobble, -0.02, 0.05),
+            accel_m_s2: Vector3::new(0.1, -0.05 + wobble, -9.8),
+        }),
+    }
+}
+
+/// A filter past its calibration, with a compass and a water speed held: every IMU step then
+/// runs the whole attitude, bias and velocity path.
+fn navigating_filter() -> (ComplementaryFilter, f64) {
+    let mut f = ComplementaryFilter::new(FilterConfig::default());
+    let mut t = 0.0;
+    for k in 0..4000u64 {
+        t = k as f64 * 0.01;
+        f.handle(&imu(t, k));
+        if k % 10 == 0 {
+            f.handle(&Measurement {
+                t_s: t,
+                sample: Sample::Compass(CompassSample {
+                    heading_mag_rad: 1.0,
+                    pitch_rad: None,
+                    roll_rad: None,
+                }),
+            });
+            f.handle(&Measurement {
+                t_s: t,
+                sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
+            });
+        }
+    }
+    assert!(f.state().aligned);
+    (f, t)
+}
+
+fn filter_step(c: &mut Criterion) {
+    let (mut f, mut t) = navigating_filter();
+    let mut k = 0u64;
+    c.bench_function("complementary filter: one IMU step", |b| {
+        b.iter(|| {
+            // Keep the compass and speed live: one of each per 10 IMU steps, as in the unit.
+            t += 0.01;
+            k += 1;
+            f.handle(black_box(&imu(t, k)));
+            if k % 10 == 0 {
+                f.handle(&Measurement {
+                    t_s: t,
+                    sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
+                });
+                f.handle(&Measurement {
+                    t_s: t,
+                    sample: Sample::Compass(CompassSample {
+                        heading_mag_rad: 1.0,
+                        pitch_rad: None,
+                        roll_rad: None,
+                    }),
+                });
+            }
+        })
+    });
+}
+
+fn mission(c: &mut Criterion) {
+    let mut g = c.benchmark_group("auv-survey");
+    g.sample_size(10).measurement_time(Duration::from_secs(8));
+    g.bench_function("1 h at 100 Hz, simulated and filtered", |b| {
+        b.iter(|| {
+            let out = run(&RunRequest::new("auv-survey").duration(3600.0)).unwrap();
+            black_box(out.rows.len())
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, filter_step, mission);
+criterion_main!(benches);

@@ -25,6 +25,9 @@ pub enum Command {
         /// Simulated seconds (default: the scenario's own length).
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
+        /// A TOML configuration file whose [params] are applied before --set (see configs/).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
         /// Set a parameter, NAME=VALUE (repeatable; see `sans params`).
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
@@ -39,5 +42,9 @@ pub enum Command {
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.
-    Params,
+    Params {
+        /// Print a configuration file of every default instead (as configs/default.toml).
+        #[arg(long)]
+        toml: bool,
+    },
 }

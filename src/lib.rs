@@ -8,10 +8,11 @@
 //!
 //! * [`measurement`]: timestamped samples in SI units, the estimator's only input;
 //! * [`estimator`]: the paper's complementary filter, pure and deterministic;
-//! * [`params`]: the one parameter registry;
+//! * [`params`]: the one parameter registry, and [`config`]: the TOML file that sets it;
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
 //! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV.
 
+pub mod config;
 pub mod estimator;
 pub mod measurement;
 pub mod offline;

@@ -4,8 +4,9 @@ mod cli;
 
 use clap::Parser;
 use cli::{Cli, Command};
+use sans::config::Config;
 use sans::offline::{self, Outage, RunError, RunRequest};
-use sans::params::{parse_assignment, Listing};
+use sans::params::{parse_assignment, Listing, TomlListing};
 use std::io::Write;
 use std::process::ExitCode;
 
@@ -41,12 +42,20 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             scenario,
             seed,
             duration,
+            config,
             sets,
             gps_outages,
             out,
         } => {
             let mut req = RunRequest::new(&scenario).seed(seed);
             req.duration_s = duration;
+            if let Some(path) = config {
+                let c = Config::load(&path).map_err(|e| Failure {
+                    code: 2,
+                    message: e.to_string(),
+                })?;
+                req.sets.extend(c.params);
+            }
             for s in &sets {
                 let (name, value) = parse_assignment(s).map_err(RunError::from)?;
                 req = req.set(name, value);
@@ -90,8 +99,12 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             }
             Ok(())
         }
-        Command::Params => {
-            print!("{Listing}");
+        Command::Params { toml } => {
+            if toml {
+                print!("{TomlListing}");
+            } else {
+                print!("{Listing}");
+            }
             Ok(())
         }
     }

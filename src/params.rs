@@ -274,6 +274,36 @@ impl fmt::Display for Listing {
     }
 }
 
+/// `sans params --toml`: a configuration file with every parameter at its default, each with its
+/// description, range and unit as a comment. configs/default.toml is this output.
+pub struct TomlListing;
+
+impl fmt::Display for TomlListing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "# SANS configuration: every parameter at its default (`sans params --toml`)."
+        )?;
+        writeln!(f, "#")?;
+        writeln!(f, "# `sans sim SCENARIO --config FILE` applies [params] over the scenario's own values and")?;
+        writeln!(
+            f,
+            "# under --set. Names, ranges and units are those of `sans params`. Flags take 0/1."
+        )?;
+        writeln!(f, "\n[params]")?;
+        for d in registry() {
+            let unit = if d.unit.is_empty() {
+                String::new()
+            } else {
+                format!(", {}", d.unit)
+            };
+            writeln!(f, "# {} [{}, {}{}]", d.description, d.min, d.max, unit)?;
+            writeln!(f, "{} = {}", d.name, d.default)?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

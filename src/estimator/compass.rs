@@ -92,9 +92,9 @@ mod tests {
         assert!((at(-5.0) - 0.0).abs() < 1e-9);
         assert!((at(360.0) - 2.0).abs() < 1e-9);
         assert!((at(720.0 + 10.0) - 4.0).abs() < 1e-9);
-        // A reading of 359.5° corrected by -1.5° lands at 358°, not at -2°.
+        // 359.9° reads 1.96° short: the corrected heading wraps past north to 1.86°, not 361.86°.
         let c = t.correct(359.9_f64.to_radians()).to_degrees();
-        assert!(c > 357.0 && c < 360.0, "{c}");
+        assert!((c - 1.86).abs() < 1e-9, "{c}");
     }
 
     #[test]

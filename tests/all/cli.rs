@@ -204,3 +204,69 @@ fn bad_arguments_get_a_one_line_error_naming_the_problem_and_a_nonzero_exit() {
         assert!(e.contains(needle), "{args:?}: {e}");
     }
 }
+
+#[test]
+fn configs_load_and_default_toml_is_the_registry() {
+    let o = sans(&["params", "--toml"]);
+    assert!(o.status.success());
+    let generated = String::from_utf8(o.stdout).unwrap();
+    let root = env!("CARGO_MANIFEST_DIR");
+    let committed = std::fs::read_to_string(format!("{root}/configs/default.toml")).unwrap();
+    assert_eq!(
+        generated, committed,
+        "configs/default.toml is stale: regenerate with `sans params --toml`"
+    );
+    let defaults = sans::config::Config::parse(&committed, "default.toml").unwrap();
+    assert_eq!(defaults.params.len(), sans::params::registry().len());
+    for entry in std::fs::read_dir(format!("{root}/configs")).unwrap() {
+        let path = entry.unwrap().path();
+        sans::config::Config::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn a_config_file_sets_parameters_like_set_does_and_set_wins() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let cfg = format!("{root}/configs/paper-bench.toml");
+    let (a, b, c) = (tmp("cfg-a.csv"), tmp("cfg-b.csv"), tmp("cfg-c.csv"));
+    let run = |extra: &[&str], out: &std::path::Path| {
+        let mut args = vec![
+            "sim",
+            "bench-current",
+            "--duration",
+            "120",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = sans(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        std::fs::read(out).unwrap()
+    };
+    let via_config = run(&["--config", &cfg, "--set", "SANS_K4=0.3"], &a);
+    let via_set = run(&["--set", "SANS_K4=0.3"], &b);
+    let other = run(&["--config", &cfg], &c);
+    assert_eq!(
+        via_config, via_set,
+        "the bench config holds the bench scenario's own gains"
+    );
+    assert_ne!(via_config, other, "--set after --config wins");
+
+    let bad = tmp("bad.toml");
+    std::fs::write(&bad, "[params]\nSANS_K3 = -1\n").unwrap();
+    let o = sans(&[
+        "sim",
+        "bench-still",
+        "--config",
+        bad.to_str().unwrap(),
+        "--out",
+        a.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert_eq!(e.trim_end().lines().count(), 1, "{e}");
+    assert!(
+        e.contains("bad.toml") && e.contains("SANS_K3 = -1 is out of range"),
+        "{e}"
+    );
+}
