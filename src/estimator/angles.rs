@@ -6,6 +6,16 @@ use std::f64::consts::{PI, TAU};
 /// Reduces an angle (rad) to (−π, π].
 #[inline]
 pub fn wrap_pi(a: f64) -> f64 {
+    // Most angles are one step from the range: skip the division then.
+    if a > -PI && a <= PI {
+        return a;
+    }
+    if a > PI && a <= PI + TAU {
+        return a - TAU;
+    }
+    if a <= -PI && a > -PI - TAU {
+        return a + TAU;
+    }
     let w = a.rem_euclid(TAU);
     if w > PI {
         w - TAU
@@ -17,6 +27,14 @@ pub fn wrap_pi(a: f64) -> f64 {
 /// Reduces an angle (rad) to [0, 2π).
 #[inline]
 pub fn wrap_2pi(a: f64) -> f64 {
+    if (0.0..TAU).contains(&a) {
+        return a;
+    }
+    if a < 0.0 && a >= -TAU {
+        let w = a + TAU;
+        // a tiny negative a rounds up to TAU itself.
+        return if w >= TAU { 0.0 } else { w };
+    }
     let w = a.rem_euclid(TAU);
     // rem_euclid can return TAU itself for tiny negative inputs.
     if w >= TAU {
