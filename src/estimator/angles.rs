@@ -30,7 +30,7 @@ pub fn wrap_2pi(a: f64) -> f64 {
     if (0.0..TAU).contains(&a) {
         return a;
     }
-    if a < 0.0 && a >= -TAU {
+    if (-TAU..0.0).contains(&a) {
         let w = a + TAU;
         // a tiny negative a rounds up to TAU itself.
         return if w >= TAU { 0.0 } else { w };
