@@ -344,38 +344,54 @@ fn make_row(
 }
 
 /// Writes rows as CSV with [`CSV_HEADER`]; latitude and longitude are empty before the filter
-/// has an origin.
+/// has an origin. Resolution: 1 mm, 0.1 mm/s, 0.0001°, 1e-8° of latitude and longitude.
 pub fn write_csv<W: Write>(rows: &[Row], out: W) -> std::io::Result<()> {
     let mut w = csv::Writer::from_writer(out);
     w.write_record(CSV_HEADER)?;
-    let f3 = |x: f64| format!("{x:.3}");
-    let f4 = |x: f64| format!("{x:.4}");
-    let opt = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.8}"));
+    let mut ryu = ryu::Buffer::new();
+    // Rounded to the resolution, then printed shortest-exact by ryu: a tenth of the time of
+    // format!("{:.3}"), which was a third of a whole `sans sim` run.
+    let mut put = |w: &mut csv::Writer<W>, x: Option<f64>, decimals: i32| match x {
+        None => w.write_field(""),
+        Some(x) => {
+            let scale = 10f64.powi(decimals);
+            let v = (x * scale).round() / scale + 0.0; // + 0.0 turns −0 into 0
+            w.write_field(ryu.format(v).trim_end_matches(".0"))
+        }
+    };
     for r in rows {
-        w.write_record([
-            f3(r.t_s),
-            f4(r.roll_deg),
-            f4(r.pitch_deg),
-            f4(r.yaw_deg),
-            f4(r.vel_n_m_s),
-            f4(r.vel_e_m_s),
-            f3(r.pos_n_m),
-            f3(r.pos_e_m),
-            f3(r.depth_m),
-            opt(r.lat_deg),
-            opt(r.lon_deg),
-            f4(r.cur_n_m_s),
-            f4(r.cur_e_m_s),
-            (r.gps_used as u8).to_string(),
-            f4(r.true_roll_deg),
-            f4(r.true_pitch_deg),
-            f4(r.true_yaw_deg),
-            f3(r.true_pos_n_m),
-            f3(r.true_pos_e_m),
-            f3(r.true_depth_m),
-            f4(r.true_cur_n_m_s),
-            f4(r.true_cur_e_m_s),
-        ])?;
+        let (mm, deg, m_s, ll) = (3, 4, 4, 8);
+        for (v, d) in [
+            (r.t_s, mm),
+            (r.roll_deg, deg),
+            (r.pitch_deg, deg),
+            (r.yaw_deg, deg),
+            (r.vel_n_m_s, m_s),
+            (r.vel_e_m_s, m_s),
+            (r.pos_n_m, mm),
+            (r.pos_e_m, mm),
+            (r.depth_m, mm),
+        ] {
+            put(&mut w, Some(v), d)?;
+        }
+        put(&mut w, r.lat_deg, ll)?;
+        put(&mut w, r.lon_deg, ll)?;
+        put(&mut w, Some(r.cur_n_m_s), m_s)?;
+        put(&mut w, Some(r.cur_e_m_s), m_s)?;
+        w.write_field(if r.gps_used { "1" } else { "0" })?;
+        for (v, d) in [
+            (r.true_roll_deg, deg),
+            (r.true_pitch_deg, deg),
+            (r.true_yaw_deg, deg),
+            (r.true_pos_n_m, mm),
+            (r.true_pos_e_m, mm),
+            (r.true_depth_m, mm),
+            (r.true_cur_n_m_s, m_s),
+            (r.true_cur_e_m_s, m_s),
+        ] {
+            put(&mut w, Some(v), d)?;
+        }
+        w.write_record(None::<&[u8]>)?;
     }
     w.flush()
 }
