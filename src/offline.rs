@@ -243,6 +243,10 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
     let mut sim = Simulation::new(spec, req.seed);
     let table = calibrated.then(|| sim.sensors().calibrated_deviation_table_deg());
     let params = compose_params(&scenario_params, table, &req.sets)?;
+    let gps_interval_s = params.get("SIM_GPS_INT");
+    if gps_interval_s > 0.0 {
+        sim.sensors_mut().set_gps_interval_s(gps_interval_s);
+    }
     let mut cfg = FilterConfig::from_params(&params);
     if origin_given {
         cfg.origin = Some(sim.start());

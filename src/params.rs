@@ -99,6 +99,8 @@ const BASE: &[ParamDef] = &[
       "Largest current the filter will estimate; the estimate is clamped to it"),
     p("SANS_OUT_HZ", 10.0, 0.1, 100.0, Real, "Hz",
       "Rate of output rows of `sans sim`"),
+    p("SIM_GPS_INT", 0.0, 0.0, 3600.0, Real, "s",
+      "Simulator: one GPS fix every this many seconds while the antenna is up (0 = the scenario's own)"),
 ];
 
 macro_rules! deviation_defs {

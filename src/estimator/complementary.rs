@@ -205,8 +205,9 @@ impl ComplementaryFilter {
         &self.cfg
     }
 
-    fn reject(&mut self, sensor: Sensor, _why: Rejection) {
+    fn reject(&mut self, sensor: Sensor, why: Rejection) {
         self.counters.sensors[sensor as usize].rejected += 1;
+        self.counters.reasons[why as usize] += 1;
     }
 
     fn apply_declination_config(&mut self) {

@@ -105,7 +105,7 @@ impl Default for FilterConfig {
 }
 
 /// Why an input was not used.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Rejection {
     /// A NaN or infinite time or value.
     NotFinite,
@@ -117,6 +117,25 @@ pub enum Rejection {
     Jump,
     /// A GPS fix of too poor a quality (no fix, HDOP, satellites).
     Quality,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 5] = [
+        Rejection::NotFinite,
+        Rejection::Stale,
+        Rejection::Absurd,
+        Rejection::Jump,
+        Rejection::Quality,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::NotFinite => "not_finite",
+            Rejection::Stale => "stale",
+            Rejection::Absurd => "absurd",
+            Rejection::Jump => "jump",
+            Rejection::Quality => "quality",
+        }
+    }
 }
 
 /// Per-sensor counts of accepted and rejected inputs.
@@ -131,6 +150,8 @@ pub struct SensorCounters {
 pub struct Counters {
     /// Indexed by [`Sensor`] as usize.
     pub sensors: [SensorCounters; 5],
+    /// Rejections by reason, indexed by [`Rejection`] as usize, all sensors together.
+    pub reasons: [u64; 5],
     /// The state held a non-finite value and was restored from its last good copy.
     pub state_restores: u64,
     /// The input clock went backwards for good and the filter re-based its time.

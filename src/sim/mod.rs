@@ -118,6 +118,9 @@ impl Simulation {
     pub fn sensors(&self) -> &Sensors {
         &self.sensors
     }
+    pub fn sensors_mut(&mut self) -> &mut Sensors {
+        &mut self.sensors
+    }
 
     /// Runs one IMU period: appends every measurement taken at this instant to `out` (in a fixed
     /// order), returns the truth at it, then moves the vehicle on.

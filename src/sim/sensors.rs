@@ -275,6 +275,12 @@ impl Sensors {
         &self.cfg
     }
 
+    /// Changes the GPS fix interval, s (the paper's Fig. 8 had fixes every 10 s). The random
+    /// streams are untouched, so every other sensor's samples stay the same.
+    pub fn set_gps_interval_s(&mut self, interval_s: f64) {
+        self.cfg.gps.interval_s = interval_s;
+    }
+
     /// The true gyro biases at this moment (turn-on plus instability), rad/s.
     pub fn gyro_bias_rad_s(&self) -> Vector3<f64> {
         self.gyro_bias

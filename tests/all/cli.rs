@@ -270,3 +270,28 @@ fn a_config_file_sets_parameters_like_set_does_and_set_wins() {
         "{e}"
     );
 }
+
+#[test]
+fn sim_gps_int_spaces_the_fixes_as_the_paper_did_in_fig_8() {
+    let path = tmp("fig8.csv");
+    let o = sans(&[
+        "sim",
+        "golf-cart",
+        "--set",
+        "SIM_GPS_INT=10",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut r = csv::Reader::from_path(&path).unwrap();
+    let fixes: Vec<f64> = r
+        .records()
+        .map(Result::unwrap)
+        .filter(|x| &x[13] == "1")
+        .map(|x| x[0].parse().unwrap())
+        .collect();
+    assert!(fixes.len() >= 12, "{fixes:?}");
+    for w in fixes.windows(2) {
+        assert!((w[1] - w[0] - 10.0).abs() < 0.15, "fixes at {fixes:?}");
+    }
+}

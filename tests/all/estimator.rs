@@ -2,7 +2,7 @@
 //! state never NaN, the order of simultaneous measurements irrelevant.
 
 use nalgebra::Vector3;
-use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState, Rejection};
 use sans::measurement::*;
 
 const G: f64 = 9.80665;
@@ -172,6 +172,10 @@ fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
     assert_eq!(rejected(Sensor::WaterSpeed), 2);
     assert_eq!(rejected(Sensor::Depth), 2);
     assert_eq!(rejected(Sensor::Gps), 3);
+    let why = |r: Rejection| s.counters.reasons[r as usize] - before.counters.reasons[r as usize];
+    assert_eq!(why(Rejection::NotFinite), 6);
+    assert_eq!(why(Rejection::Stale), 2);
+    assert_eq!(why(Rejection::Absurd), 5);
     // Nothing moved.
     assert!((s.pos_ne_m - before.pos_ne_m).norm() < 1e-3);
     assert!((s.yaw_rad - before.yaw_rad).abs() < 1e-3);
