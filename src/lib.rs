@@ -14,6 +14,7 @@
 
 pub mod config;
 pub mod estimator;
+pub mod mavlink;
 pub mod measurement;
 pub mod offline;
 pub mod params;

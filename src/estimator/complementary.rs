@@ -701,6 +701,10 @@ impl Estimator for ComplementaryFilter {
         }
         NavState {
             t_s: self.t_s.unwrap_or(0.0),
+            rates_rad_s: match self.imu {
+                Some(h) if self.live(Sensor::Imu) => h.value.gyro_rad_s - c.bias_rad_s,
+                _ => Vector3::zeros(),
+            },
             roll_rad: c.euler_rad.x,
             pitch_rad: c.euler_rad.y,
             yaw_rad: c.euler_rad.z,
@@ -721,6 +725,10 @@ impl Estimator for ComplementaryFilter {
             gps_innovation_ne_m: self.gps_innovation_ne_m,
             counters: self.counters,
         }
+    }
+
+    fn begin_calibration(&mut self) {
+        self.align = Alignment::default();
     }
 
     fn set_config(&mut self, cfg: FilterConfig) {

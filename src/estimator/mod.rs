@@ -178,6 +178,9 @@ pub struct NavState {
     pub pitch_rad: f64,
     /// Yaw (true heading), rad, in [0, 2π), clockwise from true north.
     pub yaw_rad: f64,
+    /// Body rates (p, q, r) from the latest IMU sample less the estimated biases, rad/s, body
+    /// FRD; zero without an IMU.
+    pub rates_rad_s: Vector3<f64>,
     /// Ground velocity, north and east, m/s.
     pub vel_ne_m_s: Vector2<f64>,
     /// Position from the origin, north and east, m.
@@ -219,4 +222,7 @@ pub trait Estimator {
     fn state(&self) -> NavState;
     /// Replaces the configuration while running; gains apply from the next measurement on.
     fn set_config(&mut self, cfg: FilterConfig);
+    /// Starts a new calibration at rest (MAV_CMD_PREFLIGHT_CALIBRATION): biases and attitude are
+    /// taken again over `calibration_s`; position, velocity and current are kept.
+    fn begin_calibration(&mut self);
 }

@@ -1,0 +1,180 @@
+//! MAVLink framing without a socket: bytes in, messages out, and back.
+//!
+//! One [`Framer`] per byte stream (serial, TCP); a fresh one per UDP datagram, so that a
+//! truncated or corrupted frame in one datagram can never hold up the next. Garbage before a
+//! frame, frames with a bad checksum and frames of unknown messages are skipped and counted.
+
+use super::dialect::sans::MavMessage;
+use mavlink_core::{MavHeader, MavlinkReader, MavlinkVersion, Message};
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+/// MAVLink 2 incompatibility flag: the frame carries a 13-byte signature.
+const IFLAG_SIGNED: u8 = 0x01;
+
+/// Reassembles frames from a byte stream.
+#[derive(Debug, Default)]
+pub struct Framer {
+    buf: Vec<u8>,
+    /// Bytes skipped because they were not part of a valid frame.
+    pub skipped_bytes: u64,
+    /// Frames that had the right shape but a bad checksum or an unknown message id.
+    pub bad_frames: u64,
+}
+
+impl Framer {
+    pub fn new() -> Self {
+        Framer::default()
+    }
+
+    pub fn push(&mut self, bytes: &[u8]) {
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// The next complete, valid frame, or `None` until more bytes arrive.
+    pub fn next_message(&mut self) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
+        self.next_inner(false)
+    }
+
+    /// Like [`Framer::next_message`], for input that is complete (a datagram): a frame that
+    /// claims more bytes than there are is a truncated one, and the search goes on after its
+    /// start byte.
+    pub fn next_message_in_complete_input(&mut self) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
+        self.next_inner(true)
+    }
+
+    fn next_inner(&mut self, complete: bool) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
+        loop {
+            let start = self.buf.iter().position(|b| *b == STX_V1 || *b == STX_V2)?;
+            if start > 0 {
+                self.skipped_bytes += start as u64;
+                self.buf.drain(..start);
+            }
+            let v2 = self.buf[0] == STX_V2;
+            let total = match (v2, self.buf.get(1), self.buf.get(2)) {
+                (false, Some(len), _) => Some(8 + *len as usize),
+                (true, Some(len), Some(flags)) => {
+                    Some(12 + *len as usize + if flags & IFLAG_SIGNED != 0 { 13 } else { 0 })
+                }
+                _ => None,
+            };
+            let total = match total {
+                Some(t) if self.buf.len() >= t => t,
+                _ if complete => {
+                    self.skipped_bytes += 1;
+                    self.buf.drain(..1);
+                    continue;
+                }
+                _ => return None,
+            };
+            let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
+            let mut reader = MavlinkReader::new(&self.buf[..total]);
+            match reader.read_message::<MavMessage>(version) {
+                Ok((header, msg)) => {
+                    self.buf.drain(..total);
+                    return Some((header, msg, version));
+                }
+                Err(_) => {
+                    // Not a frame after all (or a corrupt one): resynchronise one byte on.
+                    self.bad_frames += 1;
+                    self.skipped_bytes += 1;
+                    self.buf.drain(..1);
+                }
+            }
+        }
+    }
+}
+
+/// Every valid message of one UDP datagram.
+pub fn parse_datagram(bytes: &[u8]) -> (Vec<(MavHeader, MavMessage)>, Framer) {
+    let mut f = Framer::new();
+    f.push(bytes);
+    let mut out = Vec::new();
+    while let Some((h, m, _)) = f.next_message_in_complete_input() {
+        out.push((h, m));
+    }
+    (out, f)
+}
+
+/// A MAVLink 2 frame of `msg`.
+pub fn encode(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+    let mut out = Vec::with_capacity(280);
+    mavlink_core::write_versioned_msg(&mut out, MavlinkVersion::V2, header, msg)
+        .expect("writing to a Vec cannot fail");
+    out
+}
+
+/// The message id of a message (for rates and requests).
+pub fn message_id(msg: &MavMessage) -> u32 {
+    msg.message_id()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mavlink::dialect::sans::*;
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn header(seq: u8) -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: seq,
+        }
+    }
+
+    #[test]
+    fn garbage_truncation_and_corruption_never_hide_the_next_frame() {
+        let good = encode(header(1), &heartbeat());
+        let mut corrupt = encode(header(2), &heartbeat());
+        let n = corrupt.len();
+        corrupt[n - 3] ^= 0x55;
+        let truncated = &encode(header(3), &heartbeat())[..7];
+        let mut stream = vec![0x00, 0xFD, 0x13, 0xFE];
+        stream.extend_from_slice(&corrupt);
+        stream.extend_from_slice(truncated);
+        stream.extend_from_slice(&good);
+        let (msgs, f) = parse_datagram(&stream);
+        assert_eq!(msgs.len(), 1, "{msgs:?}");
+        assert_eq!(msgs[0].0.sequence, 1);
+        assert!(f.bad_frames >= 1);
+    }
+
+    #[test]
+    fn a_stream_split_anywhere_reassembles() {
+        let a = encode(header(5), &heartbeat());
+        let b = encode(header(6), &heartbeat());
+        let all: Vec<u8> = a.iter().chain(b.iter()).copied().collect();
+        for cut in 0..all.len() {
+            let mut f = Framer::new();
+            f.push(&all[..cut]);
+            let mut seen = Vec::new();
+            while let Some((h, _, _)) = f.next_message() {
+                seen.push(h.sequence);
+            }
+            f.push(&all[cut..]);
+            while let Some((h, _, _)) = f.next_message() {
+                seen.push(h.sequence);
+            }
+            assert_eq!(seen, vec![5, 6], "cut at {cut}");
+        }
+    }
+
+    #[test]
+    fn mavlink1_frames_are_read() {
+        let mut v1 = Vec::new();
+        mavlink_core::write_versioned_msg(&mut v1, MavlinkVersion::V1, header(9), &heartbeat()).unwrap();
+        let (msgs, _) = parse_datagram(&v1);
+        assert_eq!(msgs.len(), 1);
+    }
+}
