@@ -2,10 +2,13 @@
 
 fn main() {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
-    let root = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR"));
+    let root = std::path::PathBuf::from(
+        std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR"),
+    );
     let xml = root.join("dialect/sans.xml");
-    let bindings = mavlink_bindgen::generate(mavlink_bindgen::XmlDefinitions::Files(vec![xml]), &out)
-        .expect("dialect/sans.xml compiles");
+    let bindings =
+        mavlink_bindgen::generate(mavlink_bindgen::XmlDefinitions::Files(vec![xml]), &out)
+            .expect("dialect/sans.xml compiles");
     mavlink_bindgen::emit_cargo_build_messages(&bindings);
     // emit_cargo_build_messages covers the top XML only; the included ones live beside it.
     println!("cargo::rerun-if-changed=dialect");

@@ -39,6 +39,45 @@ pub enum Command {
         #[arg(long)]
         out: String,
     },
+    /// The main job: the unit as a MAVLink component, on its built-in simulation in real time.
+    Run {
+        /// A TOML configuration file whose [params] are applied before the saved parameters.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// A MAVLink link (repeatable): udpout:HOST:PORT, udpin:ADDR:PORT, tcpin:ADDR:PORT,
+        /// tcpout:HOST:PORT, serial:DEVICE:BAUD. Default: udpout:127.0.0.1:14550 (QGroundControl).
+        #[arg(long = "link", value_name = "URL")]
+        links: Vec<String>,
+        /// The scenario to simulate.
+        #[arg(long, default_value = "auv-survey")]
+        sim: String,
+        /// Seed of the simulation.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Simulated seconds per wall-clock second.
+        #[arg(long, default_value_t = 1.0)]
+        speedup: f64,
+        /// Stop after this many simulated seconds (default: until Ctrl-C).
+        #[arg(long, allow_negative_numbers = true)]
+        duration: Option<f64>,
+        /// Pose as the vehicle (system 1, component 1, MAV_AUTOPILOT_GENERIC, MAV_TYPE_SUBMARINE)
+        /// so that a ground station with no autopilot shows it. The default.
+        #[arg(long, conflicts_with = "peripheral")]
+        standalone: bool,
+        /// A component beside an autopilot: MAV_AUTOPILOT_INVALID, MAV_TYPE_IMU, the autopilot's
+        /// system id (latched from its heartbeat unless --sysid is given).
+        #[arg(long)]
+        peripheral: bool,
+        /// System id (1-255).
+        #[arg(long)]
+        sysid: Option<u8>,
+        /// Component id in peripheral mode (default 200, MAV_COMP_ID_IMU; never 1).
+        #[arg(long)]
+        compid: Option<u8>,
+        /// Where the parameters are saved (default: ~/.local/state/sans/params.toml).
+        #[arg(long)]
+        param_file: Option<std::path::PathBuf>,
+    },
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.

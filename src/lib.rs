@@ -10,12 +10,18 @@
 //! * [`estimator`]: the paper's complementary filter, pure and deterministic;
 //! * [`params`]: the one parameter registry, and [`config`]: the TOML file that sets it;
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
-//! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV.
+//! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV;
+//! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
+//! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
+//! * [`param_file`]: the parameters persisted atomically.
 
 pub mod config;
 pub mod estimator;
+pub mod link;
 pub mod mavlink;
 pub mod measurement;
 pub mod offline;
+pub mod param_file;
 pub mod params;
+pub mod run;
 pub mod sim;

@@ -5,8 +5,11 @@ mod cli;
 use clap::Parser;
 use cli::{Cli, Command};
 use sans::config::Config;
+use sans::link::LinkSpec;
+use sans::mavlink::component::{Identity, DEFAULT_PERIPHERAL_COMPID};
 use sans::offline::{self, Outage, RunError, RunRequest};
 use sans::params::{parse_assignment, Listing, TomlListing};
+use sans::run::{RunOptions, StartError};
 use std::io::Write;
 use std::process::ExitCode;
 
@@ -93,6 +96,82 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             );
             Ok(())
         }
+        Command::Run {
+            config,
+            links,
+            sim,
+            seed,
+            speedup,
+            duration,
+            standalone: _,
+            peripheral,
+            sysid,
+            compid,
+            param_file,
+        } => {
+            let bad = |message: String| Failure { code: 2, message };
+            if !(speedup.is_finite() && speedup > 0.0 && speedup <= 10_000.0) {
+                return Err(bad(format!(
+                    "--speedup {speedup} is not a number in (0, 10000]"
+                )));
+            }
+            if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+                return Err(bad(format!(
+                    "--duration {} is not a positive number of seconds",
+                    duration.unwrap_or(0.0)
+                )));
+            }
+            if sysid == Some(0) {
+                return Err(bad("--sysid 0 is the broadcast id; use 1 to 255".into()));
+            }
+            let identity = if peripheral {
+                let compid = compid.unwrap_or(DEFAULT_PERIPHERAL_COMPID);
+                if compid == 0 || compid == 1 {
+                    return Err(bad(format!(
+                        "--compid {compid} is not for a peripheral (1 is the autopilot's, 0 broadcast)"
+                    )));
+                }
+                Identity::peripheral(sysid, compid)
+            } else {
+                if compid.is_some_and(|c| c != 1) {
+                    return Err(bad(
+                        "--compid is for --peripheral; standalone the unit is component 1".into(),
+                    ));
+                }
+                Identity {
+                    system_id: sysid.unwrap_or(1),
+                    ..Identity::standalone()
+                }
+            };
+            let links = if links.is_empty() {
+                vec!["udpout:127.0.0.1:14550".to_string()]
+            } else {
+                links
+            };
+            let links = links
+                .iter()
+                .map(|l| l.parse::<LinkSpec>())
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| bad(e.to_string()))?;
+            let param_file = param_file.unwrap_or_else(default_param_file);
+            let opts = RunOptions {
+                scenario: sim,
+                seed,
+                speedup,
+                duration_s: duration,
+                links,
+                identity,
+                config,
+                param_file,
+            };
+            sans::run::run(opts).map_err(|e| Failure {
+                code: match e {
+                    StartError::Runtime(_) => 1,
+                    _ => 2,
+                },
+                message: e.to_string(),
+            })
+        }
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
@@ -107,5 +186,20 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             }
             Ok(())
         }
+    }
+}
+
+/// ~/.local/state/sans/params.toml (the XDG state directory), or ./sans-params.toml without a
+/// home directory.
+fn default_param_file() -> std::path::PathBuf {
+    match std::env::var_os("XDG_STATE_HOME").or_else(|| {
+        std::env::var_os("HOME").map(|h| {
+            let mut p = std::path::PathBuf::from(h);
+            p.push(".local/state");
+            p.into_os_string()
+        })
+    }) {
+        Some(base) => std::path::PathBuf::from(base).join("sans/params.toml"),
+        None => std::path::PathBuf::from("sans-params.toml"),
     }
 }

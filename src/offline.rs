@@ -232,8 +232,30 @@ fn compose_params(
     Ok(p)
 }
 
-/// Runs a scenario through the complementary filter.
-pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
+/// A scenario ready to run: its simulation, the parameters it runs with, the filter's
+/// configuration. Shared by [`run`] and `sans run`.
+pub struct Prepared {
+    pub sim: Simulation,
+    pub params: Params,
+    /// The configuration beyond the parameters (the origin when it is given, the date).
+    pub filter_config: FilterConfig,
+    pub duration_s: f64,
+}
+
+impl Prepared {
+    /// The filter configuration for (possibly changed) parameters, keeping what is not a
+    /// parameter.
+    pub fn config_for(&self, params: &Params) -> FilterConfig {
+        FilterConfig {
+            origin: self.filter_config.origin,
+            utc_at_t0_s: self.filter_config.utc_at_t0_s,
+            ..FilterConfig::from_params(params)
+        }
+    }
+}
+
+/// Builds the simulation and the parameters of a request.
+pub fn prepare(req: &RunRequest) -> Result<Prepared, RunError> {
     req.validate()?;
     let spec = find_scenario(&req.scenario).expect("validated").build();
     let duration_s = req.duration_s.unwrap_or(spec.default_duration_s);
@@ -252,6 +274,22 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
         cfg.origin = Some(sim.start());
     }
     cfg.utc_at_t0_s = Some(sim.utc_at_t0_s());
+    Ok(Prepared {
+        sim,
+        params,
+        filter_config: cfg,
+        duration_s,
+    })
+}
+
+/// Runs a scenario through the complementary filter.
+pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
+    let Prepared {
+        mut sim,
+        params,
+        filter_config: cfg,
+        duration_s,
+    } = prepare(req)?;
     let mut filter = ComplementaryFilter::new(cfg);
 
     let dt_s = sim.dt_s();

@@ -39,7 +39,9 @@ impl Framer {
     /// Like [`Framer::next_message`], for input that is complete (a datagram): a frame that
     /// claims more bytes than there are is a truncated one, and the search goes on after its
     /// start byte.
-    pub fn next_message_in_complete_input(&mut self) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
+    pub fn next_message_in_complete_input(
+        &mut self,
+    ) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
         self.next_inner(true)
     }
 
@@ -67,7 +69,11 @@ impl Framer {
                 }
                 _ => return None,
             };
-            let version = if v2 { MavlinkVersion::V2 } else { MavlinkVersion::V1 };
+            let version = if v2 {
+                MavlinkVersion::V2
+            } else {
+                MavlinkVersion::V1
+            };
             let mut reader = MavlinkReader::new(&self.buf[..total]);
             match reader.read_message::<MavMessage>(version) {
                 Ok((header, msg)) => {
@@ -173,7 +179,8 @@ mod tests {
     #[test]
     fn mavlink1_frames_are_read() {
         let mut v1 = Vec::new();
-        mavlink_core::write_versioned_msg(&mut v1, MavlinkVersion::V1, header(9), &heartbeat()).unwrap();
+        mavlink_core::write_versioned_msg(&mut v1, MavlinkVersion::V1, header(9), &heartbeat())
+            .unwrap();
         let (msgs, _) = parse_datagram(&v1);
         assert_eq!(msgs.len(), 1);
     }

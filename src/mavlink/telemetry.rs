@@ -129,7 +129,9 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
             })]
         }
         Stream::GlobalPosition => {
-            let Some(p) = n.position else { return Vec::new() };
+            let Some(p) = n.position else {
+                return Vec::new();
+            };
             vec![MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
                 time_boot_ms: t,
                 lat: (p.lat_deg * 1e7).round() as i32,
@@ -233,10 +235,19 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                 | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
             let bits = [
                 (Sensor::Imu, s),
-                (Sensor::Compass, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG),
+                (
+                    Sensor::Compass,
+                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG,
+                ),
                 // No bit for a water-speed sensor: the nearest is the airspeed sensor's.
-                (Sensor::WaterSpeed, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE),
-                (Sensor::Depth, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE),
+                (
+                    Sensor::WaterSpeed,
+                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE,
+                ),
+                (
+                    Sensor::Depth,
+                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+                ),
                 (Sensor::Gps, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS),
             ];
             let mut present = MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
@@ -262,7 +273,9 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
             })]
         }
         Stream::GpsRaw => {
-            let Some((fix, _age)) = c.last_gps else { return Vec::new() };
+            let Some((fix, _age)) = c.last_gps else {
+                return Vec::new();
+            };
             let fix_type = match fix.fix {
                 FixType::NoFix => GpsFixType::GPS_FIX_TYPE_NO_FIX,
                 FixType::Fix2d => GpsFixType::GPS_FIX_TYPE_2D_FIX,
@@ -278,10 +291,12 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                 alt: (fix.alt_m * 1000.0).round() as i32,
                 eph: (fix.hdop * 100.0).round().clamp(0.0, 65534.0) as u16,
                 epv: u16::MAX,
-                vel: fix.sog_m_s.map_or(u16::MAX, |v| (v * 100.0).round().clamp(0.0, 65534.0) as u16),
-                cog: fix
-                    .cog_rad
-                    .map_or(u16::MAX, |c| ((wrap_2pi(c).to_degrees() * 100.0).round() as u16) % 36000),
+                vel: fix
+                    .sog_m_s
+                    .map_or(u16::MAX, |v| (v * 100.0).round().clamp(0.0, 65534.0) as u16),
+                cog: fix.cog_rad.map_or(u16::MAX, |c| {
+                    ((wrap_2pi(c).to_degrees() * 100.0).round() as u16) % 36000
+                }),
                 fix_type,
                 satellites_visible: fix.satellites,
                 ..Default::default()

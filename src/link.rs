@@ -1,0 +1,426 @@
+//! MAVLink links, each given as a URL, each a task of its own. A link hands every valid message
+//! it receives to the core and sends whatever the core gives it; it never blocks the core: the
+//! queue toward a link is bounded and a full queue drops the frame (and counts it).
+//!
+//! | URL | what |
+//! |---|---|
+//! | `udpout:HOST:PORT` | sends to a ground station (QGroundControl listens on 14550); its replies come back on the same socket |
+//! | `udpin:ADDR:PORT` | a server: everything goes to every peer heard in the last 30 s |
+//! | `tcpin:ADDR:PORT` | a server: everything goes to every connected client |
+//! | `tcpout:HOST:PORT` | a client, reconnecting with backoff |
+//! | `serial:DEVICE:BAUD` | a serial port, reopened with backoff when it goes away |
+
+use crate::mavlink::dialect::sans::MavMessage;
+use crate::mavlink::frame::{parse_datagram, Framer};
+use mavlink_core::MavHeader;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::sync::mpsc;
+
+/// A parsed link URL.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkSpec {
+    UdpOut(String),
+    UdpIn(String),
+    TcpIn(String),
+    TcpOut(String),
+    Serial { device: String, baud: u32 },
+}
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("link '{url}': {why}")]
+pub struct LinkError {
+    pub url: String,
+    pub why: String,
+}
+
+impl std::str::FromStr for LinkSpec {
+    type Err = LinkError;
+    fn from_str(url: &str) -> Result<Self, LinkError> {
+        let err = |why: &str| LinkError {
+            url: url.to_string(),
+            why: why.to_string(),
+        };
+        let (scheme, rest) = url
+            .split_once(':')
+            .ok_or_else(|| err("expected SCHEME:ADDRESS (udpout, udpin, tcpin, tcpout, serial)"))?;
+        let host_port = |rest: &str| -> Result<String, LinkError> {
+            let (host, port) = rest
+                .rsplit_once(':')
+                .ok_or_else(|| err("expected HOST:PORT"))?;
+            let port: u16 = port
+                .parse()
+                .map_err(|_| err("the port is not a number from 1 to 65535"))?;
+            if host.is_empty() || port == 0 {
+                return Err(err("expected HOST:PORT"));
+            }
+            Ok(format!("{host}:{port}"))
+        };
+        match scheme {
+            "udpout" | "udp" => Ok(LinkSpec::UdpOut(host_port(rest)?)),
+            "udpin" => Ok(LinkSpec::UdpIn(host_port(rest)?)),
+            "tcpin" => Ok(LinkSpec::TcpIn(host_port(rest)?)),
+            "tcpout" | "tcp" => Ok(LinkSpec::TcpOut(host_port(rest)?)),
+            "serial" => {
+                let (device, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| err("expected serial:DEVICE:BAUD"))?;
+                let baud: u32 = baud
+                    .parse()
+                    .map_err(|_| err("the baud rate is not a number"))?;
+                if device.is_empty() || baud == 0 {
+                    return Err(err("expected serial:DEVICE:BAUD"));
+                }
+                Ok(LinkSpec::Serial {
+                    device: device.to_string(),
+                    baud,
+                })
+            }
+            _ => Err(err("unknown scheme (udpout, udpin, tcpin, tcpout, serial)")),
+        }
+    }
+}
+
+/// A message received on a link.
+#[derive(Debug, Clone)]
+pub struct Incoming {
+    pub link: usize,
+    pub header: MavHeader,
+    pub msg: MavMessage,
+}
+
+/// Counters a link keeps.
+#[derive(Debug, Default)]
+pub struct LinkStats {
+    pub dropped_frames: std::sync::atomic::AtomicU64,
+}
+
+/// The core's side of a link.
+pub struct Link {
+    pub spec: LinkSpec,
+    tx: mpsc::Sender<Arc<[u8]>>,
+    pub stats: Arc<LinkStats>,
+}
+
+impl Link {
+    /// Queues a frame; never waits.
+    pub fn send(&self, frame: Arc<[u8]>) {
+        if self.tx.try_send(frame).is_err() {
+            self.stats
+                .dropped_frames
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+const QUEUE: usize = 512;
+/// A udpin peer silent for this long gets nothing more.
+const PEER_TIMEOUT: Duration = Duration::from_secs(30);
+const BACKOFF_MIN: Duration = Duration::from_millis(250);
+const BACKOFF_MAX: Duration = Duration::from_secs(5);
+
+/// Starts the task (or threads) of a link. Errors that can only be the user's (an address that
+/// does not parse, a port in use) come back at once; a device or peer that is absent is retried.
+pub async fn open(
+    spec: LinkSpec,
+    index: usize,
+    incoming: mpsc::Sender<Incoming>,
+) -> Result<Link, LinkError> {
+    let (tx, rx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
+    let url = format!("{spec:?}");
+    let fail = |why: String| LinkError {
+        url: url.clone(),
+        why,
+    };
+    match &spec {
+        LinkSpec::UdpOut(addr) => {
+            let target: SocketAddr = tokio::net::lookup_host(addr)
+                .await
+                .map_err(|e| fail(e.to_string()))?
+                .next()
+                .ok_or_else(|| fail("no address".into()))?;
+            let bind: SocketAddr = if target.is_ipv6() {
+                "[::]:0"
+            } else {
+                "0.0.0.0:0"
+            }
+            .parse()
+            .expect("literal");
+            let sock = tokio::net::UdpSocket::bind(bind)
+                .await
+                .map_err(|e| fail(e.to_string()))?;
+            tokio::spawn(udp_task(sock, Some(target), index, incoming, rx));
+        }
+        LinkSpec::UdpIn(addr) => {
+            let sock = tokio::net::UdpSocket::bind(addr)
+                .await
+                .map_err(|e| fail(e.to_string()))?;
+            tokio::spawn(udp_task(sock, None, index, incoming, rx));
+        }
+        LinkSpec::TcpIn(addr) => {
+            let listener = tokio::net::TcpListener::bind(addr)
+                .await
+                .map_err(|e| fail(e.to_string()))?;
+            tokio::spawn(tcp_server(listener, index, incoming, rx));
+        }
+        LinkSpec::TcpOut(addr) => {
+            tokio::spawn(tcp_client(addr.clone(), index, incoming, rx));
+        }
+        LinkSpec::Serial { device, baud } => {
+            spawn_serial(device.clone(), *baud, index, incoming, rx);
+        }
+    }
+    Ok(Link {
+        spec,
+        tx,
+        stats: Arc::new(LinkStats::default()),
+    })
+}
+
+fn deliver(incoming: &mpsc::Sender<Incoming>, link: usize, msgs: Vec<(MavHeader, MavMessage)>) {
+    for (header, msg) in msgs {
+        // The core is never made to wait on a link, nor a link on the core: overflow is dropped.
+        let _ = incoming.try_send(Incoming { link, header, msg });
+    }
+}
+
+async fn udp_task(
+    sock: tokio::net::UdpSocket,
+    target: Option<SocketAddr>,
+    link: usize,
+    incoming: mpsc::Sender<Incoming>,
+    mut rx: mpsc::Receiver<Arc<[u8]>>,
+) {
+    let mut peers: HashMap<SocketAddr, Instant> = HashMap::new();
+    let mut buf = vec![0u8; 65_536];
+    loop {
+        tokio::select! {
+            r = sock.recv_from(&mut buf) => match r {
+                Ok((n, from)) => {
+                    if target.is_none() {
+                        peers.insert(from, Instant::now());
+                    }
+                    // Each datagram on its own: a bad frame never blocks the next.
+                    let (msgs, _) = parse_datagram(&buf[..n]);
+                    deliver(&incoming, link, msgs);
+                }
+                // ICMP port unreachable from an absent ground station, and the like: go on.
+                Err(_) => tokio::time::sleep(Duration::from_millis(10)).await,
+            },
+            frame = rx.recv() => {
+                let Some(frame) = frame else { return };
+                match target {
+                    Some(t) => { let _ = sock.send_to(&frame, t).await; }
+                    None => {
+                        let now = Instant::now();
+                        peers.retain(|_, seen| now.duration_since(*seen) < PEER_TIMEOUT);
+                        for p in peers.keys() {
+                            let _ = sock.send_to(&frame, p).await;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Reads MAVLink from a byte stream into the core until it ends.
+async fn read_stream<R: AsyncReadExt + Unpin>(
+    mut r: R,
+    link: usize,
+    incoming: mpsc::Sender<Incoming>,
+) {
+    let mut framer = Framer::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match r.read(&mut buf).await {
+            Ok(0) | Err(_) => return,
+            Ok(n) => {
+                framer.push(&buf[..n]);
+                let mut msgs = Vec::new();
+                while let Some((h, m, _)) = framer.next_message() {
+                    msgs.push((h, m));
+                }
+                deliver(&incoming, link, msgs);
+            }
+        }
+    }
+}
+
+async fn tcp_server(
+    listener: tokio::net::TcpListener,
+    link: usize,
+    incoming: mpsc::Sender<Incoming>,
+    mut rx: mpsc::Receiver<Arc<[u8]>>,
+) {
+    let mut clients: Vec<mpsc::Sender<Arc<[u8]>>> = Vec::new();
+    loop {
+        tokio::select! {
+            accepted = listener.accept() => {
+                let Ok((stream, _)) = accepted else { continue };
+                let _ = stream.set_nodelay(true);
+                let (r, mut w) = stream.into_split();
+                let (ctx, mut crx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
+                clients.push(ctx);
+                tokio::spawn(read_stream(r, link, incoming.clone()));
+                tokio::spawn(async move {
+                    while let Some(f) = crx.recv().await {
+                        if w.write_all(&f).await.is_err() {
+                            return;
+                        }
+                    }
+                });
+            }
+            frame = rx.recv() => {
+                let Some(frame) = frame else { return };
+                clients.retain(|c| !c.is_closed());
+                for c in &clients {
+                    let _ = c.try_send(frame.clone());
+                }
+            }
+        }
+    }
+}
+
+async fn tcp_client(
+    addr: String,
+    link: usize,
+    incoming: mpsc::Sender<Incoming>,
+    mut rx: mpsc::Receiver<Arc<[u8]>>,
+) {
+    let mut backoff = BACKOFF_MIN;
+    loop {
+        let stream = match tokio::net::TcpStream::connect(&addr).await {
+            Ok(s) => s,
+            Err(_) => {
+                // Frames meanwhile are dropped rather than queued for a peer that is not there.
+                let deadline = tokio::time::sleep(backoff);
+                tokio::pin!(deadline);
+                loop {
+                    tokio::select! {
+                        _ = &mut deadline => break,
+                        f = rx.recv() => if f.is_none() { return },
+                    }
+                }
+                backoff = (backoff * 2).min(BACKOFF_MAX);
+                continue;
+            }
+        };
+        backoff = BACKOFF_MIN;
+        let _ = stream.set_nodelay(true);
+        let (r, mut w) = stream.into_split();
+        let reader = tokio::spawn(read_stream(r, link, incoming.clone()));
+        loop {
+            tokio::select! {
+                f = rx.recv() => {
+                    let Some(f) = f else { return };
+                    if w.write_all(&f).await.is_err() { break; }
+                }
+                _ = tokio::time::sleep(Duration::from_millis(500)) => {
+                    if reader.is_finished() { break; }
+                }
+            }
+        }
+        reader.abort();
+    }
+}
+
+/// A serial port in two threads (serialport is blocking): one reads and reopens, one writes.
+fn spawn_serial(
+    device: String,
+    baud: u32,
+    link: usize,
+    incoming: mpsc::Sender<Incoming>,
+    mut rx: mpsc::Receiver<Arc<[u8]>>,
+) {
+    type Port = Box<dyn serialport::SerialPort>;
+    let writer: Arc<std::sync::Mutex<Option<Port>>> = Arc::new(std::sync::Mutex::new(None));
+    let w = writer.clone();
+    std::thread::spawn(move || {
+        while let Some(frame) = rx.blocking_recv() {
+            let mut guard = w.lock().unwrap_or_else(|p| p.into_inner());
+            if let Some(port) = guard.as_mut() {
+                if port.write_all(&frame).is_err() {
+                    *guard = None;
+                }
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        let mut backoff = BACKOFF_MIN;
+        let mut buf = [0u8; 1024];
+        loop {
+            let port = serialport::new(&device, baud)
+                .timeout(Duration::from_millis(100))
+                .open();
+            let mut port = match port {
+                Ok(p) => p,
+                Err(_) => {
+                    std::thread::sleep(backoff);
+                    backoff = (backoff * 2).min(BACKOFF_MAX);
+                    continue;
+                }
+            };
+            backoff = BACKOFF_MIN;
+            if let Ok(clone) = port.try_clone() {
+                *writer.lock().unwrap_or_else(|p| p.into_inner()) = Some(clone);
+            }
+            let mut framer = Framer::new();
+            loop {
+                match port.read(&mut buf) {
+                    Ok(0) => {}
+                    Ok(n) => {
+                        framer.push(&buf[..n]);
+                        let mut msgs = Vec::new();
+                        while let Some((h, m, _)) = framer.next_message() {
+                            msgs.push((h, m));
+                        }
+                        deliver(&incoming, link, msgs);
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                    // The device went away (USB unplugged): close and reopen.
+                    Err(_) => break,
+                }
+                if incoming.is_closed() {
+                    return;
+                }
+            }
+            *writer.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_parse_and_bad_ones_say_why() {
+        assert_eq!(
+            "udpout:127.0.0.1:14550".parse::<LinkSpec>(),
+            Ok(LinkSpec::UdpOut("127.0.0.1:14550".into()))
+        );
+        assert_eq!(
+            "udpin:0.0.0.0:14551".parse::<LinkSpec>(),
+            Ok(LinkSpec::UdpIn("0.0.0.0:14551".into()))
+        );
+        assert_eq!(
+            "serial:/dev/ttyUSB0:57600".parse::<LinkSpec>(),
+            Ok(LinkSpec::Serial {
+                device: "/dev/ttyUSB0".into(),
+                baud: 57600
+            })
+        );
+        let e = "udpout:127.0.0.1:99999".parse::<LinkSpec>().unwrap_err();
+        assert!(e.to_string().contains("port"), "{e}");
+        assert!("carrier-pigeon:x"
+            .parse::<LinkSpec>()
+            .unwrap_err()
+            .to_string()
+            .contains("unknown scheme"));
+        assert!("serial:/dev/ttyS0".parse::<LinkSpec>().is_err());
+    }
+}

@@ -1,0 +1,668 @@
+//! The unit as a MAVLink component: identity, the parameter and command services, message
+//! intervals and event texts. PURE: messages and the time come in, messages and effects go out;
+//! the caller owns the sockets, the filter and the parameter file.
+
+use super::dialect::sans::*;
+use super::telemetry::{self, Context, Stream};
+use crate::estimator::NavState;
+use crate::measurement::{GpsFix, Sensor};
+use crate::params::{index_of, registry, ParamError, Params};
+use mavlink_core::types::CharArray;
+use mavlink_core::MavHeader;
+use std::collections::VecDeque;
+
+/// Where a message goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dest {
+    /// Every link.
+    All,
+    /// Back on the link a request came from.
+    Link(usize),
+}
+
+/// What the caller must do after a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Effect {
+    /// Parameters changed: apply them to the filter and save them.
+    ParamsChanged,
+    /// MAV_CMD_PREFLIGHT_STORAGE: read the parameter file again.
+    LoadParams,
+    /// MAV_CMD_PREFLIGHT_STORAGE: write the parameter file now.
+    SaveParams,
+    /// MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: restart the filter.
+    RestartFilter,
+    /// MAV_CMD_PREFLIGHT_CALIBRATION: calibrate the gyros at rest.
+    CalibrateGyros,
+}
+
+/// How the unit presents itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// On a vehicle, beside its autopilot: a component of the autopilot's system.
+    Peripheral,
+    /// Alone (bench, simulation, a ground station with no autopilot): poses as the vehicle, so
+    /// that QGroundControl creates one.
+    Standalone,
+}
+
+/// Default component id on a vehicle: MAV_COMP_ID_IMU.
+pub const DEFAULT_PERIPHERAL_COMPID: u8 = 200;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Identity {
+    pub mode: Mode,
+    pub system_id: u8,
+    pub component_id: u8,
+    /// The system id was configured: never latch another.
+    pub system_id_fixed: bool,
+}
+
+impl Identity {
+    pub fn standalone() -> Self {
+        Identity {
+            mode: Mode::Standalone,
+            system_id: 1,
+            component_id: 1,
+            system_id_fixed: true,
+        }
+    }
+    pub fn peripheral(system_id: Option<u8>, component_id: u8) -> Self {
+        Identity {
+            mode: Mode::Peripheral,
+            system_id: system_id.unwrap_or(1),
+            component_id,
+            system_id_fixed: system_id.is_some(),
+        }
+    }
+}
+
+/// Time between two PARAM_VALUE of a list download: 100 a second fit a 57600 baud link.
+const PARAM_STREAM_PERIOD_US: u64 = 10_000;
+
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    stream: Stream,
+    /// Interval set by MAV_CMD_SET_MESSAGE_INTERVAL: `Some(-1)` off, `Some(us)`, `None` the
+    /// rate parameter.
+    override_us: Option<i64>,
+    next_us: u64,
+}
+
+/// The component's state.
+pub struct Component {
+    pub id: Identity,
+    pub params: Params,
+    schedules: Vec<Schedule>,
+    next_heartbeat_us: u64,
+    param_queue: VecDeque<(u16, Dest)>,
+    next_param_us: u64,
+    /// Event texts waiting to go out.
+    texts: VecDeque<(MavSeverity, String)>,
+    /// Someone has spoken to us: until then event texts wait (a udpin link has nobody to send
+    /// them to, and the warning about a corrupt parameter file must not be lost).
+    heard_peer: bool,
+    last_gps: Option<(GpsFix, f64)>,
+    /// The live flags of the last tick, to tell when a sensor is lost or regained.
+    last_live: Option<[bool; 5]>,
+    sequence: u8,
+    /// The estimator in use, for SANS_FILTER_STATUS.
+    pub estimator: u8,
+}
+
+fn param_id(name: &str) -> CharArray<16> {
+    CharArray::from(name)
+}
+
+fn param_name(id: &CharArray<16>) -> String {
+    let bytes: [u8; 16] = (*id).into();
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(16);
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+/// Is a message with these targets for us (or for everyone)?
+fn for_us(id: &Identity, target_system: u8, target_component: u8) -> bool {
+    (target_system == 0 || target_system == id.system_id)
+        && (target_component == 0 || target_component == id.component_id)
+}
+
+impl Component {
+    pub fn new(id: Identity, params: Params) -> Self {
+        Component {
+            id,
+            params,
+            schedules: Stream::ALL
+                .iter()
+                .map(|&stream| Schedule {
+                    stream,
+                    override_us: None,
+                    next_us: 0,
+                })
+                .collect(),
+            next_heartbeat_us: 0,
+            param_queue: VecDeque::new(),
+            next_param_us: 0,
+            texts: VecDeque::new(),
+            heard_peer: false,
+            last_gps: None,
+            last_live: None,
+            sequence: 0,
+            estimator: 0,
+        }
+    }
+
+    /// The header of the next message we send.
+    pub fn next_header(&mut self) -> MavHeader {
+        let h = MavHeader {
+            system_id: self.id.system_id.into(),
+            component_id: self.id.component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        h
+    }
+
+    /// Queues an event text (STATUSTEXT).
+    pub fn say(&mut self, severity: MavSeverity, text: impl Into<String>) {
+        if self.texts.len() >= 20 {
+            self.texts.pop_front();
+        }
+        self.texts.push_back((severity, text.into()));
+    }
+
+    /// A GPS fix as received, for GPS_RAW_INT.
+    pub fn note_gps(&mut self, fix: GpsFix, t_s: f64) {
+        self.last_gps = Some((fix, t_s));
+    }
+
+    /// Interval of a stream now, µs; `None` when it is off.
+    pub fn interval_us(&self, stream: Stream) -> Option<u64> {
+        let s = self.schedules.iter().find(|s| s.stream == stream)?;
+        match s.override_us {
+            Some(us) if us < 0 => None,
+            Some(us) => Some(us as u64),
+            None => {
+                let hz = self.params.get(stream.rate_param());
+                (hz > 0.0).then(|| (1e6 / hz).round() as u64)
+            }
+        }
+    }
+
+    fn param_value(&self, i: usize) -> MavMessage {
+        let d = &registry()[i];
+        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.params.get_index(i).unwrap_or(d.default) as f32,
+            param_count: registry().len() as u16,
+            param_index: i as u16,
+            param_id: param_id(d.name),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
+    }
+
+    fn param_error(
+        &self,
+        name: &str,
+        index: i16,
+        error: MavParamError,
+        h: &MavHeader,
+    ) -> MavMessage {
+        MavMessage::PARAM_ERROR(PARAM_ERROR_DATA {
+            param_index: index,
+            target_system: h.system_id as u8,
+            target_component: h.component_id,
+            param_id: param_id(name),
+            error,
+        })
+    }
+
+    fn heartbeat(&self, nav: Option<&NavState>) -> MavMessage {
+        let (mavtype, autopilot) = match self.id.mode {
+            Mode::Standalone => (
+                MavType::MAV_TYPE_SUBMARINE,
+                MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            ),
+            Mode::Peripheral => (MavType::MAV_TYPE_IMU, MavAutopilot::MAV_AUTOPILOT_INVALID),
+        };
+        let system_status = match nav {
+            Some(n) if n.aligned => MavState::MAV_STATE_ACTIVE,
+            Some(_) => MavState::MAV_STATE_CALIBRATING,
+            None => MavState::MAV_STATE_BOOT,
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype,
+            autopilot,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status,
+            mavlink_version: 3,
+        })
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        let v = env!("CARGO_PKG_VERSION")
+            .split('.')
+            .map(|p| p.parse::<u32>().unwrap_or(0))
+            .collect::<Vec<_>>();
+        let sw = (v.first().copied().unwrap_or(0) << 24)
+            | (v.get(1).copied().unwrap_or(0) << 16)
+            | (v.get(2).copied().unwrap_or(0) << 8)
+            | 255; // FIRMWARE_VERSION_TYPE_OFFICIAL
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+            flight_sw_version: sw,
+            uid: 0x5341_4E53, // "SANS"
+            ..Default::default()
+        })
+    }
+
+    fn component_information_basic(&self, time_boot_ms: u32) -> MavMessage {
+        MavMessage::COMPONENT_INFORMATION_BASIC(COMPONENT_INFORMATION_BASIC_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+            time_boot_ms,
+            vendor_name: CharArray::from("SANS"),
+            model_name: CharArray::from("SANS navigation unit"),
+            software_version: CharArray::from(env!("CARGO_PKG_VERSION")),
+            ..Default::default()
+        })
+    }
+
+    fn ack(&self, command: MavCmd, result: MavResult, h: &MavHeader) -> MavMessage {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            target_system: h.system_id as u8,
+            target_component: h.component_id,
+            ..Default::default()
+        })
+    }
+
+    /// Sets a parameter from MAVLink; returns the reply and whether it changed.
+    fn param_set(
+        &mut self,
+        name: &str,
+        value: f32,
+        kind: MavParamType,
+        h: &MavHeader,
+    ) -> (Vec<MavMessage>, bool) {
+        let Some(i) = index_of(name) else {
+            self.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                format!("PARAM_SET: unknown parameter {name}"),
+            );
+            return (
+                vec![self.param_error(name, -1, MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST, h)],
+                false,
+            );
+        };
+        if kind != MavParamType::MAV_PARAM_TYPE_REAL32 {
+            self.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                format!("PARAM_SET {name}: not REAL32, refused"),
+            );
+            return (vec![self.param_value(i)], false);
+        }
+        // The value travels as an f32: take the decimal it was typed as (0.1, not 0.100000001).
+        let value_f64 = format!("{value}").parse::<f64>().unwrap_or(value as f64);
+        match self.params.set(name, value_f64) {
+            Ok(()) => (vec![self.param_value(i)], true),
+            Err(e) => {
+                let text = match e {
+                    ParamError::OutOfRange { min, max, .. } => {
+                        format!("{name} {value} out of [{min}, {max}]")
+                    }
+                    ParamError::NotFinite { .. } => format!("{name}: not a finite number"),
+                    ParamError::NotInteger { .. } => format!("{name}: must be a whole number"),
+                    other => other.to_string(),
+                };
+                self.say(MavSeverity::MAV_SEVERITY_WARNING, text);
+                (vec![self.param_value(i)], false)
+            }
+        }
+    }
+
+    // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are superseded upstream, but ground
+    // stations still send them.
+    #[allow(deprecated, clippy::too_many_arguments)]
+    fn command(
+        &mut self,
+        command: MavCmd,
+        p: [f32; 7],
+        h: &MavHeader,
+        link: usize,
+        time_boot_ms: u32,
+        nav: &NavState,
+        out: &mut Vec<(Dest, MavMessage)>,
+        effects: &mut Vec<Effect>,
+    ) {
+        let reply = Dest::Link(link);
+        let mut result = MavResult::MAV_RESULT_ACCEPTED;
+        let mut after = Vec::new();
+        match command {
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => match p[0] as u32 {
+                148 => after.push(self.autopilot_version()),
+                396 => after.push(self.component_information_basic(time_boot_ms)),
+                0 => after.push(self.heartbeat(None)),
+                id => match Stream::from_message_id(id) {
+                    Some(stream) => {
+                        let ctx = self.context(time_boot_ms, nav);
+                        after.extend(telemetry::messages(stream, &ctx));
+                    }
+                    None => result = MavResult::MAV_RESULT_UNSUPPORTED,
+                },
+            },
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => after.push(self.autopilot_version()),
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = p[0] as u32;
+                let us = p[1];
+                let known = self.schedules.iter().any(|s| s.stream.message_id() == id);
+                if known && us.is_finite() {
+                    for s in self
+                        .schedules
+                        .iter_mut()
+                        .filter(|s| s.stream.message_id() == id)
+                    {
+                        s.override_us = if us == 0.0 { None } else { Some(us as i64) };
+                        s.next_us = 0;
+                    }
+                } else {
+                    result = MavResult::MAV_RESULT_DENIED;
+                }
+            }
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                let id = p[0] as u32;
+                let interval_us = match Stream::from_message_id(id) {
+                    Some(s) => self.interval_us(s).map_or(-1, |us| us as i32),
+                    None if id == 0 => 1_000_000,
+                    None => 0,
+                };
+                after.push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                    interval_us,
+                    message_id: id as u16,
+                }));
+            }
+            MavCmd::MAV_CMD_PREFLIGHT_STORAGE => match p[0] as i32 {
+                0 => effects.push(Effect::LoadParams),
+                1 => effects.push(Effect::SaveParams),
+                2 => {
+                    self.params = Params::default();
+                    effects.push(Effect::ParamsChanged);
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_NOTICE,
+                        "parameters reset to defaults",
+                    );
+                }
+                _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
+            },
+            MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN => match p[0] as i32 {
+                0 => {}
+                1 => effects.push(Effect::RestartFilter),
+                _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
+            },
+            MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION => {
+                if p[0] == 1.0 && p[1..6].iter().all(|v| *v == 0.0) {
+                    effects.push(Effect::CalibrateGyros);
+                } else {
+                    result = MavResult::MAV_RESULT_UNSUPPORTED;
+                }
+            }
+            _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+        out.push((reply, self.ack(command, result, h)));
+        // The ack goes first, then what was asked for (the microservice's order).
+        if result == MavResult::MAV_RESULT_ACCEPTED {
+            for m in after {
+                out.push((reply, m));
+            }
+        }
+    }
+
+    fn context<'a>(&'a self, time_boot_ms: u32, nav: &'a NavState) -> Context<'a> {
+        Context {
+            time_boot_ms,
+            nav,
+            last_gps: self.last_gps.as_ref().map(|(f, t)| (f, nav.t_s - t)),
+            estimator: self.estimator,
+        }
+    }
+
+    /// Handles one incoming message from `link` at `now_us` (the unit's clock).
+    pub fn handle(
+        &mut self,
+        h: &MavHeader,
+        msg: &MavMessage,
+        link: usize,
+        now_us: u64,
+        nav: &NavState,
+    ) -> (Vec<(Dest, MavMessage)>, Vec<Effect>) {
+        let mut out = Vec::new();
+        let mut effects = Vec::new();
+        let reply = Dest::Link(link);
+        let time_boot_ms = (now_us / 1000) as u32;
+        self.heard_peer = true;
+        match msg {
+            // Latch the system id of the autopilot we sit beside.
+            MavMessage::HEARTBEAT(hb)
+                if self.id.mode == Mode::Peripheral
+                    && !self.id.system_id_fixed
+                    && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+                    && hb.mavtype != MavType::MAV_TYPE_GCS
+                    && h.component_id == 1
+                    && h.system_id != u32::from(self.id.system_id)
+                    && h.system_id <= 255 =>
+            {
+                self.id.system_id = h.system_id as u8;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    format!("joined system {}", h.system_id),
+                );
+            }
+            MavMessage::PARAM_REQUEST_LIST(r)
+                if for_us(&self.id, r.target_system, r.target_component) =>
+            {
+                self.param_queue.retain(|(_, d)| *d != reply);
+                for i in 0..registry().len() {
+                    self.param_queue.push_back((i as u16, reply));
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r)
+                if for_us(&self.id, r.target_system, r.target_component) =>
+            {
+                let name = param_name(&r.param_id);
+                let i = if r.param_index >= 0 {
+                    Some(r.param_index as usize).filter(|i| *i < registry().len())
+                } else {
+                    index_of(&name)
+                };
+                match i {
+                    Some(i) => out.push((reply, self.param_value(i))),
+                    None => out.push((
+                        reply,
+                        self.param_error(
+                            &name,
+                            r.param_index,
+                            MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                            h,
+                        ),
+                    )),
+                }
+            }
+            MavMessage::PARAM_SET(s) if for_us(&self.id, s.target_system, s.target_component) => {
+                let name = param_name(&s.param_id);
+                let (replies, changed) = self.param_set(&name, s.param_value, s.param_type, h);
+                // Every component on every link sees the new value (as autopilots broadcast it).
+                for m in replies {
+                    out.push((if changed { Dest::All } else { reply }, m));
+                }
+                if changed {
+                    effects.push(Effect::ParamsChanged);
+                }
+            }
+            MavMessage::COMMAND_LONG(c)
+                if for_us(&self.id, c.target_system, c.target_component) =>
+            {
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                self.command(
+                    c.command,
+                    p,
+                    h,
+                    link,
+                    time_boot_ms,
+                    nav,
+                    &mut out,
+                    &mut effects,
+                );
+            }
+            MavMessage::COMMAND_INT(c) if for_us(&self.id, c.target_system, c.target_component) => {
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                self.command(
+                    c.command,
+                    p,
+                    h,
+                    link,
+                    time_boot_ms,
+                    nav,
+                    &mut out,
+                    &mut effects,
+                );
+            }
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+                out.push((
+                    reply,
+                    MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: (now_us * 1000) as i64,
+                        ts1: t.ts1,
+                        ..Default::default()
+                    }),
+                ));
+            }
+            MavMessage::MISSION_REQUEST_LIST(r)
+                if for_us(&self.id, r.target_system, r.target_component) =>
+            {
+                // No missions here: an empty list completes a ground station's download at once.
+                out.push((
+                    reply,
+                    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                        count: 0,
+                        target_system: h.system_id as u8,
+                        target_component: h.component_id,
+                        mission_type: r.mission_type,
+                        ..Default::default()
+                    }),
+                ));
+            }
+            MavMessage::MISSION_COUNT(r)
+                if for_us(&self.id, r.target_system, r.target_component) =>
+            {
+                out.push((
+                    reply,
+                    MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                        target_system: h.system_id as u8,
+                        target_component: h.component_id,
+                        mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                        mission_type: r.mission_type,
+                        ..Default::default()
+                    }),
+                ));
+            }
+            _ => {}
+        }
+        (out, effects)
+    }
+
+    /// What is due at `now_us`: heartbeat, telemetry, the next parameters of a download, event
+    /// texts.
+    pub fn tick(&mut self, now_us: u64, nav: &NavState) -> Vec<(Dest, MavMessage)> {
+        let mut out = Vec::new();
+        if now_us >= self.next_heartbeat_us {
+            out.push((Dest::All, self.heartbeat(Some(nav))));
+            self.next_heartbeat_us = now_us + 1_000_000;
+        }
+        self.events(nav);
+        while self.heard_peer {
+            let Some((severity, text)) = self.texts.pop_front() else {
+                break;
+            };
+            let mut t = text;
+            t.truncate(50);
+            out.push((
+                Dest::All,
+                MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                    severity,
+                    text: CharArray::from(t.as_str()),
+                    ..Default::default()
+                }),
+            ));
+        }
+        let mut due = Vec::new();
+        for i in 0..self.schedules.len() {
+            let stream = self.schedules[i].stream;
+            let Some(period) = self.interval_us(stream) else {
+                continue;
+            };
+            if now_us < self.schedules[i].next_us {
+                continue;
+            }
+            // Catch up at most one period: a stalled loop sends one message, not a burst.
+            let next = self.schedules[i].next_us + period;
+            self.schedules[i].next_us = if next <= now_us {
+                now_us + period
+            } else {
+                next
+            };
+            due.push(stream);
+        }
+        let ctx = self.context((now_us / 1000) as u32, nav);
+        for stream in due {
+            for m in telemetry::messages(stream, &ctx) {
+                out.push((Dest::All, m));
+            }
+        }
+        while now_us >= self.next_param_us {
+            let Some((i, dest)) = self.param_queue.pop_front() else {
+                break;
+            };
+            out.push((dest, self.param_value(i as usize)));
+            self.next_param_us = self
+                .next_param_us
+                .max(now_us.saturating_sub(PARAM_STREAM_PERIOD_US))
+                + PARAM_STREAM_PERIOD_US;
+        }
+        out
+    }
+
+    /// Event texts for sensors lost and regained.
+    fn events(&mut self, nav: &NavState) {
+        let live = nav.live;
+        if let Some(before) = self.last_live {
+            for s in Sensor::ALL {
+                let (was, is) = (before[s as usize], live[s as usize]);
+                if was && !is {
+                    let sev = if s == Sensor::Gps {
+                        MavSeverity::MAV_SEVERITY_INFO
+                    } else {
+                        MavSeverity::MAV_SEVERITY_WARNING
+                    };
+                    let what = if s == Sensor::Gps {
+                        "GPS lost".to_string()
+                    } else {
+                        format!("{} timed out", s.name())
+                    };
+                    self.say(sev, what);
+                } else if !was && is {
+                    let what = if s == Sensor::Gps {
+                        "GPS regained".to_string()
+                    } else {
+                        format!("{} back", s.name())
+                    };
+                    self.say(MavSeverity::MAV_SEVERITY_INFO, what);
+                }
+            }
+        }
+        self.last_live = Some(live);
+    }
+}

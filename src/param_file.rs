@@ -1,0 +1,159 @@
+//! The persisted parameters: a TOML file in the configuration's `[params]` format, written
+//! atomically (a temporary file beside it, flushed to disk, then renamed over it), so that a
+//! crash, a full disk or a pulled plug leaves either the old file or the new one, never half.
+
+use crate::config::Config;
+use crate::params::Params;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// What loading found.
+#[derive(Debug)]
+pub enum Loaded {
+    /// The file's values, applied over the base.
+    Values(Params),
+    /// No file yet: the base stays.
+    Missing,
+    /// The file could not be used; it was moved aside (if it could be) and the base stays.
+    Corrupt {
+        error: String,
+        moved_to: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, Clone)]
+pub struct ParamFile {
+    pub path: PathBuf,
+}
+
+impl ParamFile {
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        ParamFile { path: path.into() }
+    }
+
+    /// Reads the file and applies its values over `base`.
+    pub fn load(&self, base: &Params) -> Loaded {
+        let text = match std::fs::read_to_string(&self.path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Loaded::Missing,
+            Err(e) => {
+                return Loaded::Corrupt {
+                    error: format!("cannot read {}: {e}", self.path.display()),
+                    moved_to: None,
+                }
+            }
+        };
+        match Config::parse(&text, &self.path.display().to_string()) {
+            Ok(c) => {
+                let mut p = base.clone();
+                for (name, value) in &c.params {
+                    p.set(name, *value)
+                        .expect("Config::parse validated every value");
+                }
+                Loaded::Values(p)
+            }
+            Err(e) => {
+                let aside = self
+                    .path
+                    .with_extension(format!("corrupt-{}", std::process::id()));
+                let moved_to = std::fs::rename(&self.path, &aside).ok().map(|_| aside);
+                Loaded::Corrupt {
+                    error: e.to_string(),
+                    moved_to,
+                }
+            }
+        }
+    }
+
+    /// Writes every value atomically. On error the previous file is untouched.
+    pub fn save(&self, params: &Params) -> std::io::Result<()> {
+        let mut text = String::from(
+            "# SANS parameters, saved by the unit on every accepted change.\n[params]\n",
+        );
+        for (d, v) in params.iter() {
+            text.push_str(&format!("{} = {}\n", d.name, fmt_value(v)));
+        }
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        let tmp = tmp_path(&self.path);
+        let result = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(text.as_bytes())?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, &self.path)?;
+            if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                // The rename itself reaches the disk only with the directory.
+                std::fs::File::open(dir)?.sync_all()?;
+            }
+            Ok(())
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result
+    }
+}
+
+/// A value as TOML: always with a decimal point or exponent, so it reads back as the same f64.
+fn fmt_value(v: f64) -> String {
+    let s = format!("{v:?}");
+    if s.contains(['.', 'e', 'E']) || s.contains("inf") || s.contains("NaN") {
+        s
+    } else {
+        format!("{s}.0")
+    }
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir() -> PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "sans-pf-{}-{:?}",
+            std::process::id(),
+            std::thread::current().id()
+        ));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn round_trips_exactly_and_replaces_atomically() {
+        let f = ParamFile::new(dir().join("p.toml"));
+        assert!(matches!(f.load(&Params::default()), Loaded::Missing));
+        let mut p = Params::default();
+        p.set("SANS_K4", 0.1).unwrap();
+        p.set("SANS_DEV_120", -2.345678901234).unwrap();
+        f.save(&p).unwrap();
+        match f.load(&Params::default()) {
+            Loaded::Values(q) => assert_eq!(q, p),
+            other => panic!("{other:?}"),
+        }
+        assert!(!tmp_path(&f.path).exists());
+    }
+
+    #[test]
+    fn a_corrupt_file_is_moved_aside_and_the_defaults_stay() {
+        let f = ParamFile::new(dir().join("bad.toml"));
+        std::fs::write(&f.path, "[params]\nSANS_K4 = \n").unwrap();
+        match f.load(&Params::default()) {
+            Loaded::Corrupt {
+                moved_to: Some(m), ..
+            } => {
+                assert!(m.exists() && !f.path.exists());
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+}

@@ -1,0 +1,115 @@
+"""Fixtures for the real-client tests: a `sans run` process on loopback, and pymavlink
+connections to it that decode the dialect generated from dialect/sans.xml."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ["MAVLINK20"] = "1"  # pymavlink speaks MAVLink 1 unless told before import
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = ROOT / "target" / "release" / "sans"
+DIALECT_DIR = ROOT / "target" / "pymavlink"
+
+subprocess.run([str(ROOT / "tools" / "gen_pymavlink.sh"), str(DIALECT_DIR)], check=True, stdout=subprocess.DEVNULL)
+import pymavlink.dialects.v20 as _v20  # noqa: E402
+
+_v20.__path__.insert(0, str(DIALECT_DIR))
+from pymavlink import mavutil  # noqa: E402
+
+mavutil.set_dialect("sans")
+sys.modules.setdefault("sans_dialect", mavutil.mavlink)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Unit:
+    """A running `sans run` listening on udpin:127.0.0.1:PORT."""
+
+    def __init__(self, tmp_path: Path, *args: str, param_file: Path | None = None, port: int | None = None):
+        self.port = port or free_port()
+        self.param_file = param_file or (tmp_path / "params.toml")
+        self.args = ["run", "--link", f"udpin:127.0.0.1:{self.port}", "--param-file", str(self.param_file), *args]
+        self.proc = subprocess.Popen([str(BIN), *self.args], stderr=subprocess.PIPE, text=True)
+
+    def connect(self, source_system: int = 255):
+        c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=source_system, source_component=190)
+        deadline = time.time() + 10
+        c.texts = []  # STATUSTEXTs seen while connecting
+        while time.time() < deadline:
+            # udpin answers the peers it has heard: speak first.
+            c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = c.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.5)
+            if hb is not None and hb.get_type() == "STATUSTEXT":
+                c.texts.append(hb.text)
+                continue
+            if hb is not None:
+                c.target_system = hb.get_srcSystem()
+                c.target_component = hb.get_srcComponent()
+                return c
+        raise AssertionError("no HEARTBEAT from the unit within 10 s")
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            _, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate()
+        return err
+
+
+@pytest.fixture
+def unit_factory(tmp_path):
+    units = []
+
+    def make(*args, **kw):
+        u = Unit(tmp_path, *args, **kw)
+        units.append(u)
+        return u
+
+    yield make
+    for u in units:
+        u.stop()
+
+
+def fetch_all_params(c, timeout=10.0):
+    """Downloads every parameter as QGroundControl does: the list, then by index what is missing."""
+    c.mav.param_request_list_send(c.target_system, 0)
+    got = {}
+    count = None
+    deadline = time.time() + timeout
+    last = time.time()
+    while time.time() < deadline:
+        m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if m is not None:
+            count = m.param_count
+            got[m.param_index] = (m.param_id, m.param_value, m.param_type)
+            last = time.time()
+        if count is not None and len(got) == count:
+            break
+        if count is not None and time.time() - last > 1.0:
+            for i in [i for i in range(count) if i not in got][:10]:
+                c.mav.param_request_read_send(c.target_system, c.target_component, b"", i)
+            last = time.time()
+    return count, got
+
+
+def wait_param(c, name: str, timeout=3.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        m = c.recv_match(type=["PARAM_VALUE", "PARAM_ERROR"], blocking=True, timeout=0.2)
+        if m is not None and m.param_id == name:
+            return m
+    return None

@@ -1,0 +1,215 @@
+"""`sans run` against real pymavlink clients on loopback: parameters, telemetry rates, the custom
+messages, commands, persistence and bad input."""
+
+import math
+import os
+import random
+import socket
+import time
+
+from conftest import fetch_all_params, mavutil, wait_param
+
+REAL32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+# Every parameter of the registry, as `sans params` lists them.
+N_PARAMS = int(os.popen("target/release/sans params").read().count("\n")) - 1
+
+
+def test_every_parameter_downloads_with_real_indices_and_a_fixed_count(unit_factory):
+    c = unit_factory("--speedup", "5").connect()
+    count, got = fetch_all_params(c)
+    assert count == N_PARAMS
+    assert sorted(got) == list(range(N_PARAMS))
+    names = [v[0] for _, v in sorted(got.items())]
+    assert names[:4] == ["SANS_K1", "SANS_K2", "SANS_K3", "SANS_K4"]
+    assert len(set(names)) == N_PARAMS
+    assert all(v[2] == REAL32 for v in got.values())
+    assert abs(got[0][1] - 0.1) < 1e-6
+
+
+def test_set_k4_reads_back_and_changes_the_filter(unit_factory):
+    # On the bench with 10 ft/s typed in, the current moves with every fix (every 2 s) unless
+    # K4 is 0.
+    c = unit_factory("--sim", "bench-current", "--speedup", "10").connect()
+
+    def currents(seconds):
+        out, deadline = [], time.time() + seconds
+        while time.time() < deadline:
+            m = c.recv_match(type="SANS_CURRENT", blocking=True, timeout=0.5)
+            if m is not None:
+                out.append((m.current_n, m.current_e))
+        return out
+
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K4", 0.0, REAL32)
+    m = wait_param(c, "SANS_K4")
+    assert m is not None and m.param_value == 0.0
+    currents(0.3)  # what was already on the way
+    frozen = currents(3.0)
+    assert len(frozen) >= 2 and len(set(frozen)) == 1, f"K4 = 0 and the current still moves: {frozen}"
+
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K4", 0.3, REAL32)
+    m = wait_param(c, "SANS_K4")
+    assert m is not None and abs(m.param_value - 0.3) < 1e-6
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K4", -1)
+    m = wait_param(c, "SANS_K4")
+    assert abs(m.param_value - 0.3) < 1e-6 and m.param_index == 3
+    moving = currents(3.0)
+    assert len(set(moving)) > 1, "K4 = 0.3 and the current does not move"
+
+
+def test_telemetry_at_the_configured_rates_with_the_custom_messages_decoded(unit_factory):
+    c = unit_factory("--speedup", "5").connect()
+    counts, samples = {}, {}
+    t0 = time.time()
+    while time.time() - t0 < 4.0:
+        m = c.recv_match(blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        t = m.get_type()
+        counts[t] = counts.get(t, 0) + 1
+        samples[t] = m
+    rate = {k: v / 4.0 for k, v in counts.items()}
+    assert 8.0 <= rate.get("ATTITUDE", 0) <= 12.0, rate
+    assert 4.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 6.0, rate
+    assert 0.5 <= rate.get("SANS_CURRENT", 0) <= 1.5, rate
+    assert 0.5 <= rate.get("SANS_FILTER_STATUS", 0) <= 1.5, rate
+    assert 0.5 <= rate.get("HEARTBEAT", 0) <= 1.5, rate
+    for t in ["ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ESTIMATOR_STATUS", "SYS_STATUS", "GPS_RAW_INT"]:
+        assert rate.get(t, 0) > 0, (t, rate)
+    cur = samples["SANS_CURRENT"]
+    assert all(math.isfinite(v) for v in (cur.current_n, cur.current_e)) and 0 <= cur.quality <= 100
+    st = samples["SANS_FILTER_STATUS"]
+    assert st.sensors_live & 0b111 == 0b111  # IMU, compass, water speed
+    assert st.rejected_imu == 0 and st.estimator == 0
+    named = set()
+    deadline = time.time() + 3
+    while time.time() < deadline and len(named) < 2:
+        m = c.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.5)
+        if m is not None:
+            named.add(m.name)
+    assert named == {"CUR_N", "CUR_E"}
+    g = samples["GLOBAL_POSITION_INT"]
+    assert abs(g.lat / 1e7 - 36.61) < 0.01 and abs(g.lon / 1e7 + 121.89) < 0.01
+
+
+def test_message_interval_commands_and_autopilot_version(unit_factory):
+    c = unit_factory("--speedup", "5").connect()
+    L = mavutil.mavlink
+    c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 500000, 0, 0, 0, 0, 0)
+    ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+    assert ack.command == L.MAV_CMD_SET_MESSAGE_INTERVAL and ack.result == L.MAV_RESULT_ACCEPTED
+    c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_GET_MESSAGE_INTERVAL, 0, 30, 0, 0, 0, 0, 0, 0)
+    iv = c.recv_match(type="MESSAGE_INTERVAL", blocking=True, timeout=3)
+    assert iv.message_id == 30 and iv.interval_us == 500000
+    n, t0 = 0, time.time()
+    while time.time() - t0 < 4.0:
+        if c.recv_match(type="ATTITUDE", blocking=True, timeout=0.5) is not None:
+            n += 1
+    assert 6 <= n <= 10, f"{n} ATTITUDE in 4 s at 2 Hz"
+
+    c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+    assert ack.command == L.MAV_CMD_REQUEST_MESSAGE and ack.result == L.MAV_RESULT_ACCEPTED
+    av = c.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=3)
+    assert av.capabilities & L.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+    c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+    assert ack.command == L.MAV_CMD_NAV_TAKEOFF and ack.result == L.MAV_RESULT_UNSUPPORTED
+
+    c.mav.timesync_send(0, 123456789)
+    ts = c.recv_match(type="TIMESYNC", blocking=True, timeout=3)
+    assert ts.ts1 == 123456789 and ts.tc1 > 0
+
+    c.mav.mission_request_list_send(c.target_system, c.target_component, 0)
+    mc = c.recv_match(type="MISSION_COUNT", blocking=True, timeout=3)
+    assert mc.count == 0
+
+
+def test_a_parameter_survives_a_restart(unit_factory, tmp_path):
+    pf = tmp_path / "kept.toml"
+    u = unit_factory("--speedup", "5", param_file=pf)
+    c = u.connect()
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K1", 0.25, REAL32)
+    assert abs(wait_param(c, "SANS_K1").param_value - 0.25) < 1e-6
+    err = u.stop()
+    assert "parameters saved" in err
+    assert "SANS_K1 = 0.25" in pf.read_text()
+    c2 = unit_factory("--speedup", "5", param_file=pf).connect()
+    c2.mav.param_request_read_send(c2.target_system, c2.target_component, b"SANS_K1", -1)
+    assert abs(wait_param(c2, "SANS_K1").param_value - 0.25) < 1e-6
+
+
+def test_a_corrupt_parameter_file_is_moved_aside_and_the_defaults_used(unit_factory, tmp_path):
+    pf = tmp_path / "broken.toml"
+    pf.write_text("[params]\nSANS_K1 = = =\n")
+    u = unit_factory("--speedup", "5", param_file=pf)
+    c = u.connect()
+    # The warning waits for someone to listen, and comes first.
+    text = " ".join(c.texts)
+    deadline = time.time() + 3
+    while time.time() < deadline and "corrupt" not in text:
+        m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+        text += m.text if m else ""
+    assert "corrupt" in text
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K1", -1)
+    assert abs(wait_param(c, "SANS_K1").param_value - 0.1) < 1e-6
+    assert any(p.name.startswith("broken.corrupt") for p in tmp_path.iterdir())
+
+
+def test_bad_input_leaves_the_unit_running_answering_and_its_parameters_intact(unit_factory):
+    u = unit_factory("--speedup", "5")
+    c = u.connect()
+    L = mavutil.mavlink
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = random.Random(7)
+    good = c.mav.param_request_read_encode(c.target_system, c.target_component, b"SANS_K2", -1).pack(c.mav)
+    for _ in range(200):
+        s.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), ("127.0.0.1", u.port))
+    s.sendto(good[:7], ("127.0.0.1", u.port))  # truncated
+    bad = bytearray(good)
+    bad[-1] ^= 0xFF
+    s.sendto(bytes(bad), ("127.0.0.1", u.port))  # corrupted checksum
+    s.sendto(good[:5] + good, ("127.0.0.1", u.port))  # a torn frame, then a whole one, in one datagram
+    m = wait_param(c, "SANS_K2")
+    assert m is not None and abs(m.param_value - 0.1) < 1e-6, "the whole frame after the torn one was lost"
+
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K2", float("nan"), REAL32)
+    m = wait_param(c, "SANS_K2")
+    assert abs(m.param_value - 0.1) < 1e-6, "NaN was taken"
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K2", 1e9, REAL32)
+    assert abs(wait_param(c, "SANS_K2").param_value - 0.1) < 1e-6
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_NOPE", 1.0, REAL32)
+    e = wait_param(c, "SANS_NOPE")
+    assert e is not None and e.get_type() == "PARAM_ERROR" and e.error == L.MAV_PARAM_ERROR_DOES_NOT_EXIST
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K2", 3.0, mavutil.mavlink.MAV_PARAM_TYPE_INT32)
+    assert abs(wait_param(c, "SANS_K2").param_value - 0.1) < 1e-6, "a wrong type was taken"
+
+    count, got = fetch_all_params(c)
+    assert count == N_PARAMS and len(got) == N_PARAMS
+    assert u.proc.poll() is None
+    assert c.recv_match(type="ATTITUDE", blocking=True, timeout=2) is not None
+
+
+def test_peripheral_mode_latches_the_autopilot_system_id(unit_factory):
+    u = unit_factory("--peripheral", "--speedup", "5")
+    c = u.connect(source_system=7)
+    hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=3)
+    assert hb.get_srcComponent() == 200 and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_INVALID
+    assert hb.type == mavutil.mavlink.MAV_TYPE_IMU
+    # An autopilot (component 1) of system 7 speaks: the unit joins system 7.
+    ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{u.port}", source_system=7, source_component=1)
+    deadline = time.time() + 5
+    sysid = None
+    while time.time() < deadline and sysid != 7:
+        ap.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_SUBMARINE, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
+        m = ap.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        sysid = m.get_srcSystem() if m else None
+    assert sysid == 7
+
+
+def test_every_peer_of_a_udpin_link_is_answered(unit_factory):
+    u = unit_factory("--speedup", "5")
+    a = u.connect(source_system=250)
+    b = u.connect(source_system=251)
+    for c in (a, b):
+        assert c.recv_match(type="ATTITUDE", blocking=True, timeout=2) is not None
