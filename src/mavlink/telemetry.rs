@@ -261,6 +261,9 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
             if n.aligned {
                 health |= MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
             }
+            // No fence here, and none breached: MAVProxy announces "fence breach" for any
+            // SYS_STATUS whose fence health bit is clear, present or not (as ArduPilot sets it).
+            health |= MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
             vec![MavMessage::SYS_STATUS(SYS_STATUS_DATA {
                 onboard_control_sensors_present: present,
                 onboard_control_sensors_enabled: present,
