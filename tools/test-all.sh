@@ -4,11 +4,17 @@
 # Release mode: the scenario tests simulate hours of 100 Hz data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# socat makes the pseudo-terminal pairs of the serial-link tests.
+if ! command -v socat >/dev/null 2>&1; then
+  sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq socat >/dev/null
+fi
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tools/requirements.txt
 cargo build --release
 cargo test --release --all-targets
-# The real-client tests: pymavlink against `sans run` on loopback.
+# The real-client tests: pymavlink, MAVProxy and MAVSDK against `sans run` on loopback, and a
+# serial link through socat's pseudo-terminals.
 PATH="$PWD/.venv/bin:$PATH" .venv/bin/pytest -q tests/mavlink
