@@ -6,8 +6,10 @@ cd "$(dirname "$0")/.."
 secs="${1:-60}"
 cargo build --release --quiet
 pf="$(mktemp -d)/params.toml"
-out=$( { /usr/bin/time -f "%U %S %e %M" ./target/release/sans run --duration "$secs" --param-file "$pf" \
-          --link udpout:127.0.0.1:14550 >/dev/null 2>/dev/null; } 2>&1 | tail -1)
+tf="$(mktemp)"
+/usr/bin/time -o "$tf" -f "%U %S %e %M" ./target/release/sans run --duration "$secs" --param-file "$pf" \
+  --link udpout:127.0.0.1:14550 >/dev/null 2>&1
+out=$(tail -1 "$tf")
 read -r user sys wall rss_kb <<<"$out"
 awk -v u="$user" -v s="$sys" -v w="$wall" -v m="$rss_kb" 'BEGIN {
   printf "sans run, %d s real time at the default rates: CPU %.2f %% of one core (user %.2f s, system %.2f s), peak RSS %.1f MB\n", w, 100*(u+s)/w, u, s, m/1024 }'

@@ -213,3 +213,72 @@ def test_every_peer_of_a_udpin_link_is_answered(unit_factory):
     b = u.connect(source_system=251)
     for c in (a, b):
         assert c.recv_match(type="ATTITUDE", blocking=True, timeout=2) is not None
+
+
+def command(c, cmd, *params):
+    p = list(params) + [0] * (7 - len(params))
+    c.mav.command_long_send(c.target_system, c.target_component, cmd, 0, *p)
+    return c.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+
+
+def test_storage_reboot_and_calibration_commands(unit_factory, tmp_path):
+    L = mavutil.mavlink
+    pf = tmp_path / "store.toml"
+    u = unit_factory("--speedup", "5", param_file=pf)
+    c = u.connect()
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K3", 1.5, REAL32)
+    assert wait_param(c, "SANS_K3").param_value == 1.5
+    # Reset to defaults: the value goes back and the file follows.
+    ack = command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 2)
+    assert ack.result == L.MAV_RESULT_ACCEPTED
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K3", -1)
+    assert wait_param(c, "SANS_K3").param_value == 2.0
+    assert "SANS_K3 = 2.0" in pf.read_text()
+    # Write, then edit the file by hand, then read it back in.
+    assert command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 1).result == L.MAV_RESULT_ACCEPTED
+    pf.write_text(pf.read_text().replace("SANS_K3 = 2.0", "SANS_K3 = 3.5"))
+    assert command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 0).result == L.MAV_RESULT_ACCEPTED
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K3", -1)
+    assert wait_param(c, "SANS_K3").param_value == 3.5
+
+    texts = []
+
+    def collect(seconds):
+        deadline = time.time() + seconds
+        while time.time() < deadline:
+            m = c.recv_match(type=["STATUSTEXT", "SANS_FILTER_STATUS"], blocking=True, timeout=0.3)
+            if m is not None and m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            elif m is not None:
+                statuses.append(m)
+
+    statuses = []
+    assert command(c, L.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == L.MAV_RESULT_ACCEPTED
+    collect(1.5)
+    assert any("filter restarted" in t for t in texts), texts
+    # A restarted filter calibrates again: not aligned for its first 20 s (4 s at 5x).
+    assert any(s.aligned == 0 for s in statuses), [s.aligned for s in statuses]
+    assert command(c, L.MAV_CMD_PREFLIGHT_CALIBRATION, 1).result == L.MAV_RESULT_ACCEPTED
+    collect(0.5)
+    assert any("gyro calibration" in t for t in texts), texts
+    assert command(c, L.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1).result == L.MAV_RESULT_UNSUPPORTED
+    # A rejected set is announced.
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K1", 99.0, REAL32)
+    collect(1.0)
+    assert any("SANS_K1" in t and "out of" in t for t in texts), texts
+
+
+def test_component_information_and_a_tcp_link(unit_factory):
+    from conftest import free_port
+
+    port = free_port()
+    u = unit_factory("--speedup", "5", "--link", f"tcpin:127.0.0.1:{port}")
+    c = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
+    assert c.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
+    c.target_system, c.target_component = 1, 1
+    L = mavutil.mavlink
+    ack = command(c, L.MAV_CMD_REQUEST_MESSAGE, 396)
+    assert ack.result == L.MAV_RESULT_ACCEPTED
+    info = c.recv_match(type="COMPONENT_INFORMATION_BASIC", blocking=True, timeout=3)
+    assert info.vendor_name == "SANS"
+    assert u.proc.poll() is None
