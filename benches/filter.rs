@@ -21,6 +21,24 @@ fn imu(t_s: f64, k: u64) -> Measurement {
     }
 }
 
+fn compass(t_s: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::Compass(CompassSample {
+            heading_mag_rad: 1.0,
+            pitch_rad: None,
+            roll_rad: None,
+        }),
+    }
+}
+
+fn speed(t_s: f64) -> Measurement {
+    Measurement {
+        t_s,
+        sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
+    }
+}
+
 /// A filter past its calibration, with a compass and a water speed held: every IMU step then
 /// runs the whole attitude, bias and velocity path.
 fn navigating_filter() -> (ComplementaryFilter, f64) {
@@ -30,18 +48,8 @@ fn navigating_filter() -> (ComplementaryFilter, f64) {
         t = k as f64 * 0.01;
         f.handle(&imu(t, k));
         if k % 10 == 0 {
-            f.handle(&Measurement {
-                t_s: t,
-                sample: Sample::Compass(CompassSample {
-                    heading_mag_rad: 1.0,
-                    pitch_rad: None,
-                    roll_rad: None,
-                }),
-            });
-            f.handle(&Measurement {
-                t_s: t,
-                sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
-            });
+            f.handle(&compass(t));
+            f.handle(&speed(t));
         }
     }
     assert!(f.state().aligned);
@@ -58,18 +66,8 @@ fn filter_step(c: &mut Criterion) {
             k += 1;
             f.handle(black_box(&imu(t, k)));
             if k % 10 == 0 {
-                f.handle(&Measurement {
-                    t_s: t,
-                    sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
-                });
-                f.handle(&Measurement {
-                    t_s: t,
-                    sample: Sample::Compass(CompassSample {
-                        heading_mag_rad: 1.0,
-                        pitch_rad: None,
-                        roll_rad: None,
-                    }),
-                });
+                f.handle(&speed(t));
+                f.handle(&compass(t));
             }
         })
     });

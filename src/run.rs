@@ -206,10 +206,19 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     }
     save(&param_file, &mut component);
     let c = filter.state().counters;
+    let dropped: u64 = links
+        .iter()
+        .map(|l| {
+            l.stats
+                .dropped_frames
+                .load(std::sync::atomic::Ordering::Relaxed)
+        })
+        .sum();
     eprintln!(
-        "sans: stopped after {:.1} s simulated; parameters saved; inputs rejected {}",
+        "sans: stopped after {:.1} s simulated; parameters saved; inputs rejected {}; frames dropped on full link queues {}",
         sim_t_s,
-        c.total_rejected()
+        c.total_rejected(),
+        dropped
     );
     Ok(())
 }

@@ -84,15 +84,21 @@ def unit_factory(tmp_path):
         u.stop()
 
 
-def fetch_all_params(c, timeout=10.0):
-    """Downloads every parameter as QGroundControl does: the list, then by index what is missing."""
+def fetch_all_params(c, timeout=10.0, lose=()):
+    """Downloads every parameter as QGroundControl does: the list addressed to component 0, then
+    by index what is missing, in batches of 10. `lose`: indices whose first PARAM_VALUE is thrown
+    away, as a lossy radio would."""
     c.mav.param_request_list_send(c.target_system, 0)
     got = {}
+    lost = set(lose)
     count = None
     deadline = time.time() + timeout
     last = time.time()
     while time.time() < deadline:
         m = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+        if m is not None and m.param_index in lost:
+            lost.discard(m.param_index)
+            m = None
         if m is not None:
             count = m.param_count
             got[m.param_index] = (m.param_id, m.param_value, m.param_type)

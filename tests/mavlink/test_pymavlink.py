@@ -24,6 +24,10 @@ def test_every_parameter_downloads_with_real_indices_and_a_fixed_count(unit_fact
     assert len(set(names)) == N_PARAMS
     assert all(v[2] == REAL32 for v in got.values())
     assert abs(got[0][1] - 0.1) < 1e-6
+    # A lossy link: the missing ones come back when asked for by index.
+    lose = set(range(0, N_PARAMS, 4))
+    count, again = fetch_all_params(c, lose=lose)
+    assert count == N_PARAMS and again == got
 
 
 def test_set_k4_reads_back_and_changes_the_filter(unit_factory):
