@@ -201,10 +201,6 @@ impl ComplementaryFilter {
         f
     }
 
-    pub fn config(&self) -> &FilterConfig {
-        &self.cfg
-    }
-
     fn reject(&mut self, sensor: Sensor, why: Rejection) {
         self.counters.sensors[sensor as usize].rejected += 1;
         self.counters.reasons[why as usize] += 1;

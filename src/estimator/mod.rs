@@ -119,25 +119,6 @@ pub enum Rejection {
     Quality,
 }
 
-impl Rejection {
-    pub const ALL: [Rejection; 5] = [
-        Rejection::NotFinite,
-        Rejection::Stale,
-        Rejection::Absurd,
-        Rejection::Jump,
-        Rejection::Quality,
-    ];
-    pub fn name(self) -> &'static str {
-        match self {
-            Rejection::NotFinite => "not_finite",
-            Rejection::Stale => "stale",
-            Rejection::Absurd => "absurd",
-            Rejection::Jump => "jump",
-            Rejection::Quality => "quality",
-        }
-    }
-}
-
 /// Per-sensor counts of accepted and rejected inputs.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SensorCounters {

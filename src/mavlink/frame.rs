@@ -5,7 +5,7 @@
 //! frame, frames with a bad checksum and frames of unknown messages are skipped and counted.
 
 use super::dialect::sans::MavMessage;
-use mavlink_core::{MavHeader, MavlinkReader, MavlinkVersion, Message};
+use mavlink_core::{MavHeader, MavlinkReader, MavlinkVersion};
 
 const STX_V1: u8 = 0xFE;
 const STX_V2: u8 = 0xFD;
@@ -108,11 +108,6 @@ pub fn encode(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
     mavlink_core::write_versioned_msg(&mut out, MavlinkVersion::V2, header, msg)
         .expect("writing to a Vec cannot fail");
     out
-}
-
-/// The message id of a message (for rates and requests).
-pub fn message_id(msg: &MavMessage) -> u32 {
-    msg.message_id()
 }
 
 #[cfg(test)]

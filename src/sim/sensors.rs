@@ -271,10 +271,6 @@ impl Sensors {
         }
     }
 
-    pub fn config(&self) -> &SensorConfig {
-        &self.cfg
-    }
-
     /// Changes the GPS fix interval, s (the paper's Fig. 8 had fixes every 10 s). The random
     /// streams are untouched, so every other sensor's samples stay the same.
     pub fn set_gps_interval_s(&mut self, interval_s: f64) {
@@ -292,17 +288,12 @@ impl Sensors {
     }
 
     pub fn imu(&mut self, k: &Kinematics, dt_s: f64) -> Sample {
-        let rng = &mut self.imu_rng;
         for gm in &mut self.gyro_gm {
-            gm.step(dt_s, rng);
+            gm.step(dt_s, &mut self.imu_rng);
         }
+        let bias = self.gyro_bias_rad_s();
+        let rng = &mut self.imu_rng;
         let rt_hz = self.cfg.imu_rate_hz.sqrt();
-        let bias = self.gyro_bias
-            + Vector3::new(
-                self.gyro_gm[0].value,
-                self.gyro_gm[1].value,
-                self.gyro_gm[2].value,
-            );
         let gyro = k.gyro_rad_s.component_mul(&self.gyro_scale)
             + bias
             + normal3(rng) * (self.cfg.gyro_noise_rad_s_rt_hz * rt_hz);
