@@ -124,6 +124,9 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let mut measurements = Vec::with_capacity(8);
     let dt_s = prepared.sim.dt_s();
     let mut sim_t_s = 0.0;
+    // Ctrl-C, or SIGTERM from a service manager: both stop cleanly with the parameters saved.
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .map_err(StartError::Runtime)?;
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
 
@@ -202,6 +205,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 }
             }
             _ = &mut ctrl_c => break,
+            _ = sigterm.recv() => break,
         }
     }
     save(&param_file, &mut component);

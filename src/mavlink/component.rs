@@ -587,8 +587,11 @@ impl Component {
             let Some((severity, text)) = self.texts.pop_front() else {
                 break;
             };
+            // STATUSTEXT holds 50 bytes; cut on a character boundary (names come from peers).
             let mut t = text;
-            t.truncate(50);
+            while t.len() > 50 {
+                t.pop();
+            }
             out.push((
                 Dest::All,
                 MavMessage::STATUSTEXT(STATUSTEXT_DATA {

@@ -59,9 +59,9 @@ class Unit:
                 return c
         raise AssertionError("no HEARTBEAT from the unit within 10 s")
 
-    def stop(self) -> str:
+    def stop(self, sig=signal.SIGINT) -> str:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
+            self.proc.send_signal(sig)
         try:
             _, err = self.proc.communicate(timeout=10)
         except subprocess.TimeoutExpired:

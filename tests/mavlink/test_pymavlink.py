@@ -4,8 +4,11 @@ messages, commands, persistence and bad input."""
 import math
 import os
 import random
+import signal
 import socket
 import time
+
+import pytest
 
 from conftest import fetch_all_params, mavutil, wait_param
 
@@ -129,13 +132,15 @@ def test_message_interval_commands_and_autopilot_version(unit_factory):
     assert mc.count == 0
 
 
-def test_a_parameter_survives_a_restart(unit_factory, tmp_path):
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_parameter_survives_a_restart(unit_factory, tmp_path, stop_signal):
     pf = tmp_path / "kept.toml"
     u = unit_factory("--speedup", "5", param_file=pf)
     c = u.connect()
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K1", 0.25, REAL32)
     assert abs(wait_param(c, "SANS_K1").param_value - 0.25) < 1e-6
-    err = u.stop()
+    err = u.stop(stop_signal)
+    assert u.proc.returncode == 0, err
     assert "parameters saved" in err
     assert "SANS_K1 = 0.25" in pf.read_text()
     c2 = unit_factory("--speedup", "5", param_file=pf).connect()
@@ -182,6 +187,8 @@ def test_bad_input_leaves_the_unit_running_answering_and_its_parameters_intact(u
     assert abs(m.param_value - 0.1) < 1e-6, "NaN was taken"
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K2", 1e9, REAL32)
     assert abs(wait_param(c, "SANS_K2").param_value - 0.1) < 1e-6
+    # An unknown name of 16 multi-byte characters: refused, and its STATUSTEXT cut cleanly.
+    c.mav.param_set_send(c.target_system, c.target_component, "ééééééééXX".encode()[:16], 1.0, REAL32)
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_NOPE", 1.0, REAL32)
     e = wait_param(c, "SANS_NOPE")
     assert e is not None and e.get_type() == "PARAM_ERROR" and e.error == L.MAV_PARAM_ERROR_DOES_NOT_EXIST
