@@ -84,6 +84,19 @@ impl std::str::FromStr for LinkSpec {
     }
 }
 
+impl std::fmt::Display for LinkSpec {
+    /// The URL it was parsed from.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkSpec::UdpOut(a) => write!(f, "udpout:{a}"),
+            LinkSpec::UdpIn(a) => write!(f, "udpin:{a}"),
+            LinkSpec::TcpIn(a) => write!(f, "tcpin:{a}"),
+            LinkSpec::TcpOut(a) => write!(f, "tcpout:{a}"),
+            LinkSpec::Serial { device, baud } => write!(f, "serial:{device}:{baud}"),
+        }
+    }
+}
+
 /// A message received on a link.
 #[derive(Debug, Clone)]
 pub struct Incoming {
@@ -130,7 +143,7 @@ pub async fn open(
     incoming: mpsc::Sender<Incoming>,
 ) -> Result<Link, LinkError> {
     let (tx, rx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
-    let url = format!("{spec:?}");
+    let url = spec.to_string();
     let fail = |why: String| LinkError {
         url: url.clone(),
         why,
@@ -414,6 +427,9 @@ mod tests {
                 baud: 57600
             })
         );
+        for url in ["udpout:127.0.0.1:14550", "tcpin:0.0.0.0:5760", "serial:/dev/ttyUSB0:57600"] {
+            assert_eq!(url.parse::<LinkSpec>().unwrap().to_string(), url);
+        }
         let e = "udpout:127.0.0.1:99999".parse::<LinkSpec>().unwrap_err();
         assert!(e.to_string().contains("port"), "{e}");
         assert!("carrier-pigeon:x"

@@ -295,3 +295,29 @@ fn sim_gps_int_spaces_the_fixes_as_the_paper_did_in_fig_8() {
         assert!((w[1] - w[0] - 10.0).abs() < 0.15, "fixes at {fixes:?}");
     }
 }
+
+#[test]
+fn run_refuses_bad_links_and_identities_with_one_line() {
+    let busy = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let busy_url = format!("udpin:{}", busy.local_addr().unwrap());
+    let pf = tmp("run-params.toml");
+    let pf = pf.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["run", "--link", "bogus:1"], "unknown scheme"),
+        (vec!["run", "--link", "udpin:127.0.0.1:99999"], "port is not a number"),
+        (vec!["run", "--link", "serial:/dev/ttyS0"], "serial:DEVICE:BAUD"),
+        (vec!["run", "--peripheral", "--compid", "1"], "--compid 1 is not for a peripheral"),
+        (vec!["run", "--sysid", "0"], "--sysid 0"),
+        (vec!["run", "--speedup", "0"], "--speedup 0"),
+        (vec!["run", "--sim", "nope"], "unknown scenario 'nope'"),
+        (vec!["run", "--link", &busy_url], "Address already in use"),
+    ] {
+        let mut args = args.clone();
+        args.extend(["--param-file", pf, "--duration", "1"]);
+        let o = sans(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert_eq!(e.trim_end().lines().count(), 1, "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
