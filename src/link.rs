@@ -427,7 +427,11 @@ mod tests {
                 baud: 57600
             })
         );
-        for url in ["udpout:127.0.0.1:14550", "tcpin:0.0.0.0:5760", "serial:/dev/ttyUSB0:57600"] {
+        for url in [
+            "udpout:127.0.0.1:14550",
+            "tcpin:0.0.0.0:5760",
+            "serial:/dev/ttyUSB0:57600",
+        ] {
             assert_eq!(url.parse::<LinkSpec>().unwrap().to_string(), url);
         }
         let e = "udpout:127.0.0.1:99999".parse::<LinkSpec>().unwrap_err();

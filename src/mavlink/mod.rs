@@ -1,16 +1,8 @@
-//! The MAVLink side of the unit.
+//! The MAVLink side of the unit: PURE parts only (the sockets are in `crate::link`).
 
-/// The generated dialect: common.xml plus SANS_CURRENT and SANS_FILTER_STATUS.
-#[allow(
-    clippy::all,
-    unused,
-    non_camel_case_types,
-    non_snake_case,
-    missing_docs
-)]
-pub mod dialect {
-    include!(concat!(env!("OUT_DIR"), "/mod.rs"));
-}
+/// The generated dialect: common.xml plus SANS_CURRENT and SANS_FILTER_STATUS (crate
+/// `sans-dialect`, built from dialect/sans.xml).
+pub use sans_dialect as dialect;
 
 pub mod component;
 pub mod frame;

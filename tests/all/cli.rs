@@ -304,9 +304,18 @@ fn run_refuses_bad_links_and_identities_with_one_line() {
     let pf = pf.to_str().unwrap();
     for (args, needle) in [
         (vec!["run", "--link", "bogus:1"], "unknown scheme"),
-        (vec!["run", "--link", "udpin:127.0.0.1:99999"], "port is not a number"),
-        (vec!["run", "--link", "serial:/dev/ttyS0"], "serial:DEVICE:BAUD"),
-        (vec!["run", "--peripheral", "--compid", "1"], "--compid 1 is not for a peripheral"),
+        (
+            vec!["run", "--link", "udpin:127.0.0.1:99999"],
+            "port is not a number",
+        ),
+        (
+            vec!["run", "--link", "serial:/dev/ttyS0"],
+            "serial:DEVICE:BAUD",
+        ),
+        (
+            vec!["run", "--peripheral", "--compid", "1"],
+            "--compid 1 is not for a peripheral",
+        ),
         (vec!["run", "--sysid", "0"], "--sysid 0"),
         (vec!["run", "--speedup", "0"], "--speedup 0"),
         (vec!["run", "--sim", "nope"], "unknown scenario 'nope'"),
