@@ -107,7 +107,15 @@ pub struct Component {
     sequence: u8,
     /// The estimator in use, for SANS_FILTER_STATUS.
     pub estimator: u8,
+    /// Autopilots heard: system id, first and last heartbeat, µs.
+    autopilots: Vec<(u8, u64, u64)>,
+    warned_several: bool,
 }
+
+/// An autopilot counts as present for this long after its last heartbeat, µs ...
+const AUTOPILOT_TIMEOUT_US: u64 = 3_000_000;
+/// ... and is joined once it has been the only one for this long, µs.
+const AUTOPILOT_LATCH_US: u64 = 1_500_000;
 
 fn param_id(name: &str) -> CharArray<16> {
     CharArray::from(name)
@@ -147,6 +155,8 @@ impl Component {
             last_live: None,
             sequence: 0,
             estimator: 0,
+            autopilots: Vec::new(),
+            warned_several: false,
         }
     }
 
@@ -417,6 +427,36 @@ impl Component {
         }
     }
 
+    /// An autopilot's heartbeat: join its system when it has been the only autopilot heard for
+    /// a while (mavlink.md); with several, stay and say so once.
+    fn heard_autopilot(&mut self, system_id: u8, now_us: u64) {
+        self.autopilots
+            .retain(|a| now_us.saturating_sub(a.2) < AUTOPILOT_TIMEOUT_US);
+        match self.autopilots.iter_mut().find(|a| a.0 == system_id) {
+            Some(a) => a.2 = now_us,
+            None => self.autopilots.push((system_id, now_us, now_us)),
+        }
+        match self.autopilots.as_slice() {
+            [(id, first, _)]
+                if *id != self.id.system_id && now_us - first >= AUTOPILOT_LATCH_US =>
+            {
+                self.id.system_id = *id;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    format!("joined system {id}"),
+                );
+            }
+            [_, _, ..] if !self.warned_several => {
+                self.warned_several = true;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "several autopilots heard: set --sysid",
+                );
+            }
+            _ => {}
+        }
+    }
+
     fn context<'a>(&'a self, time_boot_ms: u32, nav: &'a NavState) -> Context<'a> {
         Context {
             time_boot_ms,
@@ -441,21 +481,16 @@ impl Component {
         let time_boot_ms = (now_us / 1000) as u32;
         self.heard_peer = true;
         match msg {
-            // Latch the system id of the autopilot we sit beside.
+            // Latch the system id of the autopilot we sit beside, once it is the only one.
             MavMessage::HEARTBEAT(hb)
                 if self.id.mode == Mode::Peripheral
                     && !self.id.system_id_fixed
                     && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
                     && hb.mavtype != MavType::MAV_TYPE_GCS
                     && h.component_id == 1
-                    && h.system_id != u32::from(self.id.system_id)
                     && h.system_id <= 255 =>
             {
-                self.id.system_id = h.system_id as u8;
-                self.say(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    format!("joined system {}", h.system_id),
-                );
+                self.heard_autopilot(h.system_id as u8, now_us);
             }
             MavMessage::PARAM_REQUEST_LIST(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
@@ -667,5 +702,63 @@ impl Component {
             }
         }
         self.last_live = Some(live);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn autopilot_heartbeat(system_id: u32) -> (MavHeader, MavMessage) {
+        (
+            MavHeader {
+                system_id,
+                component_id: 1,
+                sequence: 0,
+            },
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_SUBMARINE,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }),
+        )
+    }
+
+    fn nav() -> NavState {
+        use crate::estimator::Estimator;
+        crate::estimator::ComplementaryFilter::new(Default::default()).state()
+    }
+
+    #[test]
+    fn a_peripheral_joins_the_only_autopilot_and_not_one_of_two() {
+        let mut c = Component::new(Identity::peripheral(None, 200), Params::default());
+        let (h, m) = autopilot_heartbeat(7);
+        c.handle(&h, &m, 0, 0, &nav());
+        assert_eq!(c.id.system_id, 1, "one heartbeat is not yet enough");
+        c.handle(&h, &m, 0, 2_000_000, &nav());
+        assert_eq!(c.id.system_id, 7);
+
+        let mut d = Component::new(Identity::peripheral(None, 200), Params::default());
+        for t in 0..5u64 {
+            for id in [7, 9] {
+                let (h, m) = autopilot_heartbeat(id);
+                d.handle(&h, &m, 0, t * 1_000_000, &nav());
+            }
+        }
+        assert_eq!(d.id.system_id, 1, "two autopilots: stay put");
+        assert!(d
+            .texts
+            .iter()
+            .any(|(_, t)| t.contains("several autopilots")));
+
+        let mut fixed = Component::new(Identity::peripheral(Some(3), 200), Params::default());
+        for t in 0..5u64 {
+            let (h, m) = autopilot_heartbeat(7);
+            fixed.handle(&h, &m, 0, t * 1_000_000, &nav());
+        }
+        assert_eq!(fixed.id.system_id, 3, "a configured system id is kept");
     }
 }

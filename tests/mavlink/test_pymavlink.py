@@ -293,3 +293,17 @@ def test_component_information_and_a_tcp_link(unit_factory):
     info = c.recv_match(type="COMPONENT_INFORMATION_BASIC", blocking=True, timeout=3)
     assert info.vendor_name == "SANS"
     assert u.proc.poll() is None
+
+
+def test_mavlink1_frames_are_understood(unit_factory):
+    import pymavlink.dialects.v10.common as v1
+
+    u = unit_factory("--speedup", "5")
+    c = u.connect()
+    enc = v1.MAVLink(None, srcSystem=254, srcComponent=190)
+    frame = enc.param_set_encode(c.target_system, c.target_component, b"SANS_K3", 1.25, REAL32).pack(enc)
+    assert frame[0] == 0xFE  # a MAVLink 1 frame
+    socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(frame, ("127.0.0.1", u.port))
+    # An accepted set is announced on every link, so the MAVLink 2 client sees it too.
+    m = wait_param(c, "SANS_K3")
+    assert m is not None and abs(m.param_value - 1.25) < 1e-6
