@@ -307,3 +307,21 @@ def test_mavlink1_frames_are_understood(unit_factory):
     # An accepted set is announced on every link, so the MAVLink 2 client sees it too.
     m = wait_param(c, "SANS_K3")
     assert m is not None and abs(m.param_value - 1.25) < 1e-6
+
+
+def test_a_rate_parameter_changes_its_stream(unit_factory):
+    c = unit_factory("--speedup", "5").connect()
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_SR_POS", 1.0, REAL32)
+    assert wait_param(c, "SANS_SR_POS").param_value == 1.0
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_SR_CUR", 0.0, REAL32)
+    assert wait_param(c, "SANS_SR_CUR").param_value == 0.0
+    time.sleep(0.5)
+    counts = {}
+    t0 = time.time()
+    while time.time() - t0 < 4.0:
+        m = c.recv_match(blocking=True, timeout=0.5)
+        if m is not None:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    assert 3 <= counts.get("GLOBAL_POSITION_INT", 0) <= 5, counts
+    assert counts.get("SANS_CURRENT", 0) == 0 and counts.get("NAMED_VALUE_FLOAT", 0) == 0, counts
+    assert counts.get("ATTITUDE", 0) >= 30, counts
