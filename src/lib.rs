@@ -24,4 +24,5 @@ pub mod offline;
 pub mod param_file;
 pub mod params;
 pub mod run;
+pub mod sensors;
 pub mod sim;
