@@ -2,19 +2,19 @@
 messages, commands, persistence and bad input."""
 
 import math
-import os
 import random
 import signal
 import socket
+import subprocess
 import time
 
 import pytest
 
-from conftest import fetch_all_params, mavutil, wait_param
+from conftest import BIN, fetch_all_params, mavutil, wait_param
 
 REAL32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
-# Every parameter of the registry, as `sans params` lists them.
-N_PARAMS = int(os.popen("target/release/sans params").read().count("\n")) - 1
+# Every parameter of the registry, as `sans params` lists them (a header line, then one each).
+N_PARAMS = subprocess.run([str(BIN), "params"], capture_output=True, text=True, check=True).stdout.count("\n") - 1
 
 
 def test_every_parameter_downloads_with_real_indices_and_a_fixed_count(unit_factory):
