@@ -61,33 +61,15 @@ pub fn run(opts: RunOptions) -> Result<(), StartError> {
     rt.block_on(run_async(opts))
 }
 
-/// Loads the parameters: the scenario's (registry defaults, the experiment's values), then the
-/// config file, then the unit's own saved file.
-fn initial_params(
-    base: &Params,
-    opts: &RunOptions,
-    component: &mut Component,
-) -> Result<Params, StartError> {
-    let mut params = base.clone();
+/// The parameters the saved file is applied over: the scenario's (registry defaults, the
+/// experiment's values), then the config file.
+fn base_params(scenario: &Params, opts: &RunOptions) -> Result<Params, StartError> {
+    let mut params = scenario.clone();
     if let Some(path) = &opts.config {
         for (name, value) in Config::load(path)?.params {
             params
                 .set(&name, value)
                 .expect("Config::load validated every value");
-        }
-    }
-    match ParamFile::new(&opts.param_file).load(&params) {
-        Loaded::Values(p) => params = p,
-        Loaded::Missing => {}
-        Loaded::Corrupt { error, moved_to } => {
-            let aside = moved_to.map_or("left in place".to_string(), |m| {
-                format!("moved to {}", m.display())
-            });
-            eprintln!("sans: parameter file unusable ({error}); {aside}; using defaults");
-            component.say(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                "param file corrupt: defaults used",
-            );
         }
     }
     Ok(params)
@@ -96,11 +78,34 @@ fn initial_params(
 async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let req = RunRequest::new(&opts.scenario).seed(opts.seed);
     let mut prepared = prepare(&req)?;
-    let mut component = Component::new(opts.identity, Params::default());
-    let params = initial_params(&prepared.params, &opts, &mut component)?;
-    component.params = params.clone();
-    let mut filter = ComplementaryFilter::new(prepared.config_for(&params));
+    let base = base_params(&prepared.params, &opts)?;
     let param_file = ParamFile::new(&opts.param_file);
+    let mut component = Component::new(opts.identity, base.clone());
+    // At start and on MAV_CMD_PREFLIGHT_STORAGE "read": the saved file over the same base.
+    let load = |component: &mut Component, at_start: bool| match param_file.load(&base) {
+        Loaded::Values(p) => component.params = p,
+        Loaded::Missing if at_start => {}
+        Loaded::Missing => component.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            "no parameter file to load",
+        ),
+        Loaded::Corrupt { error, moved_to } => {
+            let aside = moved_to.map_or("left in place".to_string(), |m| {
+                format!("moved to {}", m.display())
+            });
+            eprintln!(
+                "sans: parameter file unusable ({error}); {aside}; parameters not loaded from it"
+            );
+            let text = if at_start {
+                "param file corrupt: defaults used"
+            } else {
+                "param file corrupt: not loaded"
+            };
+            component.say(MavSeverity::MAV_SEVERITY_WARNING, text);
+        }
+    };
+    load(&mut component, true);
+    let mut filter = ComplementaryFilter::new(prepared.config_for(&component.params));
 
     let (in_tx, mut in_rx) = mpsc::channel(4096);
     let mut links: Vec<Link> = Vec::new();
@@ -185,14 +190,10 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                             save(&param_file, &mut component);
                         }
                         Effect::SaveParams => save(&param_file, &mut component),
-                        Effect::LoadParams => match param_file.load(&prepared.params) {
-                            Loaded::Values(p) => {
-                                component.params = p;
-                                filter.set_config(prepared.config_for(&component.params));
-                            }
-                            Loaded::Missing => component.say(MavSeverity::MAV_SEVERITY_WARNING, "no parameter file to load"),
-                            Loaded::Corrupt { .. } => component.say(MavSeverity::MAV_SEVERITY_WARNING, "param file corrupt: not loaded"),
-                        },
+                        Effect::LoadParams => {
+                            load(&mut component, false);
+                            filter.set_config(prepared.config_for(&component.params));
+                        }
                         Effect::RestartFilter => {
                             filter = ComplementaryFilter::new(prepared.config_for(&component.params));
                             component.say(MavSeverity::MAV_SEVERITY_NOTICE, "filter restarted");

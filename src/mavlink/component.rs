@@ -224,7 +224,7 @@ impl Component {
         })
     }
 
-    fn heartbeat(&self, nav: Option<&NavState>) -> MavMessage {
+    fn heartbeat(&self, nav: &NavState) -> MavMessage {
         let (mavtype, autopilot) = match self.id.mode {
             Mode::Standalone => (
                 MavType::MAV_TYPE_SUBMARINE,
@@ -232,10 +232,10 @@ impl Component {
             ),
             Mode::Peripheral => (MavType::MAV_TYPE_IMU, MavAutopilot::MAV_AUTOPILOT_INVALID),
         };
-        let system_status = match nav {
-            Some(n) if n.aligned => MavState::MAV_STATE_ACTIVE,
-            Some(_) => MavState::MAV_STATE_CALIBRATING,
-            None => MavState::MAV_STATE_BOOT,
+        let system_status = if nav.aligned {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_CALIBRATING
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
@@ -352,7 +352,7 @@ impl Component {
             MavCmd::MAV_CMD_REQUEST_MESSAGE => match p[0] as u32 {
                 148 => after.push(self.autopilot_version()),
                 396 => after.push(self.component_information_basic(time_boot_ms)),
-                0 => after.push(self.heartbeat(None)),
+                0 => after.push(self.heartbeat(nav)),
                 id => match Stream::from_message_id(id) {
                     Some(stream) => {
                         let ctx = self.context(time_boot_ms, nav);
@@ -614,7 +614,7 @@ impl Component {
     pub fn tick(&mut self, now_us: u64, nav: &NavState) -> Vec<(Dest, MavMessage)> {
         let mut out = Vec::new();
         if now_us >= self.next_heartbeat_us {
-            out.push((Dest::All, self.heartbeat(Some(nav))));
+            out.push((Dest::All, self.heartbeat(nav)));
             self.next_heartbeat_us = now_us + 1_000_000;
         }
         self.events(nav);
