@@ -6,7 +6,9 @@
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig};
-use sans::measurement::{CompassSample, ImuSample, Measurement, Sample, WaterSpeedSample};
+use sans::measurement::{
+    CompassSample, HeadingNorth, ImuSample, Measurement, Sample, WaterSpeedSample,
+};
 use sans::offline::{run, RunRequest};
 use std::time::Duration;
 
@@ -25,7 +27,9 @@ fn compass(t_s: f64) -> Measurement {
     Measurement {
         t_s,
         sample: Sample::Compass(CompassSample {
-            heading_mag_rad: 1.0,
+            heading_rad: 1.0,
+            north: HeadingNorth::Compass,
+            variation_rad: None,
             pitch_rad: None,
             roll_rad: None,
         }),

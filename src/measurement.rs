@@ -19,6 +19,7 @@ pub struct Measurement {
 pub enum Sample {
     Imu(ImuSample),
     Compass(CompassSample),
+    Magnetometer(MagnetometerSample),
     WaterSpeed(WaterSpeedSample),
     Depth(DepthSample),
     Gps(GpsFix),
@@ -29,7 +30,7 @@ impl Sample {
     pub fn sensor(&self) -> Sensor {
         match self {
             Sample::Imu(_) => Sensor::Imu,
-            Sample::Compass(_) => Sensor::Compass,
+            Sample::Compass(_) | Sample::Magnetometer(_) => Sensor::Compass,
             Sample::WaterSpeed(_) => Sensor::WaterSpeed,
             Sample::Depth(_) => Sensor::Depth,
             Sample::Gps(_) => Sensor::Gps,
@@ -75,15 +76,52 @@ pub struct ImuSample {
     pub accel_m_s2: Vector3<f64>,
 }
 
-/// A magnetic compass reading (a tilt-compensated compass such as the TCM2).
+/// A heading reading: a tilt-compensated compass such as the TCM2, or a heading sentence.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CompassSample {
-    /// Magnetic heading as read, rad, clockwise from magnetic north, before deviation.
-    pub heading_mag_rad: f64,
+    /// Heading as read, rad, clockwise from the north that `north` names.
+    pub heading_rad: f64,
+    pub north: HeadingNorth,
+    /// The magnetic variation the instrument reports (NMEA HDG, RMC), rad, east positive; used
+    /// instead of the filter's own declination for this reading.
+    pub variation_rad: Option<f64>,
     /// The compass's own pitch (nose up positive), rad, when it reports one.
     pub pitch_rad: Option<f64>,
     /// The compass's own roll (right side down positive), rad, when it reports one.
     pub roll_rad: Option<f64>,
+}
+
+impl CompassSample {
+    /// A compass's own reading, with no attitude and no variation.
+    pub fn compass(heading_rad: f64) -> Self {
+        CompassSample {
+            heading_rad,
+            north: HeadingNorth::Compass,
+            variation_rad: None,
+            pitch_rad: None,
+            roll_rad: None,
+        }
+    }
+}
+
+/// What a heading is measured from, which says what corrections it still needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HeadingNorth {
+    /// The compass's own reading: the deviation table applies, then the declination.
+    Compass,
+    /// Magnetic north, already corrected for deviation: only the declination applies.
+    Magnetic,
+    /// True north: used as it is.
+    True,
+}
+
+/// A raw 3-axis magnetometer, calibrated (hard and soft iron removed) and turned to body axes.
+/// The filter levels it with its own roll and pitch to get a heading, then treats that heading
+/// as a compass reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagnetometerSample {
+    /// Magnetic field, body FRD, any unit (only the direction is used).
+    pub field_body: Vector3<f64>,
 }
 
 /// Speed through the water along body x, m/s (a paddle wheel, or a constant typed in).
@@ -119,8 +157,10 @@ pub struct GpsFix {
     /// Height, m (above the ellipsoid or mean sea level as the receiver reports).
     pub alt_m: f64,
     pub fix: FixType,
-    pub hdop: f64,
-    pub satellites: u8,
+    /// Horizontal dilution of precision; `None` when the receiver does not say (NMEA RMC, GLL).
+    pub hdop: Option<f64>,
+    /// Satellites used; `None` when the receiver does not say.
+    pub satellites: Option<u8>,
     /// Course over ground, rad, clockwise from true north.
     pub cog_rad: Option<f64>,
     /// Speed over ground, m/s.

@@ -15,11 +15,14 @@
 //! the exact discrete factor 1 − e^(−K·Δt), which stays stable over any gap.
 
 use super::angles::{wrap_2pi, wrap_pi};
-use super::compass::wmm_declination_rad;
+use super::compass::{level_heading_rad, wmm_declination_rad};
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Declination, Estimator, FilterConfig, NavState, Rejection};
-use crate::measurement::{CompassSample, FixType, GpsFix, ImuSample, Measurement, Sample, Sensor};
+use crate::measurement::{
+    CompassSample, FixType, GpsFix, HeadingNorth, ImuSample, Measurement, Sample, Sensor,
+};
 use nalgebra::{Vector2, Vector3};
+use std::collections::VecDeque;
 
 /// Standard gravity, m/s².
 pub const GRAVITY_M_S2: f64 = 9.80665;
@@ -54,6 +57,9 @@ const ACCEL_MAX_M_S2: f64 = 160.0;
 const SPEED_MAX_M_S: f64 = 20.0;
 const DEPTH_MIN_M: f64 = -10.0;
 const DEPTH_MAX_M: f64 = 11_000.0;
+/// A GPS fix may be this much older than the state (its latency) and still be fused against the
+/// position the filter had at the fix's time (s).
+const GPS_DELAY_MAX_S: f64 = 2.0;
 /// Pitch is kept off ±90°, where T is singular.
 const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
@@ -64,10 +70,12 @@ struct Held<T> {
     value: T,
 }
 
-/// The compass reading as the filter holds it: corrected for deviation, still magnetic.
+/// The compass reading as the filter holds it: corrected for deviation; magnetic when
+/// `declination_applies`, else already true (the instrument gave its variation, or true north).
 #[derive(Debug, Clone, Copy)]
 struct CompassHeld {
-    heading_mag_rad: f64,
+    heading_rad: f64,
+    declination_applies: bool,
     pitch_rad: Option<f64>,
     roll_rad: Option<f64>,
 }
@@ -111,6 +119,8 @@ struct Alignment {
     compass_samples: u32,
     heading_sin_sum: f64,
     heading_cos_sum: f64,
+    /// The summed headings are magnetic (the declination is added at the end).
+    declination_applies: bool,
 }
 
 /// The discrete gain factors 1 − e^(−K·Δt), cached for the last Δt (the IMU's period).
@@ -145,6 +155,8 @@ pub struct ComplementaryFilter {
     declination_from: Option<(GeoPoint, f64)>,
     /// Time and position of the last accepted fix.
     last_fix: Option<(f64, Vector2<f64>)>,
+    /// Recent (time, position) of the state, to fuse a late GPS fix at its own time.
+    pos_history: VecDeque<(f64, Vector2<f64>)>,
     gps_jumps_in_row: u32,
     gps_fixes_used: u64,
     stale_in_row: u32,
@@ -179,6 +191,7 @@ impl ComplementaryFilter {
             declination_rad: 0.0,
             declination_from: None,
             last_fix: None,
+            pos_history: VecDeque::with_capacity(512),
             gps_jumps_in_row: 0,
             gps_fixes_used: 0,
             stale_in_row: 0,
@@ -261,19 +274,27 @@ impl ComplementaryFilter {
             }
             Sample::Compass(c) => {
                 let opt_finite = |o: Option<f64>| o.is_none_or(f64::is_finite);
-                if !c.heading_mag_rad.is_finite()
+                if !c.heading_rad.is_finite()
                     || !opt_finite(c.pitch_rad)
                     || !opt_finite(c.roll_rad)
+                    || !opt_finite(c.variation_rad)
                 {
                     return Err(Rejection::NotFinite);
                 }
                 let tau = std::f64::consts::TAU;
-                if c.heading_mag_rad.abs() > tau
+                if c.heading_rad.abs() > tau
+                    || c.variation_rad
+                        .is_some_and(|v| v.abs() > std::f64::consts::PI)
                     || c.pitch_rad
                         .is_some_and(|p| p.abs() > std::f64::consts::FRAC_PI_2)
                     || c.roll_rad.is_some_and(|r| r.abs() > std::f64::consts::PI)
                 {
                     return Err(Rejection::Absurd);
+                }
+            }
+            Sample::Magnetometer(m) => {
+                if !finite3(&m.field_body) {
+                    return Err(Rejection::NotFinite);
                 }
             }
             Sample::WaterSpeed(w) => {
@@ -300,8 +321,10 @@ impl ComplementaryFilter {
                     return Err(Rejection::Absurd);
                 }
                 if g.fix < FixType::Fix2d
-                    || !(g.hdop.is_finite() && g.hdop <= self.cfg.gps_hdop_max)
-                    || g.satellites < self.cfg.gps_min_satellites
+                    // What the receiver does not report cannot be gated on.
+                    || g.hdop.is_some_and(|h| !(h.is_finite() && h <= self.cfg.gps_hdop_max))
+                    || g.satellites
+                        .is_some_and(|n| n < self.cfg.gps_min_satellites)
                 {
                     return Err(Rejection::Quality);
                 }
@@ -324,6 +347,7 @@ impl ComplementaryFilter {
         if let Some((t, p)) = self.last_fix {
             self.last_fix = Some((t + shift, p));
         }
+        self.pos_history.clear();
         if let Some(start) = self.align.start_t_s.as_mut() {
             *start += shift;
         }
@@ -343,11 +367,30 @@ impl ComplementaryFilter {
             self.core.euler_rad.y = pitch;
         }
         if a.compass_samples > 0 {
-            self.core.euler_rad.z =
-                wrap_2pi(a.heading_sin_sum.atan2(a.heading_cos_sum) + self.declination_rad);
+            self.core.euler_rad.z = self.aligned_heading_rad();
             self.yaw_initialised = true;
         }
         self.align.done = true;
+    }
+
+    /// The mean heading of the calibration at rest, true, rad.
+    fn aligned_heading_rad(&self) -> f64 {
+        let a = &self.align;
+        let decl = if a.declination_applies {
+            self.declination_rad
+        } else {
+            0.0
+        };
+        wrap_2pi(a.heading_sin_sum.atan2(a.heading_cos_sum) + decl)
+    }
+
+    /// A held compass reading as a true heading, rad (not wrapped).
+    fn true_heading_rad(&self, h: &CompassHeld) -> f64 {
+        if h.declination_applies {
+            h.heading_rad + self.declination_rad
+        } else {
+            h.heading_rad
+        }
     }
 
     /// Brings the state from its time to `t_s` with the held samples.
@@ -376,7 +419,7 @@ impl ComplementaryFilter {
         let compass = self
             .compass
             .filter(|h| t0 - h.t_s <= COMPASS_TIMEOUT_S)
-            .map(|h| h.value);
+            .map(|h| (self.true_heading_rad(&h.value), h.value));
         let speed = self
             .speed
             .filter(|h| t0 - h.t_s <= SPEED_TIMEOUT_S)
@@ -416,8 +459,7 @@ impl ComplementaryFilter {
                     corr.x = g.k1 * wrap_pi(roll_a - c.euler_rad.x);
                     corr.y = g.k1 * (pitch_a - c.euler_rad.y);
                 }
-                if let Some(h) = compass {
-                    let psi_c = h.heading_mag_rad + self.declination_rad;
+                if let Some((psi_c, _)) = compass {
                     corr.z = g.k2 * wrap_pi(psi_c - c.euler_rad.z);
                 }
                 // Bias: low-pass of the corrections mapped back to body rates (T⁻¹).
@@ -429,9 +471,9 @@ impl ComplementaryFilter {
                 );
                 c.bias_rad_s -= body_corr / self.cfg.bias_tau_s;
                 c.euler_rad += euler_rate * imu_dt + corr;
-            } else if let Some(h) = compass {
+            } else if let Some((psi_c, h)) = compass {
                 // No IMU: attitude from the compass alone.
-                c.euler_rad.z = h.heading_mag_rad + self.declination_rad;
+                c.euler_rad.z = psi_c;
                 if let Some(p) = h.pitch_rad {
                     c.euler_rad.y = p;
                 }
@@ -466,6 +508,34 @@ impl ComplementaryFilter {
             c.vel_water_ne_m_s = wn;
         }
         c.pos_ne_m += (c.vel_water_ne_m_s + c.cur_ne_m_s) * dt;
+        let pos = c.pos_ne_m;
+        while self
+            .pos_history
+            .front()
+            .is_some_and(|(t, _)| t_s - t > GPS_DELAY_MAX_S)
+        {
+            self.pos_history.pop_front();
+        }
+        self.pos_history.push_back((t_s, pos));
+    }
+
+    /// The position the state had at `t_s` (linear between the recorded steps), or the current
+    /// one for a time at or after the state's.
+    fn position_at(&self, t_s: f64) -> Vector2<f64> {
+        if self.t_s.is_none_or(|t| t_s >= t) {
+            return self.core.pos_ne_m;
+        }
+        let i = self.pos_history.partition_point(|(t, _)| *t < t_s);
+        match (
+            i.checked_sub(1).and_then(|j| self.pos_history.get(j)),
+            self.pos_history.get(i),
+        ) {
+            (Some(&(ta, pa)), Some(&(tb, pb))) if tb > ta => {
+                pa + (pb - pa) * ((t_s - ta) / (tb - ta))
+            }
+            (_, Some(&(_, p))) | (Some(&(_, p)), None) => p,
+            (None, None) => self.core.pos_ne_m,
+        }
     }
 
     fn take_imu(&mut self, t_s: f64, s: ImuSample) {
@@ -485,20 +555,37 @@ impl ComplementaryFilter {
         self.imu = Some(Held { t_s, value: s });
     }
 
-    fn take_compass(&mut self, t_s: f64, s: CompassSample) {
-        let mag = match &self.cfg.deviation {
-            Some(table) => table.correct(s.heading_mag_rad),
-            None => wrap_2pi(s.heading_mag_rad),
+    /// A reading as the filter holds it: the deviation table applied to a compass's own
+    /// reading, the instrument's variation to a magnetic one that comes with it.
+    fn resolve_heading(&self, s: &CompassSample) -> CompassHeld {
+        let base = match (&self.cfg.deviation, s.north) {
+            (Some(table), HeadingNorth::Compass) => table.correct(s.heading_rad),
+            _ => wrap_2pi(s.heading_rad),
         };
-        let psi_c = wrap_2pi(mag + self.declination_rad);
+        let (heading_rad, declination_applies) = match (s.north, s.variation_rad) {
+            (HeadingNorth::True, _) => (base, false),
+            (_, Some(v)) => (wrap_2pi(base + v), false),
+            (_, None) => (base, true),
+        };
+        CompassHeld {
+            heading_rad,
+            declination_applies,
+            pitch_rad: s.pitch_rad,
+            roll_rad: s.roll_rad,
+        }
+    }
+
+    fn take_compass(&mut self, t_s: f64, s: CompassSample) {
+        let held = self.resolve_heading(&s);
+        let psi_c = wrap_2pi(self.true_heading_rad(&held));
         if !self.align.done {
             let a = &mut self.align;
             a.start_t_s.get_or_insert(t_s);
             a.compass_samples += 1;
-            a.heading_sin_sum += mag.sin();
-            a.heading_cos_sum += mag.cos();
-            self.core.euler_rad.z =
-                wrap_2pi(a.heading_sin_sum.atan2(a.heading_cos_sum) + self.declination_rad);
+            a.heading_sin_sum += held.heading_rad.sin();
+            a.heading_cos_sum += held.heading_rad.cos();
+            a.declination_applies = held.declination_applies;
+            self.core.euler_rad.z = self.aligned_heading_rad();
         } else if !self.yaw_initialised || !self.live(Sensor::Imu) {
             // First heading after the calibration, or no IMU: the compass is the attitude.
             self.core.euler_rad.z = psi_c;
@@ -513,14 +600,7 @@ impl ComplementaryFilter {
             }
         }
         self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
-        self.compass = Some(Held {
-            t_s,
-            value: CompassHeld {
-                heading_mag_rad: mag,
-                pitch_rad: s.pitch_rad,
-                roll_rad: s.roll_rad,
-            },
-        });
+        self.compass = Some(Held { t_s, value: held });
     }
 
     fn take_speed(&mut self, t_s: f64, u: f64) {
@@ -578,8 +658,9 @@ impl ComplementaryFilter {
             }
         }
         self.gps_jumps_in_row = 0;
-        // The difference is taken before the reset (the diagram's note).
-        let e = z - self.core.pos_ne_m;
+        // The difference is taken before the reset (the diagram's note), against the position
+        // the filter had at the fix's own time when the fix arrived late.
+        let e = z - self.position_at(t_s);
         self.gps_innovation_ne_m = e;
         if let Some((t_last, _)) = self.last_fix {
             let dt = (t_s - t_last).max(0.05);
@@ -641,7 +722,11 @@ impl Estimator for ComplementaryFilter {
         if !m.t_s.is_finite() {
             return self.reject(sensor, Rejection::NotFinite);
         }
-        if let Some(t) = self.t_s {
+        let late_gps = matches!(m.sample, Sample::Gps(_))
+            && self
+                .t_s
+                .is_some_and(|t| m.t_s < t && t - m.t_s <= GPS_DELAY_MAX_S);
+        if let Some(t) = self.t_s.filter(|_| !late_gps) {
             if m.t_s < t {
                 if t - m.t_s > CLOCK_JUMP_S {
                     self.stale_in_row += 1;
@@ -666,6 +751,13 @@ impl Estimator for ComplementaryFilter {
         match &m.sample {
             Sample::Imu(s) => self.take_imu(m.t_s, *s),
             Sample::Compass(s) => self.take_compass(m.t_s, *s),
+            Sample::Magnetometer(s) => {
+                let (roll, pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
+                match level_heading_rad(&s.field_body, roll, pitch) {
+                    Some(h) => self.take_compass(m.t_s, CompassSample::compass(h)),
+                    None => return self.reject(sensor, Rejection::Absurd),
+                }
+            }
             Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
             Sample::Depth(s) => {
                 self.core.depth_m = s.depth_m;

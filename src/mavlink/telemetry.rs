@@ -292,7 +292,9 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                 lat: (fix.lat_deg * 1e7).round() as i32,
                 lon: (fix.lon_deg * 1e7).round() as i32,
                 alt: (fix.alt_m * 1000.0).round() as i32,
-                eph: (fix.hdop * 100.0).round().clamp(0.0, 65534.0) as u16,
+                eph: fix
+                    .hdop
+                    .map_or(u16::MAX, |h| (h * 100.0).round().clamp(0.0, 65534.0) as u16),
                 epv: u16::MAX,
                 vel: fix
                     .sog_m_s
@@ -301,7 +303,7 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                     ((wrap_2pi(c).to_degrees() * 100.0).round() as u16) % 36000
                 }),
                 fix_type,
-                satellites_visible: fix.satellites,
+                satellites_visible: fix.satellites.unwrap_or(u8::MAX),
                 ..Default::default()
             })]
         }

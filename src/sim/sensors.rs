@@ -6,7 +6,7 @@
 use super::vehicle::{Kinematics, VehicleState};
 use crate::estimator::angles::wrap_2pi;
 use crate::measurement::{
-    CompassSample, DepthSample, FixType, GpsFix, ImuSample, Sample, WaterSpeedSample,
+    CompassSample, DepthSample, FixType, GpsFix, HeadingNorth, ImuSample, Sample, WaterSpeedSample,
 };
 use crate::params::{DEVIATION_ENTRIES, DEVIATION_STEP_DEG};
 use nalgebra::{Vector2, Vector3};
@@ -360,7 +360,9 @@ impl Sensors {
         let roll = v.euler_rad.x + tilt_noise * normal(rng);
         let reading = mag_rad - self.deviation_total(mag_rad) + noise + motor + self.spike_rad;
         Sample::Compass(CompassSample {
-            heading_mag_rad: wrap_2pi(reading),
+            heading_rad: wrap_2pi(reading),
+            north: HeadingNorth::Compass,
+            variation_rad: None,
             pitch_rad: Some(pitch),
             roll_rad: Some(roll),
         })
@@ -480,8 +482,8 @@ impl Sensors {
             lon_deg,
             alt_m,
             fix: FixType::Dgps,
-            hdop: 0.9 + 0.2 * rng.random::<f64>(),
-            satellites: rng.random_range(7..=11),
+            hdop: Some(0.9 + 0.2 * rng.random::<f64>()),
+            satellites: Some(rng.random_range(7..=11)),
             cog_rad: Some(wrap_2pi(vel.y.atan2(vel.x))),
             sog_m_s: Some(vel.norm()),
             utc_unix_s: Some(utc_unix_s),

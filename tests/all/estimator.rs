@@ -21,7 +21,9 @@ fn compass(t_s: f64, heading_deg: f64) -> Measurement {
     Measurement {
         t_s,
         sample: Sample::Compass(CompassSample {
-            heading_mag_rad: heading_deg.to_radians(),
+            heading_rad: heading_deg.to_radians(),
+            north: HeadingNorth::Compass,
+            variation_rad: None,
             pitch_rad: None,
             roll_rad: None,
         }),
@@ -50,8 +52,8 @@ fn gps(t_s: f64, lat_deg: f64, lon_deg: f64) -> Measurement {
             lon_deg,
             alt_m: 0.0,
             fix: FixType::Dgps,
-            hdop: 1.0,
-            satellites: 9,
+            hdop: Some(1.0),
+            satellites: Some(9),
             cog_rad: None,
             sog_m_s: None,
             utc_unix_s: None,
@@ -159,7 +161,7 @@ fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
         depth(t, -500.0),
         gps(t, 200.0, 0.0),
         gps(t, f64::NAN, 0.0),
-        gps(39.5, 36.6, -121.9), // older than the state
+        gps(37.9, 36.6, -121.9), // older than the state by more than a GPS latency
     ] {
         f.handle(&m);
     }
@@ -262,7 +264,9 @@ fn with_no_imu_at_all_attitude_is_the_compass_straight_away() {
         f.handle(&Measurement {
             t_s: t,
             sample: Sample::Compass(CompassSample {
-                heading_mag_rad: (200.0 + k as f64 * 0.1).to_radians(),
+                heading_rad: (200.0 + k as f64 * 0.1).to_radians(),
+                north: HeadingNorth::Compass,
+                variation_rad: None,
                 pitch_rad: Some(0.05),
                 roll_rad: Some(-0.1),
             }),
@@ -276,4 +280,102 @@ fn with_no_imu_at_all_attitude_is_the_compass_straight_away() {
         s.yaw_rad.to_degrees()
     );
     assert!((s.pitch_rad - 0.05).abs() < 1e-9 && (s.roll_rad + 0.1).abs() < 1e-9);
+}
+
+/// Moving east at 1 m/s from rest, IMU-free: compass 90° and water speed 1 m/s at 10 Hz.
+fn moving_east(f: &mut ComplementaryFilter, from_s: f64, to_s: f64) {
+    let mut t = from_s;
+    while t < to_s {
+        f.handle(&compass(t, 90.0));
+        f.handle(&speed(t, 1.0));
+        t += 0.1;
+    }
+}
+
+#[test]
+fn a_late_gps_fix_is_fused_against_the_position_at_its_own_time() {
+    let lon_per_m = 1.0 / (111_320.0 * 36.6f64.to_radians().cos());
+    // The fix is taken at 25 s, where the vehicle is 25 m east, and arrives 0.5 s later.
+    let innovation = |stamped_s: f64| {
+        let mut f = ComplementaryFilter::new(fixed_declination());
+        f.handle(&gps(0.0, 36.6, -121.9));
+        moving_east(&mut f, 0.0, 25.5);
+        f.handle(&gps(stamped_s, 36.6, -121.9 + 25.0 * lon_per_m));
+        let s = f.state();
+        assert_eq!(s.counters.of(Sensor::Gps).accepted, 2);
+        s.gps_innovation_ne_m
+    };
+    // Stamped with its time of validity (arrival less the latency): it agrees to 5 cm.
+    let e = innovation(25.0);
+    assert!(e.norm() < 0.05, "late fix innovation {e}");
+    // Stamped on arrival, it looks 0.5 m behind.
+    let e = innovation(25.55);
+    assert!(
+        (e.y + 0.5).abs() < 0.1 && e.x.abs() < 0.05,
+        "arrival-time innovation {e}"
+    );
+}
+
+#[test]
+fn headings_from_true_north_or_with_their_own_variation_skip_the_declination() {
+    let mut p = sans::params::Params::default();
+    p.set("SANS_DECL_AUTO", 0.0).unwrap();
+    p.set("SANS_DECL_DEG", 15.0).unwrap();
+    let heading_after = |north: HeadingNorth, variation_deg: Option<f64>| {
+        let mut f = ComplementaryFilter::new(FilterConfig::from_params(&p));
+        for k in 0..300u32 {
+            f.handle(&Measurement {
+                t_s: k as f64 * 0.1,
+                sample: Sample::Compass(CompassSample {
+                    heading_rad: 100f64.to_radians(),
+                    north,
+                    variation_rad: variation_deg.map(f64::to_radians),
+                    pitch_rad: None,
+                    roll_rad: None,
+                }),
+            });
+        }
+        f.state().yaw_rad.to_degrees()
+    };
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+    assert!(close(heading_after(HeadingNorth::Compass, None), 115.0));
+    assert!(close(heading_after(HeadingNorth::Magnetic, None), 115.0));
+    assert!(close(
+        heading_after(HeadingNorth::Magnetic, Some(-3.0)),
+        97.0
+    ));
+    assert!(close(heading_after(HeadingNorth::True, None), 100.0));
+}
+
+#[test]
+fn a_raw_magnetometer_is_levelled_with_the_estimated_attitude() {
+    // Level, 20 µT north and 45 µT down seen from a heading of 250° (magnetic).
+    let yaw = 250f64.to_radians();
+    let field = Vector3::new(20.0 * yaw.cos(), -20.0 * yaw.sin(), 45.0);
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    for k in 0..3000u32 {
+        let t = k as f64 * 0.01;
+        f.handle(&imu(t));
+        if k % 10 == 0 {
+            f.handle(&Measurement {
+                t_s: t + 0.001,
+                sample: Sample::Magnetometer(MagnetometerSample { field_body: field }),
+            });
+        }
+    }
+    let s = f.state();
+    assert!(
+        (s.yaw_rad.to_degrees() - 250.0).abs() < 0.1,
+        "{}",
+        s.yaw_rad.to_degrees()
+    );
+    assert!(s.live[Sensor::Compass as usize]);
+    // A field with no horizontal part gives no heading, and is counted.
+    f.handle(&Measurement {
+        t_s: 31.0,
+        sample: Sample::Magnetometer(MagnetometerSample {
+            field_body: Vector3::new(0.0, 0.0, 45.0),
+        }),
+    });
+    assert_eq!(f.state().counters.of(Sensor::Compass).rejected, 1);
 }
