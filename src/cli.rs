@@ -39,7 +39,8 @@ pub enum Command {
         #[arg(long)]
         out: String,
     },
-    /// The main job: the unit as a MAVLink component, on its built-in simulation in real time.
+    /// The main job: the unit as a MAVLink component, on the real sensors of the config's
+    /// [[input]] tables, or on its built-in simulation in real time when there are none.
     Run {
         /// A TOML configuration file whose [params] are applied before the saved parameters.
         #[arg(long)]
@@ -77,6 +78,40 @@ pub enum Command {
         /// Where the parameters are saved (default: ~/.local/state/sans/params.toml).
         #[arg(long)]
         param_file: Option<std::path::PathBuf>,
+        /// Record every input as received (with real sensors), for `sans replay`.
+        #[arg(long, value_name = "FILE")]
+        record: Option<std::path::PathBuf>,
+        /// Write the output rows, as `sans replay` does, when the run stops (with real sensors).
+        #[arg(long, value_name = "FILE.csv")]
+        out: Option<std::path::PathBuf>,
+    },
+    /// Replay a log through the filter as fast as the machine allows: a recording of
+    /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog).
+    Replay {
+        /// The log (its kind is told from its content).
+        log: std::path::PathBuf,
+        /// A TOML configuration file whose [params] are applied before --set.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Set a parameter, NAME=VALUE (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
+        /// Withhold GPS from the filter in this window, START_S:END_S, seconds from the log's
+        /// first fix (repeatable).
+        #[arg(long = "gps-outage", value_name = "START_S:END_S")]
+        gps_outages: Vec<String>,
+        /// The output CSV ("-" for standard output).
+        #[arg(long)]
+        out: Option<String>,
+        /// Dead-reckoning evaluation: withhold GPS in back-to-back windows of this many seconds,
+        /// each replayed on its own, and print the filter's and plain dead reckoning's error at
+        /// the end of each.
+        #[arg(long, value_name = "SECONDS")]
+        dr_windows: Option<f64>,
+        /// Where the first window starts, s from the first fix (the filter needs GPS first to
+        /// learn the current).
+        #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
+        dr_start: f64,
     },
     /// List the scenarios, one line each.
     Scenarios,

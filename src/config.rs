@@ -1,6 +1,8 @@
 //! The configuration file (TOML). Its `[params]` table sets parameters of the one registry by
-//! name, exactly as `--set NAME=VALUE` does; commented examples are in configs/.
+//! name, exactly as `--set NAME=VALUE` does; each `[[input]]` table declares a real sensor
+//! (see [`crate::inputs`]). Commented examples are in configs/.
 
+use crate::inputs::{InputError, InputSpec};
 use crate::params::{ParamError, Params};
 use std::path::Path;
 
@@ -14,19 +16,22 @@ pub enum ConfigError {
     },
     #[error("config '{path}' is not valid TOML: {message}")]
     Syntax { path: String, message: String },
-    #[error("config '{path}': unknown section or key '{key}' (known: [params])")]
+    #[error("config '{path}': unknown section or key '{key}' (known: [params], [[input]])")]
     UnknownKey { path: String, key: String },
     #[error("config '{path}': {name} must be a number or true/false")]
     NotANumber { path: String, name: String },
     #[error("config '{path}': {source}")]
     Param { path: String, source: ParamError },
+    #[error("config '{path}': {source}")]
+    Input { path: String, source: InputError },
 }
 
 /// A loaded configuration: parameter assignments, each already validated (TOML forbids a name
-/// twice, so their order does not matter).
+/// twice, so their order does not matter), and the real sensor inputs in the file's order.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Config {
     pub params: Vec<(String, f64)>,
+    pub inputs: Vec<InputSpec>,
 }
 
 impl Config {
@@ -50,6 +55,13 @@ impl Config {
         let mut config = Config::default();
         let mut check = Params::default();
         for (key, value) in &table {
+            if key == "input" {
+                config.inputs = parse_inputs(value).map_err(|source| ConfigError::Input {
+                    path: path.to_string(),
+                    source,
+                })?;
+                continue;
+            }
             let Some(params) = (key == "params").then(|| value.as_table()).flatten() else {
                 return Err(ConfigError::UnknownKey {
                     path: path.to_string(),
@@ -79,6 +91,29 @@ impl Config {
         }
         Ok(config)
     }
+}
+
+fn parse_inputs(value: &toml::Value) -> Result<Vec<InputSpec>, InputError> {
+    let tables = value.as_array().ok_or_else(|| InputError {
+        input: "input".into(),
+        why: "write each input as an [[input]] table".into(),
+    })?;
+    let mut inputs: Vec<InputSpec> = Vec::new();
+    for (i, t) in tables.iter().enumerate() {
+        let t = t.as_table().ok_or_else(|| InputError {
+            input: format!("#{}", i + 1),
+            why: "not a table".into(),
+        })?;
+        let spec = InputSpec::from_toml(i, t)?;
+        if inputs.iter().any(|x| x.name == spec.name) {
+            return Err(InputError {
+                input: spec.name,
+                why: "two inputs have this name".into(),
+            });
+        }
+        inputs.push(spec);
+    }
+    Ok(inputs)
 }
 
 #[cfg(test)]

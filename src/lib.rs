@@ -17,12 +17,14 @@
 
 pub mod config;
 pub mod estimator;
+pub mod inputs;
 pub mod link;
 pub mod mavlink;
 pub mod measurement;
 pub mod offline;
 pub mod param_file;
 pub mod params;
+pub mod replay;
 pub mod run;
 pub mod sensors;
 pub mod sim;

@@ -105,6 +105,86 @@ pub struct Incoming {
     pub msg: MavMessage,
 }
 
+/// Bytes as a sensor input received them, stamped on arrival with the monotonic clock.
+#[derive(Debug, Clone)]
+pub struct Chunk {
+    pub input: usize,
+    pub arrival: Instant,
+    pub bytes: Vec<u8>,
+    /// The bytes were one datagram (UDP): a line at its end is complete without a newline.
+    pub datagram: bool,
+}
+
+/// Where a link's received bytes go: MAVLink messages to the component, or raw bytes of a
+/// sensor input to its decoder.
+#[derive(Debug, Clone)]
+pub enum Sink {
+    Mavlink {
+        link: usize,
+        tx: mpsc::Sender<Incoming>,
+    },
+    Raw {
+        input: usize,
+        tx: mpsc::Sender<Chunk>,
+    },
+}
+
+impl Sink {
+    fn is_closed(&self) -> bool {
+        match self {
+            Sink::Mavlink { tx, .. } => tx.is_closed(),
+            Sink::Raw { tx, .. } => tx.is_closed(),
+        }
+    }
+
+    /// One datagram, on its own: a bad frame never blocks the next.
+    fn datagram(&self, bytes: &[u8]) {
+        match self {
+            Sink::Mavlink { link, tx } => deliver(tx, *link, parse_datagram(bytes).0),
+            Sink::Raw { input, tx } => raw(tx, *input, bytes, true),
+        }
+    }
+
+    /// The state of one byte stream (a TCP connection, a serial port opening).
+    fn stream(&self) -> StreamSink {
+        StreamSink {
+            sink: self.clone(),
+            framer: Framer::new(),
+        }
+    }
+}
+
+fn raw(tx: &mpsc::Sender<Chunk>, input: usize, bytes: &[u8], datagram: bool) {
+    // Never waits: a core that cannot keep up loses input rather than stalling a reader.
+    let _ = tx.try_send(Chunk {
+        input,
+        arrival: Instant::now(),
+        bytes: bytes.to_vec(),
+        datagram,
+    });
+}
+
+struct StreamSink {
+    sink: Sink,
+    framer: Framer,
+}
+
+impl StreamSink {
+    fn bytes(&mut self, bytes: &[u8]) {
+        match &self.sink {
+            Sink::Mavlink { link, tx } => {
+                self.framer.push(bytes);
+                let mut msgs = Vec::new();
+                while let Some((h, m, _)) = self.framer.next_message() {
+                    msgs.push((h, m));
+                }
+                deliver(tx, *link, msgs);
+            }
+            Sink::Raw { input, tx } => raw(tx, *input, bytes, false),
+        }
+    }
+}
+
 /// Counters a link keeps.
 #[derive(Debug, Default)]
 pub struct LinkStats {
@@ -137,11 +217,7 @@ const BACKOFF_MAX: Duration = Duration::from_secs(5);
 
 /// Starts the task (or threads) of a link. Errors that can only be the user's (an address that
 /// does not parse, a port in use) come back at once; a device or peer that is absent is retried.
-pub async fn open(
-    spec: LinkSpec,
-    index: usize,
-    incoming: mpsc::Sender<Incoming>,
-) -> Result<Link, LinkError> {
+pub async fn open(spec: LinkSpec, sink: Sink) -> Result<Link, LinkError> {
     let (tx, rx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
     let url = spec.to_string();
     let fail = |why: String| LinkError {
@@ -165,25 +241,25 @@ pub async fn open(
             let sock = tokio::net::UdpSocket::bind(bind)
                 .await
                 .map_err(|e| fail(e.to_string()))?;
-            tokio::spawn(udp_task(sock, Some(target), index, incoming, rx));
+            tokio::spawn(udp_task(sock, Some(target), sink, rx));
         }
         LinkSpec::UdpIn(addr) => {
             let sock = tokio::net::UdpSocket::bind(addr)
                 .await
                 .map_err(|e| fail(e.to_string()))?;
-            tokio::spawn(udp_task(sock, None, index, incoming, rx));
+            tokio::spawn(udp_task(sock, None, sink, rx));
         }
         LinkSpec::TcpIn(addr) => {
             let listener = tokio::net::TcpListener::bind(addr)
                 .await
                 .map_err(|e| fail(e.to_string()))?;
-            tokio::spawn(tcp_server(listener, index, incoming, rx));
+            tokio::spawn(tcp_server(listener, sink, rx));
         }
         LinkSpec::TcpOut(addr) => {
-            tokio::spawn(tcp_client(addr.clone(), index, incoming, rx));
+            tokio::spawn(tcp_client(addr.clone(), sink, rx));
         }
         LinkSpec::Serial { device, baud } => {
-            spawn_serial(device.clone(), *baud, index, incoming, rx);
+            spawn_serial(device.clone(), *baud, sink, rx);
         }
     }
     Ok(Link {
@@ -203,8 +279,7 @@ fn deliver(incoming: &mpsc::Sender<Incoming>, link: usize, msgs: Vec<(MavHeader,
 async fn udp_task(
     sock: tokio::net::UdpSocket,
     target: Option<SocketAddr>,
-    link: usize,
-    incoming: mpsc::Sender<Incoming>,
+    sink: Sink,
     mut rx: mpsc::Receiver<Arc<[u8]>>,
 ) {
     let mut peers: HashMap<SocketAddr, Instant> = HashMap::new();
@@ -216,9 +291,7 @@ async fn udp_task(
                     if target.is_none() {
                         peers.insert(from, Instant::now());
                     }
-                    // Each datagram on its own: a bad frame never blocks the next.
-                    let (msgs, _) = parse_datagram(&buf[..n]);
-                    deliver(&incoming, link, msgs);
+                    sink.datagram(&buf[..n]);
                 }
                 // ICMP port unreachable from an absent ground station, and the like: go on.
                 Err(_) => tokio::time::sleep(Duration::from_millis(10)).await,
@@ -240,33 +313,21 @@ async fn udp_task(
     }
 }
 
-/// Reads MAVLink from a byte stream into the core until it ends.
-async fn read_stream<R: AsyncReadExt + Unpin>(
-    mut r: R,
-    link: usize,
-    incoming: mpsc::Sender<Incoming>,
-) {
-    let mut framer = Framer::new();
+/// Reads a byte stream into the core until it ends.
+async fn read_stream<R: AsyncReadExt + Unpin>(mut r: R, sink: Sink) {
+    let mut stream = sink.stream();
     let mut buf = [0u8; 4096];
     loop {
         match r.read(&mut buf).await {
             Ok(0) | Err(_) => return,
-            Ok(n) => {
-                framer.push(&buf[..n]);
-                let mut msgs = Vec::new();
-                while let Some((h, m, _)) = framer.next_message() {
-                    msgs.push((h, m));
-                }
-                deliver(&incoming, link, msgs);
-            }
+            Ok(n) => stream.bytes(&buf[..n]),
         }
     }
 }
 
 async fn tcp_server(
     listener: tokio::net::TcpListener,
-    link: usize,
-    incoming: mpsc::Sender<Incoming>,
+    sink: Sink,
     mut rx: mpsc::Receiver<Arc<[u8]>>,
 ) {
     let mut clients: Vec<mpsc::Sender<Arc<[u8]>>> = Vec::new();
@@ -278,7 +339,7 @@ async fn tcp_server(
                 let (r, mut w) = stream.into_split();
                 let (ctx, mut crx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
                 clients.push(ctx);
-                tokio::spawn(read_stream(r, link, incoming.clone()));
+                tokio::spawn(read_stream(r, sink.clone()));
                 tokio::spawn(async move {
                     while let Some(f) = crx.recv().await {
                         if w.write_all(&f).await.is_err() {
@@ -298,12 +359,7 @@ async fn tcp_server(
     }
 }
 
-async fn tcp_client(
-    addr: String,
-    link: usize,
-    incoming: mpsc::Sender<Incoming>,
-    mut rx: mpsc::Receiver<Arc<[u8]>>,
-) {
+async fn tcp_client(addr: String, sink: Sink, mut rx: mpsc::Receiver<Arc<[u8]>>) {
     let mut backoff = BACKOFF_MIN;
     loop {
         let stream = match tokio::net::TcpStream::connect(&addr).await {
@@ -325,7 +381,7 @@ async fn tcp_client(
         backoff = BACKOFF_MIN;
         let _ = stream.set_nodelay(true);
         let (r, mut w) = stream.into_split();
-        let reader = tokio::spawn(read_stream(r, link, incoming.clone()));
+        let reader = tokio::spawn(read_stream(r, sink.clone()));
         loop {
             tokio::select! {
                 f = rx.recv() => {
@@ -342,13 +398,7 @@ async fn tcp_client(
 }
 
 /// A serial port in two threads (serialport is blocking): one reads and reopens, one writes.
-fn spawn_serial(
-    device: String,
-    baud: u32,
-    link: usize,
-    incoming: mpsc::Sender<Incoming>,
-    mut rx: mpsc::Receiver<Arc<[u8]>>,
-) {
+fn spawn_serial(device: String, baud: u32, sink: Sink, mut rx: mpsc::Receiver<Arc<[u8]>>) {
     type Port = Box<dyn serialport::SerialPort>;
     let writer: Arc<std::sync::Mutex<Option<Port>>> = Arc::new(std::sync::Mutex::new(None));
     let w = writer.clone();
@@ -381,23 +431,16 @@ fn spawn_serial(
             if let Ok(clone) = port.try_clone() {
                 *writer.lock().unwrap_or_else(|p| p.into_inner()) = Some(clone);
             }
-            let mut framer = Framer::new();
+            let mut stream = sink.stream();
             loop {
                 match port.read(&mut buf) {
                     Ok(0) => {}
-                    Ok(n) => {
-                        framer.push(&buf[..n]);
-                        let mut msgs = Vec::new();
-                        while let Some((h, m, _)) = framer.next_message() {
-                            msgs.push((h, m));
-                        }
-                        deliver(&incoming, link, msgs);
-                    }
+                    Ok(n) => stream.bytes(&buf[..n]),
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                     // The device went away (USB unplugged): close and reopen.
                     Err(_) => break,
                 }
-                if incoming.is_closed() {
+                if sink.is_closed() {
                     return;
                 }
             }

@@ -77,12 +77,12 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 })?)
             };
             let result = offline::run(&req)?;
-            offline::write_csv(&result.rows, std::io::BufWriter::new(&mut sink)).map_err(|e| {
-                Failure {
+            offline::write_csv(&result.rows, false, std::io::BufWriter::new(&mut sink)).map_err(
+                |e| Failure {
                     code: 1,
                     message: format!("cannot write '{out}': {e}"),
-                }
-            })?;
+                },
+            )?;
             let c = &result.counters;
             eprintln!(
                 "sans: {} rows, {:.0} s simulated; horizontal error RMS {:.2} m, final {:.2} m; GPS fixes fused {}, withheld {}; inputs rejected {}",
@@ -108,6 +108,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             sysid,
             compid,
             param_file,
+            record,
+            out,
         } => {
             let bad = |message: String| Failure { code: 2, message };
             if !(speedup.is_finite() && speedup > 0.0 && speedup <= 10_000.0) {
@@ -163,6 +165,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 identity,
                 config,
                 param_file,
+                record,
+                out,
             };
             sans::run::run(opts).map_err(|e| Failure {
                 code: match e {
@@ -172,6 +176,15 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 message: e.to_string(),
             })
         }
+        Command::Replay {
+            log,
+            config,
+            sets,
+            gps_outages,
+            out,
+            dr_windows,
+            dr_start,
+        } => replay(log, config, sets, gps_outages, out, dr_windows, dr_start),
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
@@ -202,4 +215,139 @@ fn default_param_file() -> std::path::PathBuf {
         Some(base) => std::path::PathBuf::from(base).join("sans/params.toml"),
         None => std::path::PathBuf::from("sans-params.toml"),
     }
+}
+
+fn bad_args(message: String) -> Failure {
+    Failure { code: 2, message }
+}
+
+/// Opens an output for writing ("-": standard output) before any work, so an unwritable path
+/// fails at once.
+fn open_out(out: &str) -> Result<Box<dyn Write>, Failure> {
+    Ok(if out == "-" {
+        Box::new(std::io::stdout().lock())
+    } else {
+        Box::new(std::fs::File::create(out).map_err(|e| Failure {
+            code: 1,
+            message: format!("cannot write '{out}': {e}"),
+        })?)
+    })
+}
+
+fn replay(
+    log_path: std::path::PathBuf,
+    config: Option<std::path::PathBuf>,
+    sets: Vec<String>,
+    gps_outages: Vec<String>,
+    out: Option<String>,
+    dr_windows: Option<f64>,
+    dr_start: f64,
+) -> Result<(), Failure> {
+    use sans::replay;
+    let outages = gps_outages
+        .iter()
+        .map(|o| o.parse::<Outage>())
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(w) = dr_windows {
+        if !(w.is_finite() && w > 0.0) {
+            return Err(bad_args(format!(
+                "--dr-windows {w} is not a positive number of seconds"
+            )));
+        }
+    }
+    if !(dr_start.is_finite() && dr_start >= 0.0) {
+        return Err(bad_args(format!(
+            "--dr-start {dr_start} is not a number of seconds >= 0"
+        )));
+    }
+    // The user's values, checked before the log is read; the log's own come first.
+    let mut user: Vec<(String, f64)> = Vec::new();
+    if let Some(path) = config {
+        user.extend(
+            Config::load(&path)
+                .map_err(|e| bad_args(e.to_string()))?
+                .params,
+        );
+    }
+    for s in &sets {
+        let (name, value) = parse_assignment(s).map_err(RunError::from)?;
+        user.push((name.to_string(), value));
+    }
+    let mut params = sans::params::Params::default();
+    for (n, v) in &user {
+        params.set(n, *v).map_err(RunError::from)?;
+    }
+    let mut sink = out.as_deref().map(open_out).transpose()?;
+    let log = replay::read_log(&log_path, &params).map_err(|e| bad_args(e.to_string()))?;
+    let mut params = sans::params::Params::default();
+    for (n, v) in log.params.iter().chain(user.iter()) {
+        params
+            .set(n, *v)
+            .map_err(|e| bad_args(format!("{}: {e}", log_path.display())))?;
+    }
+    eprintln!("sans: {} {}: {}", log.kind, log_path.display(), log.summary);
+    let result = replay::replay(&log, &params, &outages).map_err(|e| bad_args(e.to_string()))?;
+    if let Some(sink) = sink.as_mut() {
+        let gps = !result.fixes.is_empty();
+        offline::write_csv(&result.rows, gps, std::io::BufWriter::new(sink)).map_err(|e| {
+            Failure {
+                code: 1,
+                message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
+            }
+        })?;
+    }
+    let c = &result.last.counters;
+    let errs: Vec<f64> = result
+        .fixes
+        .iter()
+        .filter(|f| f.withheld)
+        .filter_map(|f| f.err_m)
+        .collect();
+    eprintln!(
+        "sans: {} rows, {:.0} s; GPS fixes fused {}, withheld {}{}; inputs rejected {}",
+        result.rows.len(),
+        result.rows.last().map_or(0.0, |r| r.t_s),
+        result.last.gps_fixes_used,
+        result.gps_withheld,
+        if errs.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (error at withheld fixes: max {:.1} m)",
+                errs.iter().cloned().fold(0.0, f64::max)
+            )
+        },
+        c.total_rejected()
+    );
+    for (name, s) in &result.inputs {
+        eprintln!(
+            "sans: input {name}: {} bytes, {} used, {} unused, {} malformed",
+            s.bytes, s.used, s.unused, s.malformed
+        );
+    }
+    if let Some(length_s) = dr_windows {
+        let windows = replay::dr_windows(&log, &params, dr_start, length_s)
+            .map_err(|e| bad_args(e.to_string()))?;
+        println!("window_start_s,window_end_s,distance_m,filter_err_m,plain_dr_err_m");
+        for w in &windows {
+            println!(
+                "{:.0},{:.0},{:.1},{:.1},{:.1}",
+                w.start_s, w.end_s, w.distance_m, w.filter_err_m, w.plain_err_m
+            );
+        }
+        let mean = |f: fn(&replay::Window) -> f64| {
+            windows.iter().map(f).sum::<f64>() / windows.len().max(1) as f64
+        };
+        let better = windows
+            .iter()
+            .filter(|w| w.filter_err_m < w.plain_err_m)
+            .count();
+        eprintln!(
+            "sans: {} windows of {length_s} s: mean error filter {:.1} m, plain dead reckoning {:.1} m; filter better in {better}",
+            windows.len(),
+            mean(|w| w.filter_err_m),
+            mean(|w| w.plain_err_m),
+        );
+    }
+    Ok(())
 }

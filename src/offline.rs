@@ -123,7 +123,8 @@ impl RunRequest {
 }
 
 /// One output row: the estimate and the truth at one instant. Angles in degrees, yaw in
-/// [0, 360); positions in the filter's NED frame, m.
+/// [0, 360); positions in the filter's NED frame, m. A replayed log has no truth (NaN, written
+/// empty) but may have the logged GPS fix.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
     pub t_s: f64,
@@ -149,6 +150,12 @@ pub struct Row {
     pub true_depth_m: f64,
     pub true_cur_n_m_s: f64,
     pub true_cur_e_m_s: f64,
+    /// The logged fix of a replay, on the first row after it.
+    pub gps_lat_deg: Option<f64>,
+    pub gps_lon_deg: Option<f64>,
+    /// Horizontal distance from the estimate at the logged fix's time (before the fix was used)
+    /// to the fix, m.
+    pub err_m: Option<f64>,
 }
 
 impl Row {
@@ -158,7 +165,7 @@ impl Row {
     }
 }
 
-/// The CSV header, in column order.
+/// The CSV header, in column order; a replay adds [`GPS_COLUMNS`].
 pub const CSV_HEADER: [&str; 22] = [
     "t_s",
     "roll_deg",
@@ -183,6 +190,9 @@ pub const CSV_HEADER: [&str; 22] = [
     "true_cur_n_m_s",
     "true_cur_e_m_s",
 ];
+
+/// The columns a replay of a log with GPS adds.
+pub const GPS_COLUMNS: [&str; 3] = ["gps_lat_deg", "gps_lon_deg", "err_m"];
 
 /// The result of a run.
 #[derive(Debug, Clone)]
@@ -382,19 +392,28 @@ fn make_row(
         true_depth_m: v.pos_ned_m.z,
         true_cur_n_m_s: truth.current_ne_m_s.x,
         true_cur_e_m_s: truth.current_ne_m_s.y,
+        gps_lat_deg: None,
+        gps_lon_deg: None,
+        err_m: None,
     }
 }
 
-/// Writes rows as CSV with [`CSV_HEADER`]; latitude and longitude are empty before the filter
-/// has an origin. Resolution: 1 mm, 0.1 mm/s, 0.0001°, 1e-8° of latitude and longitude.
-pub fn write_csv<W: Write>(rows: &[Row], out: W) -> std::io::Result<()> {
+/// Writes rows as CSV with [`CSV_HEADER`], and [`GPS_COLUMNS`] when `gps_columns`; latitude and
+/// longitude are empty before the filter has an origin, the truth when there is none.
+/// Resolution: 1 mm, 0.1 mm/s, 0.0001°, 1e-8° of latitude and longitude.
+pub fn write_csv<W: Write>(rows: &[Row], gps_columns: bool, out: W) -> std::io::Result<()> {
     let mut w = csv::Writer::from_writer(out);
-    w.write_record(CSV_HEADER)?;
+    if gps_columns {
+        w.write_record(CSV_HEADER.iter().chain(GPS_COLUMNS.iter()))?;
+    } else {
+        w.write_record(CSV_HEADER)?;
+    }
     let mut ryu = ryu::Buffer::new();
     // Rounded to the resolution, then printed shortest-exact by ryu: a tenth of the time of
     // format!("{:.3}"), which was a third of a whole `sans sim` run.
     let mut put = |w: &mut csv::Writer<W>, x: Option<f64>, decimals: i32| match x {
         None => w.write_field(""),
+        Some(x) if !x.is_finite() => w.write_field(""),
         Some(x) => {
             let scale = 10f64.powi(decimals);
             let v = (x * scale).round() / scale + 0.0; // + 0.0 turns −0 into 0
@@ -432,6 +451,11 @@ pub fn write_csv<W: Write>(rows: &[Row], out: W) -> std::io::Result<()> {
             (r.true_cur_e_m_s, m_s),
         ] {
             put(&mut w, Some(v), d)?;
+        }
+        if gps_columns {
+            put(&mut w, r.gps_lat_deg, ll)?;
+            put(&mut w, r.gps_lon_deg, ll)?;
+            put(&mut w, r.err_m, mm)?;
         }
         w.write_record(None::<&[u8]>)?;
     }

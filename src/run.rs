@@ -8,15 +8,18 @@
 //! ```
 
 use crate::config::Config;
-use crate::estimator::{ComplementaryFilter, Estimator};
-use crate::link::{self, Link, LinkSpec};
+use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use crate::inputs::{InputStats, Tuning};
+use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
 use crate::mavlink::dialect::sans::{MavMessage, MavSeverity};
 use crate::mavlink::frame::encode;
-use crate::measurement::Sample;
+use crate::measurement::{Measurement, Sample, Sensor};
 use crate::offline::{prepare, RunRequest};
 use crate::param_file::{Loaded, ParamFile};
 use crate::params::Params;
+use crate::replay::record::Recorder;
+use crate::replay::{Event, Runner};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -35,6 +38,10 @@ pub struct RunOptions {
     pub identity: Identity,
     pub config: Option<PathBuf>,
     pub param_file: PathBuf,
+    /// Record every input to this file (real sensors only).
+    pub record: Option<PathBuf>,
+    /// Write the output rows here when the run stops (real sensors only).
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -47,6 +54,10 @@ pub enum StartError {
     Link(#[from] link::LinkError),
     #[error("cannot start the runtime: {0}")]
     Runtime(std::io::Error),
+    #[error("{0}")]
+    Input(String),
+    #[error("--record and --out need real sensors: declare [[input]] tables in the --config file")]
+    NoInputs,
 }
 
 /// The core loop's period: 100 Hz, the IMU's rate.
@@ -61,24 +72,78 @@ pub fn run(opts: RunOptions) -> Result<(), StartError> {
     rt.block_on(run_async(opts))
 }
 
-/// The parameters the saved file is applied over: the scenario's (registry defaults, the
-/// experiment's values), then the config file.
-fn base_params(scenario: &Params, opts: &RunOptions) -> Result<Params, StartError> {
-    let mut params = scenario.clone();
-    if let Some(path) = &opts.config {
-        for (name, value) in Config::load(path)?.params {
-            params
-                .set(&name, value)
-                .expect("Config::load validated every value");
+/// What produces the measurements: the built-in simulation, or real sensors.
+enum Core {
+    Sim {
+        prepared: Box<crate::offline::Prepared>,
+        filter: Box<ComplementaryFilter>,
+        sim_t_s: f64,
+        buf: Vec<Measurement>,
+    },
+    Real(Box<RealSensors>),
+}
+
+/// Real inputs: their decoders (inside the runner), the last time each sensor delivered, the
+/// recording.
+struct RealSensors {
+    runner: Runner,
+    recorder: Option<Recorder<std::io::BufWriter<std::fs::File>>>,
+    record_path: Option<PathBuf>,
+    /// Arrival (s since start) of the newest measurement of each sensor.
+    last_arrival_s: [Option<f64>; 5],
+    /// Counts already shown in the log, to print only what changed.
+    shown: Vec<InputStats>,
+    shown_rejected: u64,
+    frozen: Vec<bool>,
+    scratch: Vec<Measurement>,
+}
+
+impl RealSensors {
+    fn record(&mut self, e: &Event) {
+        if let Some(r) = self.recorder.as_mut() {
+            if let Err(err) = r.event(e) {
+                eprintln!(
+                    "sans: recording stopped ({err}); {} is kept up to here",
+                    self.record_path
+                        .as_ref()
+                        .map_or(String::new(), |p| p.display().to_string())
+                );
+                self.recorder = None;
+            }
         }
     }
-    Ok(params)
+}
+
+impl Core {
+    fn state(&self) -> NavState {
+        match self {
+            Core::Sim { filter, .. } => filter.state(),
+            Core::Real(r) => r.runner.state(),
+        }
+    }
 }
 
 async fn run_async(opts: RunOptions) -> Result<(), StartError> {
+    let config = match &opts.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default(),
+    };
+    let real = !config.inputs.is_empty();
+    if !real && (opts.record.is_some() || opts.out.is_some()) {
+        return Err(StartError::NoInputs);
+    }
+    // The parameters the saved file is applied over: the scenario's (registry defaults, the
+    // experiment's values) with the simulation, the registry's with real sensors; then the
+    // config file.
     let req = RunRequest::new(&opts.scenario).seed(opts.seed);
-    let mut prepared = prepare(&req)?;
-    let base = base_params(&prepared.params, &opts)?;
+    let prepared = if real { None } else { Some(prepare(&req)?) };
+    let mut base = prepared
+        .as_ref()
+        .map_or_else(Params::default, |p| p.params.clone());
+    for (name, value) in &config.params {
+        base.set(name, *value)
+            .expect("Config::load validated every value");
+    }
     let param_file = ParamFile::new(&opts.param_file);
     let mut component = Component::new(opts.identity, base.clone());
     // At start and on MAV_CMD_PREFLIGHT_STORAGE "read": the saved file over the same base.
@@ -105,30 +170,129 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     };
     load(&mut component, true);
-    let mut filter = ComplementaryFilter::new(prepared.config_for(&component.params));
 
+    let boot = Instant::now();
+    let utc_at_start_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
     let (in_tx, mut in_rx) = mpsc::channel(4096);
+    let (chunk_tx, mut chunk_rx) = mpsc::channel::<Chunk>(4096);
     let mut links: Vec<Link> = Vec::new();
     for (i, spec) in opts.links.iter().enumerate() {
-        links.push(link::open(spec.clone(), i, in_tx.clone()).await?);
+        links.push(
+            link::open(
+                spec.clone(),
+                Sink::Mavlink {
+                    link: i,
+                    tx: in_tx.clone(),
+                },
+            )
+            .await?,
+        );
     }
     drop(in_tx);
+    // Sensor inputs are links that only receive; their handles are kept so they live.
+    let mut inputs: Vec<Link> = Vec::new();
+    for (i, spec) in config.inputs.iter().enumerate() {
+        let sink = Sink::Raw {
+            input: i,
+            tx: chunk_tx.clone(),
+        };
+        inputs.push(
+            link::open(spec.url.clone(), sink)
+                .await
+                .map_err(|e| StartError::Input(format!("input '{}': {}", spec.name, e.why)))?,
+        );
+    }
+    drop(chunk_tx);
+
+    let mut core = match prepared {
+        Some(prepared) => Core::Sim {
+            filter: Box::new(ComplementaryFilter::new(
+                prepared.config_for(&component.params),
+            )),
+            prepared: Box::new(prepared),
+            sim_t_s: 0.0,
+            buf: Vec::with_capacity(8),
+        },
+        None => {
+            let base_cfg = FilterConfig {
+                utc_at_t0_s: Some(utc_at_start_s),
+                ..FilterConfig::from_params(&component.params)
+            };
+            let recorder = match &opts.record {
+                None => None,
+                Some(path) => {
+                    let file = std::fs::File::create(path).map_err(|e| {
+                        StartError::Input(format!(
+                            "cannot write the recording '{}': {e}",
+                            path.display()
+                        ))
+                    })?;
+                    let comment = format!(
+                        "sans run, started {utc_at_start_s:.3} s after 1970 (UTC); replay with `sans replay {}`",
+                        path.display()
+                    );
+                    Some(
+                        Recorder::start(
+                            std::io::BufWriter::new(file),
+                            &comment,
+                            utc_at_start_s,
+                            &component.params,
+                            &config.inputs,
+                        )
+                        .map_err(|e| {
+                            StartError::Input(format!(
+                                "cannot write the recording '{}': {e}",
+                                path.display()
+                            ))
+                        })?,
+                    )
+                }
+            };
+            let n = config.inputs.len();
+            Core::Real(Box::new(RealSensors {
+                runner: Runner::new(
+                    component.params.clone(),
+                    base_cfg,
+                    config.inputs.clone(),
+                    Vec::new(),
+                ),
+                recorder,
+                record_path: opts.record.clone(),
+                last_arrival_s: [None; 5],
+                shown: vec![InputStats::default(); n],
+                shown_rejected: 0,
+                frozen: vec![false; n],
+                scratch: Vec::new(),
+            }))
+        }
+    };
     eprintln!(
-        "sans: running {} ({}x real time) as system {} component {} on {} link(s); parameters in {}",
-        opts.scenario,
-        opts.speedup,
+        "sans: running {} as system {} component {} on {} link(s); parameters in {}",
+        if real {
+            format!(
+                "on {} real input(s) ({})",
+                config.inputs.len(),
+                config
+                    .inputs
+                    .iter()
+                    .map(|i| format!("{} {} {}", i.name, i.format.name(), i.url))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        } else {
+            format!("{} ({}x real time)", opts.scenario, opts.speedup)
+        },
         component.id.system_id,
         component.id.component_id,
         links.len(),
         opts.param_file.display()
     );
 
-    let boot = Instant::now();
     let mut ticker = tokio::time::interval(TICK);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut measurements = Vec::with_capacity(8);
-    let dt_s = prepared.sim.dt_s();
-    let mut sim_t_s = 0.0;
+    let mut last_log = Instant::now();
     // Ctrl-C, or SIGTERM from a service manager: both stop cleanly with the parameters saved.
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .map_err(StartError::Runtime)?;
@@ -148,58 +312,146 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
             }
         }
     };
+    let end_s = opts.duration_s.unwrap_or(f64::INFINITY);
 
     loop {
         tokio::select! {
             _ = ticker.tick() => {
                 let now = boot.elapsed();
-                let target_s = now.as_secs_f64() * opts.speedup;
-                let end_s = opts.duration_s.unwrap_or(f64::INFINITY);
-                // Bounded catch-up: at most 10 s of simulation per tick, so a stalled machine
-                // never makes the core unresponsive.
-                let mut steps = 0;
-                while sim_t_s < target_s.min(end_s) && steps < 1000 {
-                    measurements.clear();
-                    prepared.sim.step(&mut measurements);
-                    for m in &measurements {
-                        if let Sample::Gps(fix) = &m.sample {
-                            component.note_gps(*fix, m.t_s);
+                let now_s = now.as_secs_f64();
+                let nav = match &mut core {
+                    Core::Sim { prepared, filter, sim_t_s, buf } => {
+                        let target_s = now_s * opts.speedup;
+                        // Bounded catch-up: at most 10 s of simulation per tick, so a stalled
+                        // machine never makes the core unresponsive.
+                        let mut steps = 0;
+                        while *sim_t_s < target_s.min(end_s) && steps < 1000 {
+                            buf.clear();
+                            prepared.sim.step(buf);
+                            for m in buf.iter() {
+                                if let Sample::Gps(fix) = &m.sample {
+                                    component.note_gps(*fix, m.t_s);
+                                }
+                                filter.handle(m);
+                            }
+                            *sim_t_s += prepared.sim.dt_s();
+                            steps += 1;
                         }
-                        filter.handle(m);
+                        filter.state()
                     }
-                    sim_t_s += dt_s;
-                    steps += 1;
-                }
-                let nav = filter.state();
+                    Core::Real(r) => {
+                        let silent_s = component.params.get("SANS_SILENT_S");
+                        let mut nav = r.runner.state();
+                        for s in Sensor::ALL {
+                            // The filter's own clock stops when every input does: silence is
+                            // judged on the wall clock.
+                            let heard = r.last_arrival_s[s as usize].is_some_and(|t| now_s - t <= silent_s);
+                            nav.live[s as usize] &= heard;
+                        }
+                        // Undecodable input counts against the sensor the input is for.
+                        for d in &r.runner.decoders {
+                            if let Some(s) = d.spec.feeds.first() {
+                                nav.counters.sensors[*s as usize].rejected += d.stats.malformed;
+                            }
+                        }
+                        for (i, d) in r.runner.decoders.iter().enumerate() {
+                            let frozen = d.gps_frozen();
+                            if frozen != r.frozen[i] {
+                                r.frozen[i] = frozen;
+                                let (sev, text) = if frozen {
+                                    (MavSeverity::MAV_SEVERITY_WARNING, format!("{}: GPS frozen, fixes ignored", d.spec.name))
+                                } else {
+                                    (MavSeverity::MAV_SEVERITY_INFO, format!("{}: GPS time advancing again", d.spec.name))
+                                };
+                                eprintln!("sans: {text}");
+                                component.say(sev, text);
+                            }
+                        }
+                        if last_log.elapsed() >= LOG_EVERY {
+                            last_log = Instant::now();
+                            log_counts(r, &nav);
+                        }
+                        nav
+                    }
+                };
                 let out = component.tick(now.as_micros() as u64, &nav);
                 send(&mut component, &links, out);
-                if sim_t_s >= end_s {
+                let t_s = match &core {
+                    Core::Sim { sim_t_s, .. } => *sim_t_s,
+                    Core::Real(_) => now_s,
+                };
+                if t_s >= end_s {
                     break;
                 }
+            }
+            chunk = chunk_rx.recv(), if real => {
+                let Some(chunk) = chunk else { continue };
+                let Core::Real(r) = &mut core else { continue };
+                let t_s = chunk.arrival.saturating_duration_since(boot).as_secs_f64();
+                let e = Event::Bytes { t_s, input: chunk.input, bytes: chunk.bytes, datagram: chunk.datagram };
+                r.record(&e);
+                let Event::Bytes { bytes, datagram, .. } = &e else { unreachable!() };
+                let mut out = std::mem::take(&mut r.scratch);
+                out.clear();
+                if let Some(d) = r.runner.decoders.get_mut(chunk.input) {
+                    d.feed(t_s, bytes, *datagram, &Tuning::from_params(&component.params), &mut out);
+                }
+                for m in &out {
+                    r.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
+                    if let Sample::Gps(fix) = &m.sample {
+                        component.note_gps(*fix, m.t_s);
+                    }
+                    r.runner.measurement(m);
+                }
+                r.scratch = out;
             }
             incoming = in_rx.recv() => {
                 let Some(inc) = incoming else { break };
                 let now_us = boot.elapsed().as_micros() as u64;
-                let nav = filter.state();
+                let now_s = now_us as f64 * 1e-6;
+                let nav = core.state();
+                let before = component.params.clone();
                 let (out, effects) = component.handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
                 send(&mut component, &links, out);
                 for e in effects {
                     match e {
-                        Effect::ParamsChanged => {
-                            filter.set_config(prepared.config_for(&component.params));
-                            save(&param_file, &mut component);
+                        Effect::ParamsChanged | Effect::LoadParams => {
+                            if matches!(e, Effect::LoadParams) {
+                                load(&mut component, false);
+                            } else {
+                                save(&param_file, &mut component);
+                            }
+                            match &mut core {
+                                Core::Sim { prepared, filter, .. } => filter.set_config(prepared.config_for(&component.params)),
+                                Core::Real(r) => {
+                                    for (def, value) in component.params.iter() {
+                                        if before.get(def.name).to_bits() != value.to_bits() {
+                                            r.record(&Event::Param { t_s: now_s, name: def.name.to_string(), value });
+                                        }
+                                    }
+                                    r.runner.set_params(component.params.clone());
+                                }
+                            }
                         }
                         Effect::SaveParams => save(&param_file, &mut component),
-                        Effect::LoadParams => {
-                            load(&mut component, false);
-                            filter.set_config(prepared.config_for(&component.params));
-                        }
                         Effect::RestartFilter => {
-                            filter = ComplementaryFilter::new(prepared.config_for(&component.params));
+                            match &mut core {
+                                Core::Sim { prepared, filter, .. } => **filter = ComplementaryFilter::new(prepared.config_for(&component.params)),
+                                Core::Real(r) => {
+                                    r.record(&Event::Restart { t_s: now_s });
+                                    let _ = r.runner.event(&Event::Restart { t_s: now_s });
+                                }
+                            }
                             component.say(MavSeverity::MAV_SEVERITY_NOTICE, "filter restarted");
                         }
                         Effect::CalibrateGyros => {
-                            filter.begin_calibration();
+                            match &mut core {
+                                Core::Sim { filter, .. } => filter.begin_calibration(),
+                                Core::Real(r) => {
+                                    r.record(&Event::Calibrate { t_s: now_s });
+                                    let _ = r.runner.event(&Event::Calibrate { t_s: now_s });
+                                }
+                            }
                             component.say(MavSeverity::MAV_SEVERITY_NOTICE, "gyro calibration: hold still");
                         }
                     }
@@ -210,7 +462,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     }
     save(&param_file, &mut component);
-    let c = filter.state().counters;
+    let c = core.state().counters;
     let dropped: u64 = links
         .iter()
         .map(|l| {
@@ -219,13 +471,74 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 .load(std::sync::atomic::Ordering::Relaxed)
         })
         .sum();
+    let ran = match &core {
+        Core::Sim { sim_t_s, .. } => format!("{sim_t_s:.1} s simulated"),
+        Core::Real(_) => format!("{:.1} s", boot.elapsed().as_secs_f64()),
+    };
     eprintln!(
-        "sans: stopped after {:.1} s simulated; parameters saved; inputs rejected {}; frames dropped on full link queues {}",
-        sim_t_s,
+        "sans: stopped after {ran}; parameters saved; inputs rejected {}; frames dropped on full link queues {}",
         c.total_rejected(),
         dropped
     );
+    if let Core::Real(mut r) = core {
+        let nav = r.runner.state();
+        log_counts(&mut r, &nav);
+        if let Some(rec) = r.recorder.as_mut() {
+            if let Err(e) = rec.flush() {
+                eprintln!("sans: the recording could not be completed: {e}");
+            }
+        }
+        if let Some(path) = &opts.out {
+            let result = r.runner.finish();
+            let written = std::fs::File::create(path).and_then(|f| {
+                crate::offline::write_csv(
+                    &result.rows,
+                    !result.fixes.is_empty(),
+                    std::io::BufWriter::new(f),
+                )
+            });
+            if let Err(e) = written {
+                eprintln!("sans: cannot write '{}': {e}", path.display());
+                return Err(StartError::Input(format!(
+                    "cannot write '{}': {e}",
+                    path.display()
+                )));
+            }
+        }
+    }
+    drop(inputs);
     Ok(())
+}
+
+/// How often `sans run` logs its inputs' counts when they change.
+const LOG_EVERY: Duration = Duration::from_secs(10);
+
+/// One line per input whose counts changed, and the filter's rejections.
+fn log_counts(r: &mut RealSensors, nav: &NavState) {
+    for (i, d) in r.runner.decoders.iter().enumerate() {
+        let s = d.stats;
+        if s != r.shown[i] {
+            eprintln!(
+                "sans: input {}: {} bytes, {} used, {} unused, {} malformed",
+                d.spec.name, s.bytes, s.used, s.unused, s.malformed
+            );
+            r.shown[i] = s;
+        }
+    }
+    let c = nav.counters;
+    if c.total_rejected() != r.shown_rejected {
+        r.shown_rejected = c.total_rejected();
+        let per: Vec<String> = Sensor::ALL
+            .iter()
+            .filter(|s| c.of(**s).rejected > 0)
+            .map(|s| format!("{} {}", s.name(), c.of(*s).rejected))
+            .collect();
+        eprintln!(
+            "sans: filter rejected {} inputs ({})",
+            c.total_rejected(),
+            per.join(", ")
+        );
+    }
 }
 
 fn save(file: &ParamFile, component: &mut Component) {

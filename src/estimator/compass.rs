@@ -4,26 +4,11 @@
 
 use super::angles::wrap_2pi;
 use crate::params::{DEVIATION_ENTRIES, DEVIATION_STEP_DEG};
-use nalgebra::Vector3;
 use world_magnetic_model::time::Date;
 use world_magnetic_model::uom::si::angle::degree;
 use world_magnetic_model::uom::si::f32::{Angle, Length};
 use world_magnetic_model::uom::si::length::meter;
 use world_magnetic_model::GeomagneticField;
-
-/// The magnetic heading of a field measured in body FRD axes, levelled with roll and pitch (rad,
-/// our conventions): rad in [0, 2π), clockwise from magnetic north. `None` when the field has no
-/// usable horizontal part (a vertical field, a zero reading).
-pub fn level_heading_rad(field_body: &Vector3<f64>, roll_rad: f64, pitch_rad: f64) -> Option<f64> {
-    let (sr, cr) = roll_rad.sin_cos();
-    let (sp, cp) = pitch_rad.sin_cos();
-    let m = field_body;
-    // Ry(θ)·Rx(φ)·m: the field in the level frame whose x axis is the heading.
-    let x_h = cp * m.x + sp * (sr * m.y + cr * m.z);
-    let y_h = cr * m.y - sr * m.z;
-    let horizontal = x_h.hypot(y_h);
-    (horizontal.is_finite() && horizontal > 1e-3 * m.norm()).then(|| wrap_2pi((-y_h).atan2(x_h)))
-}
 
 /// Deviation as a function of the compass reading, sampled every 10° and interpolated linearly,
 /// wrapping from 350° back to 0°. Sign: magnetic heading = reading + deviation.
@@ -93,36 +78,6 @@ pub fn wmm_declination_rad(lat_deg: f64, lon_deg: f64, alt_m: f64, utc_unix_s: f
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_tilted_magnetometer_gives_back_the_heading() {
-        // 20 µT north, 45 µT down, seen by a body at known attitudes.
-        let field_ned = Vector3::new(20.0, 0.0, 45.0);
-        for (roll, pitch, yaw) in [
-            (0.0, 0.0, 10.0),
-            (30.0, -20.0, 300.0),
-            (-45.0, 35.0, 181.0),
-            (5.0, 60.0, 90.0),
-        ] {
-            let (r, p, y): (f64, f64, f64) = (
-                f64::to_radians(roll),
-                f64::to_radians(pitch),
-                f64::to_radians(yaw),
-            );
-            let body = nalgebra::Rotation3::from_euler_angles(r, p, y).transpose() * field_ned;
-            let h = level_heading_rad(&body, r, p).unwrap();
-            assert!(
-                (h - y).abs() < 1e-9,
-                "{roll} {pitch} {yaw}: {}",
-                h.to_degrees()
-            );
-        }
-        assert_eq!(
-            level_heading_rad(&Vector3::new(0.0, 0.0, 45.0), 0.0, 0.0),
-            None
-        );
-        assert_eq!(level_heading_rad(&Vector3::zeros(), 0.0, 0.0), None);
-    }
 
     #[test]
     fn interpolates_linearly_and_wraps_past_350() {

@@ -15,12 +15,13 @@
 //! the exact discrete factor 1 − e^(−K·Δt), which stays stable over any gap.
 
 use super::angles::{wrap_2pi, wrap_pi};
-use super::compass::{level_heading_rad, wmm_declination_rad};
+use super::compass::wmm_declination_rad;
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Declination, Estimator, FilterConfig, NavState, Rejection};
 use crate::measurement::{
     CompassSample, FixType, GpsFix, HeadingNorth, ImuSample, Measurement, Sample, Sensor,
 };
+use crate::sensors::mag::tilt_compensated_heading_rad;
 use nalgebra::{Vector2, Vector3};
 use std::collections::VecDeque;
 
@@ -60,6 +61,12 @@ const DEPTH_MAX_M: f64 = 11_000.0;
 /// A GPS fix may be this much older than the state (its latency) and still be fused against the
 /// position the filter had at the fix's time (s).
 const GPS_DELAY_MAX_S: f64 = 2.0;
+/// The water-speed scale is learnt only above this speed (m/s): below it a log wheel's
+/// threshold, not its scale, makes the error.
+const SCALE_MIN_SPEED_M_S: f64 = 0.5;
+/// Bounds of the learnt water-speed scale.
+const SPEED_SCALE_MIN: f64 = 0.5;
+const SPEED_SCALE_MAX: f64 = 2.0;
 /// Pitch is kept off ±90°, where T is singular.
 const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
@@ -95,6 +102,8 @@ struct Core {
     bias_rad_s: Vector3<f64>,
     /// Depth, m, down.
     depth_m: f64,
+    /// Factor of the water-speed sensor: true speed = factor · reading.
+    speed_scale: f64,
 }
 
 impl Core {
@@ -105,6 +114,7 @@ impl Core {
             && self.cur_ne_m_s.iter().all(|v| v.is_finite())
             && self.bias_rad_s.iter().all(|v| v.is_finite())
             && self.depth_m.is_finite()
+            && self.speed_scale.is_finite()
     }
 }
 
@@ -177,6 +187,7 @@ impl ComplementaryFilter {
                 cur_ne_m_s: Vector2::zeros(),
                 bias_rad_s: Vector3::zeros(),
                 depth_m: 0.0,
+                speed_scale: 1.0,
             },
             t_s: None,
             imu: None,
@@ -420,10 +431,11 @@ impl ComplementaryFilter {
             .compass
             .filter(|h| t0 - h.t_s <= COMPASS_TIMEOUT_S)
             .map(|h| (self.true_heading_rad(&h.value), h.value));
+        let scale = self.core.speed_scale;
         let speed = self
             .speed
             .filter(|h| t0 - h.t_s <= SPEED_TIMEOUT_S)
-            .map(|h| h.value);
+            .map(|h| h.value * scale);
         let g = self.factors(dt);
         let c = &mut self.core;
         // Forward Euler: everything in this step uses the attitude at its start, so one set of
@@ -616,7 +628,7 @@ impl ComplementaryFilter {
         let cp = self.core.euler_rad.y.cos();
         let (sy, cy) = self.core.euler_rad.z.sin_cos();
         let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
-        self.water_speed_innovation_m_s = u - along;
+        self.water_speed_innovation_m_s = u * self.core.speed_scale - along;
         self.speed = Some(Held { t_s, value: u });
     }
 
@@ -666,6 +678,15 @@ impl ComplementaryFilter {
             let dt = (t_s - t_last).max(0.05);
             let speed_live = self.speed.is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
             if speed_live {
+                let u = self.speed.map_or(0.0, |h| h.value);
+                if self.cfg.k5 > 0.0 && u * self.core.speed_scale > SCALE_MIN_SPEED_M_S {
+                    // The part of the velocity error along the heading, relative to the speed,
+                    // is the log's scale error, once turns have averaged the current out of it.
+                    let (sy, cy) = self.core.euler_rad.z.sin_cos();
+                    let along_m_s = (e / dt).dot(&Vector2::new(cy, sy));
+                    self.core.speed_scale = (self.core.speed_scale + self.cfg.k5 * along_m_s / u)
+                        .clamp(SPEED_SCALE_MIN, SPEED_SCALE_MAX);
+                }
                 let c = &mut self.core.cur_ne_m_s;
                 *c += e * (self.cfg.k4 / dt);
                 let n = c.norm();
@@ -753,7 +774,7 @@ impl Estimator for ComplementaryFilter {
             Sample::Compass(s) => self.take_compass(m.t_s, *s),
             Sample::Magnetometer(s) => {
                 let (roll, pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
-                match level_heading_rad(&s.field_body, roll, pitch) {
+                match tilt_compensated_heading_rad(s.field_body.into(), roll, pitch) {
                     Some(h) => self.take_compass(m.t_s, CompassSample::compass(h)),
                     None => return self.reject(sensor, Rejection::Absurd),
                 }
@@ -802,6 +823,7 @@ impl Estimator for ComplementaryFilter {
             origin: self.frame.map(|f| f.origin),
             position: self.frame.map(|f| f.to_geo(pos_ned)),
             current_ne_m_s: c.cur_ne_m_s,
+            speed_scale: c.speed_scale,
             gyro_bias_rad_s: c.bias_rad_s,
             declination_rad: self.declination_rad,
             aligned: self.align.done,

@@ -39,6 +39,9 @@ pub struct FilterConfig {
     pub k3_per_s: f64,
     /// Fraction of a fix's mean velocity error taken into the current.
     pub k4: f64,
+    /// Fraction of each fix's along-heading velocity error, relative to the water speed, added
+    /// to the water-speed scale (0: the scale stays 1, as in the paper).
+    pub k5: f64,
     /// Position reset weight at a fix, (0, 1].
     pub kp: f64,
     /// Gyro bias low-pass time constant, s.
@@ -74,6 +77,7 @@ impl FilterConfig {
             k2_per_s: p.get("SANS_K2"),
             k3_per_s: p.get("SANS_K3"),
             k4: p.get("SANS_K4"),
+            k5: p.get("SANS_K5"),
             kp: p.get("SANS_KP"),
             bias_tau_s: p.get("SANS_BIAS_TAU"),
             calibration_s: p.get("SANS_CAL_S"),
@@ -174,6 +178,9 @@ pub struct NavState {
     pub position: Option<GeoPoint>,
     /// Apparent water current, north and east, m/s (the velocity the water moves the vehicle).
     pub current_ne_m_s: Vector2<f64>,
+    /// Learnt factor of the water-speed sensor (true speed = factor · reading); 1 unless
+    /// SANS_K5 > 0.
+    pub speed_scale: f64,
     /// Estimated gyro biases (p, q, r), rad/s, body FRD.
     pub gyro_bias_rad_s: Vector3<f64>,
     /// Declination in use, rad, east positive.

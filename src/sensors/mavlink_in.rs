@@ -23,16 +23,10 @@
 use crate::mavlink::dialect::sans::{
     GpsFixType, HighresImuUpdatedFlags, MavMessage, GPS_RAW_INT_DATA, HIGHRES_IMU_DATA,
 };
-use crate::measurement::FixType;
+use crate::measurement::{FixType, GpsFix};
 
 /// Standard gravity, m/s², the g of MAVLink's mG (and ArduPilot's GRAVITY_MSS).
 pub const G0_M_S2: f64 = 9.80665;
-
-/// The HDOP given to a GPS_RAW_INT fix whose `eph` is unknown (UINT16_MAX). It is what GPS
-/// receivers themselves report for an unknown DOP (NMEA), it keeps arithmetic on the HDOP
-/// finite, and it is above SANS_GPS_HDOP's maximum (99), so the estimator always rejects the
-/// fix on quality.
-pub const HDOP_UNKNOWN: f64 = 99.99;
 
 /// 2000-01-01T00:00:00Z, µs since 1970: a GPS_RAW_INT `time_usec` before it is time since
 /// boot (MAVLink lets the sender choose; a boot time would have to run 30 years to reach it).
@@ -94,17 +88,7 @@ pub enum MavReading {
     /// A GPS fix (GPS_RAW_INT), as [`crate::measurement::GpsFix`]: degrees, metres above
     /// mean sea level, course rad clockwise from true north, speed m/s, UTC s since 1970.
     /// A fix the receiver marks as no fix is returned too, with `fix: NoFix`.
-    Gps {
-        lat_deg: f64,
-        lon_deg: f64,
-        alt_m: f64,
-        fix: FixType,
-        hdop: f64,
-        satellites: u8,
-        cog_rad: Option<f64>,
-        sog_m_s: Option<f64>,
-        utc_unix_s: Option<f64>,
-    },
+    Gps(GpsFix),
 }
 
 /// Decodes one message; RAW_IMU's counts are scaled with `scaling`.
@@ -261,25 +245,17 @@ fn gps(m: &GPS_RAW_INT_DATA) -> MavReading {
         // the message does not grade on our scale.
         GpsFixType::GPS_FIX_TYPE_STATIC | GpsFixType::GPS_FIX_TYPE_PPP => FixType::Fix3d,
     };
-    MavReading::Gps {
+    MavReading::Gps(GpsFix {
         lat_deg: m.lat as f64 * 1e-7,
         lon_deg: m.lon as f64 * 1e-7,
         alt_m: m.alt as f64 * 1e-3,
         fix,
-        hdop: if m.eph == u16::MAX {
-            HDOP_UNKNOWN
-        } else {
-            m.eph as f64 / 100.0
-        },
-        satellites: if m.satellites_visible == u8::MAX {
-            0
-        } else {
-            m.satellites_visible
-        },
+        hdop: (m.eph != u16::MAX).then(|| m.eph as f64 / 100.0),
+        satellites: (m.satellites_visible != u8::MAX).then_some(m.satellites_visible),
         cog_rad: (m.cog != u16::MAX).then(|| (m.cog as f64 / 100.0).to_radians()),
         sog_m_s: (m.vel != u16::MAX).then(|| m.vel as f64 / 100.0),
         utc_unix_s: (m.time_usec >= UNIX_2000_US).then(|| m.time_usec as f64 / 1e6),
-    }
+    })
 }
 
 #[cfg(test)]
@@ -572,7 +548,7 @@ mod tests {
             &MavMessage::GPS_RAW_INT(m),
             &RawImuScaling::default(),
         )) {
-            MavReading::Gps {
+            MavReading::Gps(GpsFix {
                 lat_deg,
                 lon_deg,
                 alt_m,
@@ -582,13 +558,13 @@ mod tests {
                 cog_rad,
                 sog_m_s,
                 utc_unix_s,
-            } => {
+            }) => {
                 assert!((lat_deg - 46.50135).abs() < 1e-12);
                 assert!((lon_deg - 6.6843667).abs() < 1e-12);
                 assert!((alt_m - 372.45).abs() < 1e-9);
                 assert_eq!(fix, FixType::Fix3d);
-                assert!((hdop - 0.9).abs() < 1e-12);
-                assert_eq!(satellites, 11);
+                assert!((hdop.unwrap() - 0.9).abs() < 1e-12);
+                assert_eq!(satellites, Some(11));
                 assert!((cog_rad.unwrap() - 135.5f64.to_radians()).abs() < 1e-12);
                 assert!((sog_m_s.unwrap() - 2.54).abs() < 1e-12);
                 assert!((utc_unix_s.unwrap() - 1_718_700_000.123456).abs() < 1e-6);
@@ -611,17 +587,17 @@ mod tests {
         let s = RawImuScaling::default();
         assert_eq!(
             one(decode(&MavMessage::GPS_RAW_INT(m.clone()), &s)),
-            MavReading::Gps {
+            MavReading::Gps(GpsFix {
                 lat_deg: 0.0,
                 lon_deg: 0.0,
                 alt_m: 0.0,
                 fix: FixType::NoFix,
-                hdop: HDOP_UNKNOWN,
-                satellites: 0,
+                hdop: None,
+                satellites: None,
                 cog_rad: None,
                 sog_m_s: None,
                 utc_unix_s: None,
-            }
+            })
         );
         let cases = [
             (GpsFixType::GPS_FIX_TYPE_NO_GPS, FixType::NoFix),
@@ -640,7 +616,7 @@ mod tests {
                 ..m.clone()
             };
             match one(decode(&MavMessage::GPS_RAW_INT(m), &s)) {
-                MavReading::Gps { fix, .. } => assert_eq!(fix, expected, "{given:?}"),
+                MavReading::Gps(g) => assert_eq!(g.fix, expected, "{given:?}"),
                 other => panic!("{other:?}"),
             }
         }
@@ -654,7 +630,7 @@ mod tests {
                 ..m.clone()
             };
             match one(decode(&MavMessage::GPS_RAW_INT(m), &s)) {
-                MavReading::Gps { utc_unix_s, .. } => assert_eq!(utc_unix_s, utc),
+                MavReading::Gps(g) => assert_eq!(g.utc_unix_s, utc),
                 other => panic!("{other:?}"),
             }
         }

@@ -14,8 +14,8 @@ fn same_seed_gives_bit_identical_rows_and_another_seed_does_not() {
     assert!(a.rows != c.rows, "the seed changes nothing");
     let mut csv_a = Vec::new();
     let mut csv_b = Vec::new();
-    sans::offline::write_csv(&a.rows, &mut csv_a).unwrap();
-    sans::offline::write_csv(&b.rows, &mut csv_b).unwrap();
+    sans::offline::write_csv(&a.rows, false, &mut csv_a).unwrap();
+    sans::offline::write_csv(&b.rows, false, &mut csv_b).unwrap();
     assert_eq!(csv_a, csv_b);
 }
 

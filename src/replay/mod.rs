@@ -1,0 +1,432 @@
+//! Replaying what real sensors said: a recording of `sans run` (bit for bit), an NMEA 0183 log,
+//! a MAVLink telemetry log (.tlog). Each reader turns its file into [`Event`]s on one clock; the
+//! [`Runner`] (PURE) puts them through the filter and makes the output rows, the logged fixes'
+//! errors and the plain dead reckoning they are compared with.
+//!
+//! ```text
+//! record / .nmea / .tlog --Event--> Runner (InputDecoder -> filter -> rows, fix errors)
+//! ```
+
+pub mod nmea_log;
+pub mod record;
+pub mod tlog;
+
+use crate::estimator::angles::wrap_2pi;
+use crate::estimator::geo::LocalFrame;
+use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use crate::inputs::{InputDecoder, InputSpec, Tuning};
+use crate::measurement::{HeadingNorth, Measurement, Sample, Sensor};
+use crate::offline::{Outage, Row};
+use crate::params::{ParamError, Params};
+use nalgebra::Vector2;
+
+/// One thing that happened, on the run's clock (s).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// Bytes an input received.
+    Bytes {
+        t_s: f64,
+        input: usize,
+        bytes: Vec<u8>,
+        datagram: bool,
+    },
+    /// A measurement already decoded (a log read by its own reader).
+    Measurement(Measurement),
+    /// A parameter set while running (MAVLink PARAM_SET).
+    Param { t_s: f64, name: String, value: f64 },
+    /// MAV_CMD_PREFLIGHT_CALIBRATION: a new calibration at rest.
+    Calibrate { t_s: f64 },
+    /// A filter restart (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN of the unit).
+    Restart { t_s: f64 },
+}
+
+/// A fix of the log, and how far the estimates were from it when it came.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoggedFix {
+    pub t_s: f64,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Withheld from the filter by a GPS outage.
+    pub withheld: bool,
+    /// The filter's estimate at the fix's time, before it was used, to the fix, m; `None` before
+    /// the filter has an origin.
+    pub err_m: Option<f64>,
+    /// The same for plain dead reckoning (heading and water speed only, no current), m.
+    pub plain_err_m: Option<f64>,
+}
+
+/// Heading and speed integrated from the last fix: the baseline the filter must beat.
+#[derive(Debug, Clone, Copy, Default)]
+struct PlainDr {
+    pos_ne_m: Option<Vector2<f64>>,
+    t_s: f64,
+    heading_rad: Option<f64>,
+    speed_m_s: Option<f64>,
+}
+
+impl PlainDr {
+    fn advance(&mut self, t_s: f64) {
+        if let (Some(p), Some(h), Some(u)) =
+            (self.pos_ne_m.as_mut(), self.heading_rad, self.speed_m_s)
+        {
+            let dt = t_s - self.t_s;
+            if dt > 0.0 {
+                *p += Vector2::new(h.cos(), h.sin()) * (u * dt);
+            }
+        }
+        self.t_s = self.t_s.max(t_s);
+    }
+    /// Where it would be at `t_s`, without moving it.
+    fn at(&self, t_s: f64) -> Option<Vector2<f64>> {
+        let mut c = *self;
+        c.advance(t_s);
+        c.pos_ne_m
+    }
+}
+
+/// What a replay gives.
+#[derive(Debug, Clone)]
+pub struct ReplayOutput {
+    pub rows: Vec<Row>,
+    pub fixes: Vec<LoggedFix>,
+    pub last: NavState,
+    pub gps_withheld: u64,
+    /// Per input: (name, stats).
+    pub inputs: Vec<(String, crate::inputs::InputStats)>,
+}
+
+/// The filter and everything around it that a replay and `sans run` share. PURE.
+pub struct Runner {
+    filter: ComplementaryFilter,
+    base: FilterConfig,
+    pub params: Params,
+    pub decoders: Vec<InputDecoder>,
+    tuning: Tuning,
+    outages: Vec<Outage>,
+    out_period_s: f64,
+    next_row_s: f64,
+    rows: Vec<Row>,
+    pending_fix: Option<LoggedFix>,
+    fixes: Vec<LoggedFix>,
+    frame: Option<LocalFrame>,
+    plain: PlainDr,
+    gps_withheld: u64,
+    fixes_at_last_row: u64,
+    scratch: Vec<Measurement>,
+}
+
+impl Runner {
+    /// `base` carries what is not a parameter (the UTC time at t = 0, when known).
+    pub fn new(
+        params: Params,
+        base: FilterConfig,
+        inputs: Vec<InputSpec>,
+        outages: Vec<Outage>,
+    ) -> Self {
+        let cfg = FilterConfig {
+            origin: base.origin,
+            utc_at_t0_s: base.utc_at_t0_s,
+            ..FilterConfig::from_params(&params)
+        };
+        Runner {
+            filter: ComplementaryFilter::new(cfg),
+            base,
+            tuning: Tuning::from_params(&params),
+            out_period_s: 1.0 / params.get("SANS_OUT_HZ"),
+            params,
+            decoders: inputs.into_iter().map(InputDecoder::new).collect(),
+            outages,
+            next_row_s: f64::NEG_INFINITY,
+            rows: Vec::new(),
+            pending_fix: None,
+            fixes: Vec::new(),
+            frame: None,
+            plain: PlainDr::default(),
+            gps_withheld: 0,
+            fixes_at_last_row: 0,
+            scratch: Vec::new(),
+        }
+    }
+
+    fn config(&self) -> FilterConfig {
+        FilterConfig {
+            origin: self.base.origin,
+            utc_at_t0_s: self.base.utc_at_t0_s,
+            ..FilterConfig::from_params(&self.params)
+        }
+    }
+
+    pub fn state(&self) -> NavState {
+        self.filter.state()
+    }
+
+    /// Replaces the parameters (all of them: the MAVLink service owns the set).
+    pub fn set_params(&mut self, params: Params) {
+        self.params = params;
+        self.tuning = Tuning::from_params(&self.params);
+        self.out_period_s = 1.0 / self.params.get("SANS_OUT_HZ");
+        self.filter.set_config(self.config());
+    }
+
+    pub fn event(&mut self, e: &Event) -> Result<(), ParamError> {
+        match e {
+            Event::Bytes {
+                t_s,
+                input,
+                bytes,
+                datagram,
+            } => {
+                let mut out = std::mem::take(&mut self.scratch);
+                out.clear();
+                if let Some(d) = self.decoders.get_mut(*input) {
+                    d.feed(*t_s, bytes, *datagram, &self.tuning, &mut out);
+                }
+                for m in &out {
+                    self.measurement(m);
+                }
+                self.scratch = out;
+            }
+            Event::Measurement(m) => self.measurement(m),
+            Event::Param { name, value, .. } => {
+                let mut p = self.params.clone();
+                p.set(name, *value)?;
+                self.set_params(p);
+            }
+            Event::Calibrate { .. } => self.filter.begin_calibration(),
+            Event::Restart { .. } => self.filter = ComplementaryFilter::new(self.config()),
+        }
+        Ok(())
+    }
+
+    /// Takes one measurement: notes a fix's error before the filter sees it, withholds GPS in
+    /// an outage, runs plain dead reckoning beside the filter, and makes the rows.
+    pub fn measurement(&mut self, m: &Measurement) {
+        self.plain.advance(m.t_s);
+        match &m.sample {
+            Sample::Gps(fix) => {
+                let withheld = self.outages.iter().any(|o| o.contains(m.t_s));
+                let s = self.filter.state();
+                let at_fix = self.frame.map(|f| {
+                    let ned = f.to_ned(&crate::estimator::geo::GeoPoint::new(
+                        fix.lat_deg,
+                        fix.lon_deg,
+                        0.0,
+                    ));
+                    Vector2::new(ned[0], ned[1])
+                });
+                let logged = LoggedFix {
+                    t_s: m.t_s,
+                    lat_deg: fix.lat_deg,
+                    lon_deg: fix.lon_deg,
+                    withheld,
+                    err_m: at_fix.map(|z| {
+                        // The estimate carried to the fix's time with its own velocity.
+                        (s.pos_ne_m + s.vel_ne_m_s * (m.t_s - s.t_s).max(0.0) - z).norm()
+                    }),
+                    plain_err_m: at_fix
+                        .zip(self.plain.at(m.t_s))
+                        .map(|(z, p)| (p - z).norm()),
+                };
+                self.fixes.push(logged);
+                self.pending_fix = Some(logged);
+                if withheld {
+                    self.gps_withheld += 1;
+                } else {
+                    self.filter.handle(m);
+                    if self.frame.is_none() {
+                        self.frame = self.filter.state().origin.map(LocalFrame::new);
+                    }
+                    if let Some(z) = at_fix.or_else(|| self.frame.map(|_| Vector2::zeros())) {
+                        self.plain.pos_ne_m = Some(z);
+                        self.plain.t_s = m.t_s;
+                    }
+                }
+            }
+            Sample::Compass(c) => {
+                self.filter.handle(m);
+                let decl = match (c.north, c.variation_rad) {
+                    (HeadingNorth::True, _) => 0.0,
+                    (_, Some(v)) => v,
+                    (_, None) => self.filter.state().declination_rad,
+                };
+                self.plain.heading_rad = Some(wrap_2pi(c.heading_rad + decl));
+            }
+            Sample::WaterSpeed(w) => {
+                self.filter.handle(m);
+                self.plain.speed_m_s = Some(w.speed_m_s);
+            }
+            _ => self.filter.handle(m),
+        }
+        let s = self.filter.state();
+        if m.sample.sensor() != Sensor::Gps || s.t_s >= self.next_row_s {
+            self.maybe_row(&s);
+        }
+    }
+
+    fn maybe_row(&mut self, s: &NavState) {
+        if s.t_s < self.next_row_s {
+            return;
+        }
+        self.next_row_s = ((s.t_s / self.out_period_s).floor() + 1.0) * self.out_period_s;
+        let nan = f64::NAN;
+        let fix = self.pending_fix.take();
+        self.rows.push(Row {
+            t_s: s.t_s,
+            roll_deg: s.roll_rad.to_degrees(),
+            pitch_deg: s.pitch_rad.to_degrees(),
+            yaw_deg: wrap_2pi(s.yaw_rad).to_degrees(),
+            vel_n_m_s: s.vel_ne_m_s.x,
+            vel_e_m_s: s.vel_ne_m_s.y,
+            pos_n_m: s.pos_ne_m.x,
+            pos_e_m: s.pos_ne_m.y,
+            depth_m: s.depth_m,
+            lat_deg: s.position.map(|p| p.lat_deg),
+            lon_deg: s.position.map(|p| p.lon_deg),
+            cur_n_m_s: s.current_ne_m_s.x,
+            cur_e_m_s: s.current_ne_m_s.y,
+            gps_used: s.gps_fixes_used > self.fixes_at_last_row,
+            true_roll_deg: nan,
+            true_pitch_deg: nan,
+            true_yaw_deg: nan,
+            true_pos_n_m: nan,
+            true_pos_e_m: nan,
+            true_depth_m: nan,
+            true_cur_n_m_s: nan,
+            true_cur_e_m_s: nan,
+            gps_lat_deg: fix.map(|f| f.lat_deg),
+            gps_lon_deg: fix.map(|f| f.lon_deg),
+            err_m: fix.and_then(|f| f.err_m),
+        });
+        self.fixes_at_last_row = s.gps_fixes_used;
+    }
+
+    pub fn finish(self) -> ReplayOutput {
+        ReplayOutput {
+            last: self.filter.state(),
+            rows: self.rows,
+            fixes: self.fixes,
+            gps_withheld: self.gps_withheld,
+            inputs: self
+                .decoders
+                .iter()
+                .map(|d| (d.spec.name.clone(), d.stats))
+                .collect(),
+        }
+    }
+}
+
+/// A log read into events, ready to run.
+#[derive(Debug, Clone)]
+pub struct Log {
+    pub events: Vec<Event>,
+    /// The inputs that `Event::Bytes` refer to (a recording's), else empty.
+    pub inputs: Vec<InputSpec>,
+    /// Parameters the log brings (a recording's), applied before the user's `--set`.
+    pub params: Vec<(String, f64)>,
+    /// UTC time at t = 0, when the log knows it.
+    pub utc_at_t0_s: Option<f64>,
+    pub kind: &'static str,
+    /// What the reader made of the file, for the user.
+    pub summary: String,
+}
+
+/// Why a log could not be read. Every message names the file and, where it can, the line.
+#[derive(Debug, thiserror::Error)]
+pub enum LogError {
+    #[error("cannot read '{path}': {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("'{path}' line {line}: {why}")]
+    Line {
+        path: String,
+        line: usize,
+        why: String,
+    },
+    #[error("'{path}': {why}")]
+    Content { path: String, why: String },
+}
+
+/// Reads any log `sans replay` knows, by its content: a recording starts with its magic line,
+/// an NMEA log with `$` or `!`, anything else is taken as a .tlog.
+/// `params` gives the GPS latency and the depth-from-pressure values the decoders apply.
+pub fn read_log(path: &std::path::Path, params: &Params) -> Result<Log, LogError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| LogError::Io {
+        path: shown.clone(),
+        source,
+    })?;
+    if bytes.starts_with(record::MAGIC.as_bytes()) {
+        record::parse(&bytes, &shown)
+    } else if bytes.first().is_some_and(|b| *b == b'$' || *b == b'!') {
+        nmea_log::parse(&bytes, &shown, params.get("SANS_GPS_LAT"))
+    } else {
+        tlog::parse(&bytes, &shown, &Tuning::from_params(params))
+    }
+}
+
+/// Runs a log through a runner with `params` and GPS withheld in `outages`.
+pub fn replay(log: &Log, params: &Params, outages: &[Outage]) -> Result<ReplayOutput, ParamError> {
+    let base = FilterConfig {
+        utc_at_t0_s: log.utc_at_t0_s,
+        ..FilterConfig::from_params(params)
+    };
+    let mut r = Runner::new(params.clone(), base, log.inputs.clone(), outages.to_vec());
+    for e in &log.events {
+        r.event(e)?;
+    }
+    Ok(r.finish())
+}
+
+/// One dead-reckoning window: GPS withheld for its length, the error at the first fix after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    pub start_s: f64,
+    pub end_s: f64,
+    /// The filter's error at the first fix after the window, m.
+    pub filter_err_m: f64,
+    /// Plain dead reckoning's error at the same fix, m.
+    pub plain_err_m: f64,
+    /// Distance the vehicle covered over ground in the window (fix to fix), m.
+    pub distance_m: f64,
+}
+
+/// Back-to-back windows of `length_s`, from `first_s` on, each replayed on its own (GPS before
+/// and after it is used), so that every window starts from a filter that had GPS.
+pub fn dr_windows(
+    log: &Log,
+    params: &Params,
+    first_s: f64,
+    length_s: f64,
+) -> Result<Vec<Window>, ParamError> {
+    let all = replay(log, params, &[])?;
+    let last_fix_s = all.fixes.last().map_or(0.0, |f| f.t_s);
+    let mut windows = Vec::new();
+    let mut start_s = first_s;
+    while start_s + length_s < last_fix_s {
+        let end_s = start_s + length_s;
+        let out = replay(log, params, &[Outage { start_s, end_s }])?;
+        let first_after = out.fixes.iter().find(|f| f.t_s >= end_s && !f.withheld);
+        let last_before = out.fixes.iter().rev().find(|f| f.t_s < start_s);
+        if let (Some(f), Some(b)) = (first_after, last_before) {
+            if let (Some(e), Some(p)) = (f.err_m, f.plain_err_m) {
+                let frame = LocalFrame::new(crate::estimator::geo::GeoPoint::new(
+                    b.lat_deg, b.lon_deg, 0.0,
+                ));
+                let d = frame.to_ned(&crate::estimator::geo::GeoPoint::new(
+                    f.lat_deg, f.lon_deg, 0.0,
+                ));
+                windows.push(Window {
+                    start_s,
+                    end_s,
+                    filter_err_m: e,
+                    plain_err_m: p,
+                    distance_m: d[0].hypot(d[1]),
+                });
+            }
+        }
+        start_s = end_s;
+    }
+    Ok(windows)
+}
