@@ -414,14 +414,25 @@ fn spawn_serial(device: String, baud: u32, sink: Sink, mut rx: mpsc::Receiver<Ar
     });
     std::thread::spawn(move || {
         let mut backoff = BACKOFF_MIN;
+        let mut reported = false;
         let mut buf = [0u8; 1024];
         loop {
             let port = serialport::new(&device, baud)
                 .timeout(Duration::from_millis(100))
                 .open();
             let mut port = match port {
-                Ok(p) => p,
-                Err(_) => {
+                Ok(p) => {
+                    if reported {
+                        eprintln!("sans: serial {device}: open again");
+                    }
+                    p
+                }
+                Err(e) => {
+                    // Said once, not at every retry: an absent device is a state, not an event.
+                    if !reported {
+                        eprintln!("sans: serial {device}: cannot open ({e}); retrying");
+                        reported = true;
+                    }
                     std::thread::sleep(backoff);
                     backoff = (backoff * 2).min(BACKOFF_MAX);
                     continue;
@@ -438,7 +449,11 @@ fn spawn_serial(device: String, baud: u32, sink: Sink, mut rx: mpsc::Receiver<Ar
                     Ok(n) => stream.bytes(&buf[..n]),
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                     // The device went away (USB unplugged): close and reopen.
-                    Err(_) => break,
+                    Err(e) => {
+                        eprintln!("sans: serial {device}: lost ({e}); reopening");
+                        reported = true;
+                        break;
+                    }
                 }
                 if sink.is_closed() {
                     return;

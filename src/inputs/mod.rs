@@ -477,11 +477,15 @@ impl InputDecoder {
         self.stats.bytes += bytes.len() as u64;
         let first = out.len();
         if let Parser::Mavlink(framer) = &mut self.parser {
+            let (skipped, bad) = (framer.skipped_bytes, framer.bad_frames);
             framer.push(bytes);
             let mut frames = Vec::new();
             while let Some((_, msg, _)) = framer.next_message() {
                 frames.push(msg);
             }
+            // A run of garbage counts once, as a bad line does; each bad frame (checksum) once.
+            self.stats.malformed +=
+                (framer.bad_frames - bad) + u64::from(framer.skipped_bytes > skipped);
             for msg in frames {
                 let mut readings = mavlink_in::decode(&msg, &self.spec.mounting.raw_imu);
                 if let Some(kind) = imu_message_name(&msg) {

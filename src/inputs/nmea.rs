@@ -76,8 +76,9 @@ pub struct NmeaAssembler {
     pub gps_latency_s: f64,
     fix_source: Option<(u8, f64)>,
     heading_source: Option<(u8, f64)>,
-    /// (date, time of day) of the last fix taken.
+    /// (date, time of day) of the last fix taken, and the sentence it came from.
     last_fix_utc: Option<(Option<Date>, f64)>,
+    last_fix_formatter: String,
     repeats_in_row: u32,
     frozen: bool,
     date: Option<Date>,
@@ -207,6 +208,12 @@ impl NmeaAssembler {
                 if let Some(tod) = utc.time_of_day_s {
                     let key = (self.date, tod);
                     if self.last_fix_utc == Some(key) {
+                        if self.last_fix_formatter != formatter {
+                            // A better sentence of the fix already taken, seen for the first
+                            // time: the same fix, not a repeat.
+                            self.last_fix_formatter = formatter.to_string();
+                            return Outcome::Used;
+                        }
                         self.repeats_in_row += 1;
                         if self.repeats_in_row >= FROZEN_AFTER {
                             self.frozen = true;
@@ -214,6 +221,7 @@ impl NmeaAssembler {
                         return Outcome::Repeated;
                     }
                     self.last_fix_utc = Some(key);
+                    self.last_fix_formatter = formatter.to_string();
                 }
                 self.repeats_in_row = 0;
                 self.frozen = false;
@@ -358,7 +366,7 @@ mod tests {
             (m5[0].t_s - 10.85).abs() < 1e-12,
             "arrival less the latency"
         );
-        assert_eq!(f.hdop, Some(0.9));
+        assert!((f.hdop.unwrap() - 0.9).abs() < 1e-6, "the crate reads f32");
         assert_eq!(f.satellites, Some(8));
         // 1994-03-23 12:35:20 UTC.
         assert_eq!(f.utc_unix_s, Some(764_426_120.0));

@@ -4,4 +4,5 @@ mod cli;
 mod common;
 mod estimator;
 mod paper;
+mod replay;
 mod robustness;

@@ -1,0 +1,495 @@
+//! Real logs and real-sensor inputs: the sailing boat's NMEA log (dead reckoning against plain
+//! dead reckoning), a .tlog, recordings replayed bit for bit, and garbage on every input.
+
+use rand::{Rng, SeedableRng};
+use sans::config::Config;
+use sans::inputs::{InputDecoder, InputSpec, Tuning};
+use sans::mavlink::dialect::sans::*;
+use sans::measurement::{Sample, Sensor};
+use sans::params::Params;
+use sans::replay::record::Recorder;
+use sans::replay::{self, Event, Runner};
+use std::path::{Path, PathBuf};
+
+fn sailing_log() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nmea/irene-2014-06-18.nmea")
+}
+
+fn params_of(config: &str) -> Params {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let mut p = Params::default();
+    for (n, v) in Config::load(Path::new(&format!("{root}/configs/{config}")))
+        .unwrap()
+        .params
+    {
+        p.set(&n, v).unwrap();
+    }
+    p
+}
+
+#[test]
+fn sailing_log_dead_reckoning_beats_plain_dead_reckoning_over_3_2_minute_windows() {
+    let params = params_of("sailing-log.toml");
+    let log = replay::read_log(&sailing_log(), &params).unwrap();
+    let windows = replay::dr_windows(&log, &params, 300.0, 192.0).unwrap();
+    for w in &windows {
+        eprintln!(
+            "window {:5.0}-{:5.0} s, {:4.0} m covered: filter {:5.1} m, plain {:5.1} m",
+            w.start_s, w.end_s, w.distance_m, w.filter_err_m, w.plain_err_m
+        );
+    }
+    // 3857 s of log, windows from 300 s: 18 whole ones.
+    assert_eq!(windows.len(), 18);
+    let mean = |f: fn(&replay::Window) -> f64| windows.iter().map(f).sum::<f64>() / 18.0;
+    let (filter, plain) = (mean(|w| w.filter_err_m), mean(|w| w.plain_err_m));
+    let better = windows
+        .iter()
+        .filter(|w| w.filter_err_m < w.plain_err_m)
+        .count();
+    eprintln!("mean: filter {filter:.1} m, plain {plain:.1} m, better in {better}/18");
+    assert!(
+        filter < 0.5 * plain,
+        "filter {filter:.1} m vs plain {plain:.1} m"
+    );
+    assert!(better >= 15, "filter better in only {better} of 18 windows");
+    // The paper's filter alone (no scale learning) cannot absorb the log wheel's scale error.
+    let mut paper = params.clone();
+    paper.set("SANS_K5", 0.0).unwrap();
+    let w0 = replay::dr_windows(&log, &paper, 300.0, 192.0).unwrap();
+    let paper_mean = w0.iter().map(|w| w.filter_err_m).sum::<f64>() / w0.len() as f64;
+    eprintln!("paper's filter (K5 = 0): mean {paper_mean:.1} m");
+    assert!(paper_mean > 1.5 * filter);
+}
+
+#[test]
+fn sailing_log_replays_from_its_first_fix_and_follows_every_fix() {
+    let params = params_of("sailing-log.toml");
+    let log = replay::read_log(&sailing_log(), &params).unwrap();
+    assert!(log.summary.contains("0 malformed"), "{}", log.summary);
+    assert!(
+        log.summary.contains("233 repeated fixes"),
+        "{}",
+        log.summary
+    );
+    // 2014-06-18 16:36:46 UTC.
+    assert_eq!(log.utc_at_t0_s, Some(1_403_109_406.0));
+    let out = replay::replay(&log, &params, &[]).unwrap();
+    assert_eq!(out.rows[0].t_s, 0.0);
+    // 3417 RMCs less the 233 byte-identical repeats.
+    assert_eq!(out.fixes.len(), 3184);
+    assert_eq!(out.last.gps_fixes_used, 3184);
+    let mut errs: Vec<f64> = out.fixes.iter().filter_map(|f| f.err_m).collect();
+    errs.sort_by(f64::total_cmp);
+    let (median, p95) = (errs[errs.len() / 2], errs[errs.len() * 95 / 100]);
+    eprintln!("error at each fix before it is used: median {median:.2} m, 95 % {p95:.2} m");
+    // The log's positions are 1.9 m by 1.3 m squares: one fix ahead is within about that.
+    assert!(median < 1.5 && p95 < 3.0, "median {median} m, 95 % {p95} m");
+    // The learnt log scale: GPS speed over water speed is about 1.23 on this log.
+    let scale = out.last.speed_scale;
+    assert!((1.15..1.32).contains(&scale), "speed scale {scale}");
+    // The headings are the HDG's, with its variation of 1° E: heading source counted, no
+    // duplicates of VHW's heading reaching the filter.
+    let compass = out.last.counters.of(Sensor::Compass);
+    assert!(
+        compass.accepted >= 3400 && compass.rejected <= 3,
+        "{compass:?}"
+    );
+}
+
+#[test]
+fn replay_command_withholds_gps_in_its_window_and_writes_the_gps_columns() {
+    let dir = std::env::temp_dir().join(format!("sans-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv_path = dir.join("out.csv");
+    let root = env!("CARGO_MANIFEST_DIR");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_sans"))
+        .args(["replay"])
+        .arg(sailing_log())
+        .args(["--config", &format!("{root}/configs/sailing-log.toml")])
+        .args([
+            "--gps-outage",
+            "1000:1192",
+            "--set",
+            "SANS_OUT_HZ=1",
+            "--out",
+        ])
+        .arg(&csv_path)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("NMEA 0183 log"), "{err}");
+    let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
+    let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
+    assert_eq!(header.len(), 25);
+    assert_eq!(&header[22..], ["gps_lat_deg", "gps_lon_deg", "err_m"]);
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (t, used, err_m, true_yaw) = (
+        col("t_s"),
+        col("gps_used"),
+        col("err_m"),
+        col("true_yaw_deg"),
+    );
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+    let tv = |r: &csv::StringRecord| r[t].parse::<f64>().unwrap();
+    let inside: Vec<_> = rows
+        .iter()
+        .filter(|r| (1001.0..1192.0).contains(&tv(r)))
+        .collect();
+    assert!(inside.len() > 150);
+    assert!(
+        inside.iter().all(|r| &r[used] == "0"),
+        "a fix was used inside the outage"
+    );
+    assert!(
+        rows.iter().all(|r| r[true_yaw].is_empty()),
+        "a log has no truth"
+    );
+    // The error grows through the window, and the first fix after it shows how far.
+    let e = |r: &csv::StringRecord| r[err_m].parse::<f64>().ok();
+    let before: Vec<f64> = rows
+        .iter()
+        .filter(|r| (900.0..1000.0).contains(&tv(r)))
+        .filter_map(e)
+        .collect();
+    let after = rows
+        .iter()
+        .find(|r| tv(r) >= 1192.0 && e(r).is_some())
+        .unwrap();
+    let worst_before = before.iter().cloned().fold(0.0, f64::max);
+    eprintln!(
+        "error before the outage at most {worst_before:.1} m, after 192 s {:.1} m",
+        e(after).unwrap()
+    );
+    assert!(worst_before < 8.0 && e(after).unwrap() > 2.0 * worst_before);
+    let withheld: u32 = err
+        .split("withheld ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    // About one fix a second, less the log's skipped seconds.
+    assert!((140..=192).contains(&withheld), "{withheld} fixes withheld");
+}
+
+/// An input of the given format fed from a [[input]] table.
+fn input(toml_text: &str) -> InputSpec {
+    let t: toml::Table = toml_text.parse().unwrap();
+    InputSpec::from_toml(0, &t).unwrap()
+}
+
+#[test]
+fn inputs_apply_their_mounting_and_calibration() {
+    let tuning = Tuning::from_params(&Params::default());
+    let mut d = InputDecoder::new(input(
+        r#"url = "udpin:127.0.0.1:1"
+format = "line"
+axes = ["x", "-y", "-z"]
+speed_scale = 1.1
+depth_offset_m = 0.25
+hard_iron = [10.0, 0.0, 0.0]"#,
+    ));
+    let mut out = Vec::new();
+    d.feed(
+        1.0,
+        b"IMU,0.1,0.2,0.3,0.0,0.0,9.8\nSPEED,2.0\nDEPTH,3.0\nMAG,30,0,-40\nPRESS,201325\n",
+        false,
+        &tuning,
+        &mut out,
+    );
+    assert_eq!(out.len(), 5, "{out:?}");
+    let Sample::Imu(imu) = out[0].sample else {
+        panic!()
+    };
+    // Upside down: sensor y and z point to body −y and −z.
+    assert_eq!(imu.gyro_rad_s, nalgebra::Vector3::new(0.1, -0.2, -0.3));
+    assert_eq!(imu.accel_m_s2.z, -9.8);
+    let Sample::WaterSpeed(w) = out[1].sample else {
+        panic!()
+    };
+    assert!((w.speed_m_s - 2.2).abs() < 1e-12);
+    let Sample::Depth(dep) = out[2].sample else {
+        panic!()
+    };
+    assert!((dep.depth_m - 3.25).abs() < 1e-12);
+    let Sample::Magnetometer(m) = out[3].sample else {
+        panic!()
+    };
+    assert_eq!(m.field_body, nalgebra::Vector3::new(20.0, 0.0, 40.0));
+    // 100 kPa over the surface in sea water: 9.95 m, plus the offset.
+    let Sample::Depth(p) = out[4].sample else {
+        panic!()
+    };
+    assert!((p.depth_m - (100_000.0 / (1025.0 * 9.80665) + 0.25)).abs() < 1e-9);
+    // Only what `use` names feeds the filter.
+    let mut d = InputDecoder::new(input(
+        "url = \"udpin:127.0.0.1:1\"\nformat = \"line\"\nuse = [\"depth\"]",
+    ));
+    out.clear();
+    d.feed(1.0, b"SPEED,2.0\nDEPTH,3.0\n", false, &tuning, &mut out);
+    assert_eq!(out.len(), 1);
+    assert_eq!(out[0].sample.sensor(), Sensor::Depth);
+}
+
+#[test]
+fn a_bad_input_table_is_refused_with_its_name_and_key() {
+    let err = |body: &str| {
+        Config::parse(&format!("[[input]]\nname = \"gps\"\n{body}\n"), "x.toml")
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err("url = \"serial:/dev/ttyUSB0:4800\"\nformat = \"nmea\"\nbaud = 4800");
+    assert!(
+        e.contains("input 'gps'") && e.contains("unknown key 'baud'"),
+        "{e}"
+    );
+    let e = err("url = \"serial:/dev/ttyUSB0:4800\"\nformat = \"garmin\"");
+    assert!(e.contains("unknown format 'garmin'"), "{e}");
+    let e = err("url = \"udpout:127.0.0.1:10110\"\nformat = \"nmea\"");
+    assert!(e.contains("udpin"), "{e}");
+    let e = err("url = \"serial:/dev/x:4800\"\nformat = \"line\"\naxes = [\"x\", \"x\", \"z\"]");
+    assert!(e.contains("axes"), "{e}");
+    let e = err("url = \"serial:/dev/x:4800\"\nformat = \"line\"\naxes = [\"x\", \"y\", \"-z\"]");
+    assert!(e.contains("reflection"), "{e}");
+    let e = err("url = \"serial:/dev/x:4800\"\nformat = \"tcm2\"\nuse = [\"gps\"]");
+    assert!(e.contains("a tcm2 input gives no gps"), "{e}");
+    let e = err("format = \"nmea\"");
+    assert!(e.contains("url is missing"), "{e}");
+    let two = "[[input]]\nname = \"a\"\nurl = \"udpin:127.0.0.1:1\"\nformat = \"nmea\"\n";
+    let e = Config::parse(&format!("{two}{two}"), "x.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("two inputs have this name"), "{e}");
+}
+
+#[test]
+fn garbage_on_every_input_is_counted_and_never_reaches_the_filter_as_nan() {
+    let tuning = Tuning::from_params(&Params::default());
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
+    for format in ["nmea", "tcm2", "line", "mavlink"] {
+        let mut d = InputDecoder::new(input(&format!(
+            "url = \"udpin:127.0.0.1:1\"\nformat = \"{format}\""
+        )));
+        let mut out = Vec::new();
+        for k in 0..2000 {
+            let n = rng.random_range(1..200);
+            let mut junk: Vec<u8> = (0..n).map(|_| rng.random()).collect();
+            if k % 3 == 0 {
+                junk.push(b'\n');
+            }
+            d.feed(k as f64 * 0.01, &junk, k % 2 == 0, &tuning, &mut out);
+        }
+        assert!(d.stats.malformed > 100, "{format}: {:?}", d.stats);
+        for m in &out {
+            // Whatever random bytes happened to decode must be numbers the filter can judge.
+            let finite = match &m.sample {
+                Sample::Imu(s) => s
+                    .gyro_rad_s
+                    .iter()
+                    .chain(s.accel_m_s2.iter())
+                    .all(|x| x.is_finite()),
+                Sample::Magnetometer(s) => s.field_body.iter().all(|x| x.is_finite()),
+                Sample::Compass(c) => c.heading_rad.is_finite(),
+                Sample::WaterSpeed(w) => w.speed_m_s.is_finite(),
+                Sample::Depth(x) => x.depth_m.is_finite(),
+                Sample::Gps(g) => g.lat_deg.is_finite() && g.lon_deg.is_finite(),
+            };
+            assert!(finite, "{format}: {m:?}");
+        }
+    }
+}
+
+/// A recording made by the runner as `sans run` drives it, then read back.
+#[test]
+fn a_recording_replays_bit_for_bit() {
+    let text = std::fs::read(sailing_log()).unwrap();
+    let specs = vec![
+        input("name = \"nmea\"\nurl = \"udpin:127.0.0.1:1\"\nformat = \"nmea\""),
+        {
+            let t: toml::Table = "name = \"imu\"\nurl = \"serial:/dev/x:115200\"\nformat = \"line\"\naxes = [\"x\", \"-y\", \"-z\"]"
+                .parse()
+                .unwrap();
+            InputSpec::from_toml(1, &t).unwrap()
+        },
+    ];
+    let params = params_of("sailing-log.toml");
+    let base = sans::estimator::FilterConfig {
+        utc_at_t0_s: Some(1_403_109_406.0),
+        ..sans::estimator::FilterConfig::from_params(&params)
+    };
+    let mut live = Runner::new(params.clone(), base.clone(), specs.clone(), Vec::new());
+    let mut file = Vec::new();
+    let mut rec = Recorder::start(&mut file, "test", 1_403_109_406.0, &params, &specs).unwrap();
+    let mut rng = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(3);
+    let (mut p, mut t_s) = (0, 0.0);
+    let mut k = 0;
+    while p < text.len() {
+        // Serial reads end anywhere, mid-line included.
+        let n = rng.random_range(1..120).min(text.len() - p);
+        t_s += rng.random_range(0.001..0.05);
+        let mut events = vec![Event::Bytes {
+            t_s,
+            input: 0,
+            bytes: text[p..p + n].to_vec(),
+            datagram: false,
+        }];
+        p += n;
+        k += 1;
+        if k % 5 == 0 {
+            let imu = format!(
+                "IMU,0.01,0.0,{:.4},0.1,0.0,9.80665\n",
+                (k as f64 * 0.1).sin() * 0.01
+            );
+            events.push(Event::Bytes {
+                t_s: t_s + 1e-4,
+                input: 1,
+                bytes: imu.into_bytes(),
+                datagram: false,
+            });
+        }
+        if k == 4000 {
+            events.push(Event::Param {
+                t_s,
+                name: "SANS_K4".into(),
+                value: 0.01,
+            });
+        }
+        if k % 997 == 0 {
+            events.push(Event::Bytes {
+                t_s,
+                input: 0,
+                bytes: vec![0, 0xff, b'$', b'G', 0x80, b'\n'],
+                datagram: false,
+            });
+        }
+        for e in &events {
+            rec.event(e).unwrap();
+            live.event(e).unwrap();
+        }
+    }
+    rec.flush().unwrap();
+    let live = live.finish();
+    assert!(live.rows.len() > 300, "{} rows", live.rows.len());
+    let path = std::env::temp_dir().join(format!("sans-rec-{}.txt", std::process::id()));
+    std::fs::write(&path, &file).unwrap();
+    let log = replay::read_log(&path, &Params::default()).unwrap();
+    let mut replay_params = Params::default();
+    for (n, v) in &log.params {
+        replay_params.set(n, *v).unwrap();
+    }
+    for _ in 0..2 {
+        let again = replay::replay(&log, &replay_params, &[]).unwrap();
+        assert_eq!(again.rows.len(), live.rows.len());
+        for (a, b) in again.rows.iter().zip(&live.rows) {
+            // Bit for bit (NaN truth columns compared by their bits).
+            assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        }
+        assert_eq!(again.last.counters, live.last.counters);
+        assert_eq!(again.inputs, live.inputs);
+    }
+    assert!(live.inputs[0].1.malformed >= 4, "{:?}", live.inputs);
+}
+
+/// GPS_RAW_INT, HIGHRES_IMU and SCALED_PRESSURE of a simulated drive, written as a .tlog.
+#[test]
+fn a_tlog_replays_through_the_mavlink_decoders() {
+    use sans::mavlink::frame::encode;
+    let spec = sans::sim::find_scenario("golf-cart").unwrap().build();
+    let mut sim = sans::sim::Simulation::new(spec, 1);
+    let t0_us: u64 = 1_718_700_000_000_000;
+    let mut tlog = Vec::new();
+    let mut push = |t_s: f64, msg: MavMessage| {
+        tlog.extend_from_slice(&(t0_us + (t_s * 1e6) as u64).to_be_bytes());
+        tlog.extend(encode(Default::default(), &msg));
+    };
+    let mut buf = Vec::new();
+    let mut last_truth = None;
+    let mut last_depth_m = f64::NAN;
+    let field_ned = nalgebra::Vector3::new(0.2, 0.0, 0.45);
+    for _ in 0..(120.0 / sim.dt_s()) as usize {
+        buf.clear();
+        let truth = sim.step(&mut buf);
+        let e = truth.vehicle.euler_rad;
+        for m in &buf {
+            match &m.sample {
+                Sample::Imu(s) => {
+                    // The field the body sees at its true attitude (heading from magnetic north).
+                    let b = nalgebra::Rotation3::from_euler_angles(e.x, e.y, e.z).transpose()
+                        * field_ned;
+                    push(
+                        m.t_s,
+                        MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
+                            xacc: s.accel_m_s2.x as f32,
+                            yacc: s.accel_m_s2.y as f32,
+                            zacc: s.accel_m_s2.z as f32,
+                            xgyro: s.gyro_rad_s.x as f32,
+                            ygyro: s.gyro_rad_s.y as f32,
+                            zgyro: s.gyro_rad_s.z as f32,
+                            xmag: b.x as f32,
+                            ymag: b.y as f32,
+                            zmag: b.z as f32,
+                            fields_updated: HighresImuUpdatedFlags::from_bits_truncate(0x1FF),
+                            ..Default::default()
+                        }),
+                    )
+                }
+                Sample::Gps(g) => push(
+                    m.t_s,
+                    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                        time_usec: t0_us + (m.t_s * 1e6) as u64,
+                        fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
+                        lat: (g.lat_deg * 1e7).round() as i32,
+                        lon: (g.lon_deg * 1e7).round() as i32,
+                        eph: 90,
+                        satellites_visible: 9,
+                        vel: u16::MAX,
+                        cog: u16::MAX,
+                        ..Default::default()
+                    }),
+                ),
+                Sample::Depth(d) => {
+                    last_depth_m = d.depth_m;
+                    push(
+                        m.t_s,
+                        MavMessage::SCALED_PRESSURE(SCALED_PRESSURE_DATA {
+                            press_abs: ((101_325.0 + 1025.0 * 9.80665 * (d.depth_m + 2.0)) / 100.0)
+                                as f32,
+                            ..Default::default()
+                        }),
+                    )
+                }
+                _ => {}
+            }
+        }
+        last_truth = Some(truth);
+    }
+    // Garbage between records, as a truncated write leaves it.
+    tlog.extend_from_slice(&[0x12, 0x34, 0xFD, 0x01]);
+    let path = std::env::temp_dir().join(format!("sans-{}.tlog", std::process::id()));
+    std::fs::write(&path, &tlog).unwrap();
+    let mut params = Params::default();
+    params.set("SANS_DECL_AUTO", 0.0).unwrap();
+    let log = replay::read_log(&path, &params).unwrap();
+    assert_eq!(log.kind, "MAVLink telemetry log");
+    let out = replay::replay(&log, &params, &[]).unwrap();
+    let c = out.last.counters;
+    assert!(c.of(Sensor::Imu).accepted > 11_000, "{c:?}");
+    assert!(c.of(Sensor::Gps).accepted > 100, "{c:?}");
+    let mut errs: Vec<f64> = out.fixes.iter().filter_map(|f| f.err_m).collect();
+    errs.sort_by(f64::total_cmp);
+    let median = errs[errs.len() / 2];
+    eprintln!("tlog: error at fixes median {median:.2} m");
+    // Inertial between 1 Hz fixes (no water speed in these messages) with 1–2 m GPS noise.
+    assert!(median < 5.0, "median {median} m");
+    // Depth from pressure: the sensor's last reading, written 2 m deeper, in sea water.
+    let truth = last_truth.unwrap();
+    let d = out.last.depth_m - (last_depth_m + 2.0);
+    assert!(d.abs() < 0.001, "depth off by {d} m");
+    // Heading from the levelled magnetometer (declination 0: the field's north is true north).
+    let yaw_err = sans::estimator::angles::wrap_pi(out.last.yaw_rad - truth.vehicle.euler_rad.z);
+    assert!(
+        yaw_err.abs().to_degrees() < 2.0,
+        "yaw error {:.2}°",
+        yaw_err.to_degrees()
+    );
+}
