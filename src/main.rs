@@ -262,12 +262,18 @@ fn replay(
     }
     // The user's values, checked before the log is read; the log's own come first.
     let mut user: Vec<(String, f64)> = Vec::new();
+    // An NMEA log's instruments are mounted as the config's first NMEA input says.
+    let mut nmea_mounting = Default::default();
     if let Some(path) = config {
-        user.extend(
-            Config::load(&path)
-                .map_err(|e| bad_args(e.to_string()))?
-                .params,
-        );
+        let c = Config::load(&path).map_err(|e| bad_args(e.to_string()))?;
+        if let Some(i) = c
+            .inputs
+            .iter()
+            .find(|i| i.format == sans::inputs::Format::Nmea)
+        {
+            nmea_mounting = i.mounting.nmea();
+        }
+        user.extend(c.params);
     }
     for s in &sets {
         let (name, value) = parse_assignment(s).map_err(RunError::from)?;
@@ -278,7 +284,8 @@ fn replay(
         params.set(n, *v).map_err(RunError::from)?;
     }
     let mut sink = out.as_deref().map(open_out).transpose()?;
-    let log = replay::read_log(&log_path, &params).map_err(|e| bad_args(e.to_string()))?;
+    let log =
+        replay::read_log(&log_path, &params, nmea_mounting).map_err(|e| bad_args(e.to_string()))?;
     let mut params = sans::params::Params::default();
     for (n, v) in log.params.iter().chain(user.iter()) {
         params

@@ -439,13 +439,20 @@ pub struct InputDecoder {
     pub stats: InputStats,
 }
 
+impl Mounting {
+    /// What of the mounting applies to NMEA instruments.
+    pub fn nmea(&self) -> NmeaMounting {
+        NmeaMounting {
+            heading_offset_rad: self.heading_offset_rad,
+            speed_scale: self.speed_scale,
+        }
+    }
+}
+
 impl InputDecoder {
     pub fn new(spec: InputSpec) -> Self {
         let parser = match spec.format {
-            Format::Nmea => Parser::Nmea(Box::new(NmeaAssembler::new(NmeaMounting {
-                heading_offset_rad: spec.mounting.heading_offset_rad,
-                speed_scale: spec.mounting.speed_scale,
-            }))),
+            Format::Nmea => Parser::Nmea(Box::new(NmeaAssembler::new(spec.mounting.nmea()))),
             Format::Tcm2 => Parser::Tcm2,
             Format::Line => Parser::Line,
             Format::Mavlink => Parser::Mavlink(Box::new(Framer::new())),
@@ -575,6 +582,14 @@ impl InputDecoder {
                 }
             }
             Parser::Tcm2 => match tcm2::decode(text) {
+                // The compass itself says its heading is not to be trusted.
+                Ok(r)
+                    if r.error_flags.is_some_and(|e| {
+                        e & (tcm2::ERR_DISTORTION | tcm2::ERR_MAGNETOMETER_RANGE) != 0
+                    }) =>
+                {
+                    Err(())
+                }
                 Ok(r) => {
                     self.tcm2_reading(t_s, r, out);
                     Ok(true)

@@ -14,6 +14,7 @@ pub mod tlog;
 use crate::estimator::angles::wrap_2pi;
 use crate::estimator::geo::LocalFrame;
 use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use crate::inputs::nmea::NmeaMounting;
 use crate::inputs::{InputDecoder, InputSpec, Tuning};
 use crate::measurement::{HeadingNorth, Measurement, Sample, Sensor};
 use crate::offline::{Outage, Row};
@@ -350,8 +351,13 @@ pub enum LogError {
 
 /// Reads any log `sans replay` knows, by its content: a recording starts with its magic line,
 /// an NMEA log with `$` or `!`, anything else is taken as a .tlog.
-/// `params` gives the GPS latency and the depth-from-pressure values the decoders apply.
-pub fn read_log(path: &std::path::Path, params: &Params) -> Result<Log, LogError> {
+/// `params` gives the GPS latency and the depth-from-pressure values the decoders apply;
+/// `nmea_mounting` the heading offset and speed scale of an NMEA log's instruments.
+pub fn read_log(
+    path: &std::path::Path,
+    params: &Params,
+    nmea_mounting: NmeaMounting,
+) -> Result<Log, LogError> {
     let shown = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| LogError::Io {
         path: shown.clone(),
@@ -360,7 +366,7 @@ pub fn read_log(path: &std::path::Path, params: &Params) -> Result<Log, LogError
     if bytes.starts_with(record::MAGIC.as_bytes()) {
         record::parse(&bytes, &shown)
     } else if bytes.first().is_some_and(|b| *b == b'$' || *b == b'!') {
-        nmea_log::parse(&bytes, &shown, params.get("SANS_GPS_LAT"))
+        nmea_log::parse(&bytes, &shown, params.get("SANS_GPS_LAT"), nmea_mounting)
     } else {
         tlog::parse(&bytes, &shown, &Tuning::from_params(params))
     }

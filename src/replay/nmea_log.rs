@@ -29,8 +29,13 @@ fn utc_of(r: &Reading) -> Option<UtcStamp> {
     }
 }
 
-/// Reads a log; `gps_latency_s` as SANS_GPS_LAT.
-pub fn parse(bytes: &[u8], path: &str, gps_latency_s: f64) -> Result<Log, LogError> {
+/// Reads a log; `gps_latency_s` as SANS_GPS_LAT, the instruments mounted as `mounting` says.
+pub fn parse(
+    bytes: &[u8],
+    path: &str,
+    gps_latency_s: f64,
+    mounting: NmeaMounting,
+) -> Result<Log, LogError> {
     let text = String::from_utf8_lossy(bytes);
     // First pass: which sentence keeps the time.
     let clock_formatter = text
@@ -52,7 +57,7 @@ pub fn parse(bytes: &[u8], path: &str, gps_latency_s: f64) -> Result<Log, LogErr
             why: "no GGA, GNS, RMC or GLL sentence with a time: the log has no clock".into(),
         })?;
 
-    let mut assembler = NmeaAssembler::new(NmeaMounting::default());
+    let mut assembler = NmeaAssembler::new(mounting);
     assembler.gps_latency_s = gps_latency_s;
     let mut events = Vec::new();
     let mut out = Vec::new();

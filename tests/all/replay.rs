@@ -30,7 +30,7 @@ fn params_of(config: &str) -> Params {
 #[test]
 fn sailing_log_dead_reckoning_beats_plain_dead_reckoning_over_3_2_minute_windows() {
     let params = params_of("sailing-log.toml");
-    let log = replay::read_log(&sailing_log(), &params).unwrap();
+    let log = replay::read_log(&sailing_log(), &params, Default::default()).unwrap();
     let windows = replay::dr_windows(&log, &params, 300.0, 192.0).unwrap();
     for w in &windows {
         eprintln!(
@@ -64,7 +64,7 @@ fn sailing_log_dead_reckoning_beats_plain_dead_reckoning_over_3_2_minute_windows
 #[test]
 fn sailing_log_replays_from_its_first_fix_and_follows_every_fix() {
     let params = params_of("sailing-log.toml");
-    let log = replay::read_log(&sailing_log(), &params).unwrap();
+    let log = replay::read_log(&sailing_log(), &params, Default::default()).unwrap();
     assert!(log.summary.contains("0 malformed"), "{}", log.summary);
     assert!(
         log.summary.contains("233 repeated fixes"),
@@ -86,6 +86,7 @@ fn sailing_log_replays_from_its_first_fix_and_follows_every_fix() {
     assert!(median < 1.5 && p95 < 3.0, "median {median} m, 95 % {p95} m");
     // The learnt log scale: GPS speed over water speed is about 1.23 on this log.
     let scale = out.last.speed_scale;
+    eprintln!("learnt speed scale at the end of the log: {scale:.3}");
     assert!((1.15..1.32).contains(&scale), "speed scale {scale}");
     // The headings are the HDG's, with its variation of 1° E: heading source counted, no
     // duplicates of VHW's heading reaching the filter.
@@ -372,7 +373,7 @@ fn a_recording_replays_bit_for_bit() {
     assert!(live.rows.len() > 300, "{} rows", live.rows.len());
     let path = std::env::temp_dir().join(format!("sans-rec-{}.txt", std::process::id()));
     std::fs::write(&path, &file).unwrap();
-    let log = replay::read_log(&path, &Params::default()).unwrap();
+    let log = replay::read_log(&path, &Params::default(), Default::default()).unwrap();
     let mut replay_params = Params::default();
     for (n, v) in &log.params {
         replay_params.set(n, *v).unwrap();
@@ -469,7 +470,7 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
     std::fs::write(&path, &tlog).unwrap();
     let mut params = Params::default();
     params.set("SANS_DECL_AUTO", 0.0).unwrap();
-    let log = replay::read_log(&path, &params).unwrap();
+    let log = replay::read_log(&path, &params, Default::default()).unwrap();
     assert_eq!(log.kind, "MAVLink telemetry log");
     let out = replay::replay(&log, &params, &[]).unwrap();
     let c = out.last.counters;
