@@ -9,7 +9,7 @@
 
 use crate::config::Config;
 use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
-use crate::inputs::{InputStats, Tuning};
+use crate::inputs::InputStats;
 use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
 use crate::mavlink::dialect::sans::{MavMessage, MavSeverity};
@@ -95,7 +95,6 @@ struct RealSensors {
     shown: Vec<InputStats>,
     shown_rejected: u64,
     frozen: Vec<bool>,
-    scratch: Vec<Measurement>,
 }
 
 impl RealSensors {
@@ -264,7 +263,6 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 shown: vec![InputStats::default(); n],
                 shown_rejected: 0,
                 frozen: vec![false; n],
-                scratch: Vec::new(),
             }))
         }
     };
@@ -313,6 +311,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     };
     let end_s = opts.duration_s.unwrap_or(f64::INFINITY);
+    let mut inputs_open = real;
 
     loop {
         tokio::select! {
@@ -384,26 +383,20 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     break;
                 }
             }
-            chunk = chunk_rx.recv(), if real => {
-                let Some(chunk) = chunk else { continue };
+            chunk = chunk_rx.recv(), if inputs_open => {
+                // Every input task gone (cannot happen while their handles live): stop polling.
+                let Some(chunk) = chunk else { inputs_open = false; continue };
                 let Core::Real(r) = &mut core else { continue };
                 let t_s = chunk.arrival.saturating_duration_since(boot).as_secs_f64();
                 let e = Event::Bytes { t_s, input: chunk.input, bytes: chunk.bytes, datagram: chunk.datagram };
                 r.record(&e);
                 let Event::Bytes { bytes, datagram, .. } = &e else { unreachable!() };
-                let mut out = std::mem::take(&mut r.scratch);
-                out.clear();
-                if let Some(d) = r.runner.decoders.get_mut(chunk.input) {
-                    d.feed(t_s, bytes, *datagram, &Tuning::from_params(&component.params), &mut out);
-                }
-                for m in &out {
+                for m in r.runner.bytes(t_s, chunk.input, bytes, *datagram) {
                     r.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
                     if let Sample::Gps(fix) = &m.sample {
                         component.note_gps(*fix, m.t_s);
                     }
-                    r.runner.measurement(m);
                 }
-                r.scratch = out;
             }
             incoming = in_rx.recv() => {
                 let Some(inc) = incoming else { break };

@@ -177,15 +177,7 @@ impl Runner {
                 bytes,
                 datagram,
             } => {
-                let mut out = std::mem::take(&mut self.scratch);
-                out.clear();
-                if let Some(d) = self.decoders.get_mut(*input) {
-                    d.feed(*t_s, bytes, *datagram, &self.tuning, &mut out);
-                }
-                for m in &out {
-                    self.measurement(m);
-                }
-                self.scratch = out;
+                self.bytes(*t_s, *input, bytes, *datagram);
             }
             Event::Measurement(m) => self.measurement(m),
             Event::Param { name, value, .. } => {
@@ -197,6 +189,21 @@ impl Runner {
             Event::Restart { .. } => self.filter = ComplementaryFilter::new(self.config()),
         }
         Ok(())
+    }
+
+    /// Bytes an input received at `t_s`: decoded, and every measurement they complete taken.
+    /// Returns those measurements (for the caller's bookkeeping: which sensors spoke).
+    pub fn bytes(&mut self, t_s: f64, input: usize, bytes: &[u8], datagram: bool) -> &[Measurement] {
+        let mut out = std::mem::take(&mut self.scratch);
+        out.clear();
+        if let Some(d) = self.decoders.get_mut(input) {
+            d.feed(t_s, bytes, datagram, &self.tuning, &mut out);
+        }
+        for m in &out {
+            self.measurement(m);
+        }
+        self.scratch = out;
+        &self.scratch
     }
 
     /// Takes one measurement: notes a fix's error before the filter sees it, withholds GPS in
