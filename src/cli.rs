@@ -106,7 +106,7 @@ pub enum Command {
         /// Dead-reckoning evaluation: withhold GPS in back-to-back windows of this many seconds,
         /// each replayed on its own, and print the filter's and plain dead reckoning's error at
         /// the end of each.
-        #[arg(long, value_name = "SECONDS")]
+        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
         dr_windows: Option<f64>,
         /// Where the first window starts, s from the first fix (the filter needs GPS first to
         /// learn the current).

@@ -193,7 +193,13 @@ impl Runner {
 
     /// Bytes an input received at `t_s`: decoded, and every measurement they complete taken.
     /// Returns those measurements (for the caller's bookkeeping: which sensors spoke).
-    pub fn bytes(&mut self, t_s: f64, input: usize, bytes: &[u8], datagram: bool) -> &[Measurement] {
+    pub fn bytes(
+        &mut self,
+        t_s: f64,
+        input: usize,
+        bytes: &[u8],
+        datagram: bool,
+    ) -> &[Measurement] {
         let mut out = std::mem::take(&mut self.scratch);
         out.clear();
         if let Some(d) = self.decoders.get_mut(input) {

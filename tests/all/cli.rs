@@ -302,6 +302,17 @@ fn run_refuses_bad_links_and_identities_with_one_line() {
     let busy_url = format!("udpin:{}", busy.local_addr().unwrap());
     let pf = tmp("run-params.toml");
     let pf = pf.to_str().unwrap();
+    // An input whose port is taken is refused at start, naming the input.
+    let cfg_path = tmp("busy-input.toml");
+    std::fs::write(
+        &cfg_path,
+        format!(
+            "[[input]]\nname = \"nmea\"\nurl = \"udpin:{}\"\nformat = \"nmea\"\n",
+            busy.local_addr().unwrap()
+        ),
+    )
+    .unwrap();
+    let busy_input_cfg = cfg_path.to_str().unwrap().to_string();
     for (args, needle) in [
         (vec!["run", "--link", "bogus:1"], "unknown scheme"),
         (
@@ -320,9 +331,59 @@ fn run_refuses_bad_links_and_identities_with_one_line() {
         (vec!["run", "--speedup", "0"], "--speedup 0"),
         (vec!["run", "--sim", "nope"], "unknown scenario 'nope'"),
         (vec!["run", "--link", &busy_url], "Address already in use"),
+        (
+            vec!["run", "--record", "/tmp/x.rec"],
+            "--record and --out need real sensors",
+        ),
+        (
+            vec![
+                "run",
+                "--config",
+                &busy_input_cfg,
+                "--link",
+                "udpout:127.0.0.1:14999",
+            ],
+            "input 'nmea'",
+        ),
     ] {
         let mut args = args.clone();
         args.extend(["--param-file", pf, "--duration", "1"]);
+        let o = sans(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        let e = stderr(&o);
+        assert_eq!(e.trim_end().lines().count(), 1, "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
+
+#[test]
+fn replay_refuses_what_it_cannot_read_with_one_line() {
+    let garbage = tmp("garbage.bin");
+    std::fs::write(&garbage, [0u8, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]).unwrap();
+    let no_fix = tmp("nofix.nmea");
+    std::fs::write(&no_fix, "$HCHDG,101.1,,,3.5,E*3C\n").unwrap();
+    for (args, needle) in [
+        (
+            vec!["replay", "/nonexistent/log.nmea"],
+            "cannot read '/nonexistent/log.nmea'",
+        ),
+        (
+            vec!["replay", garbage.to_str().unwrap()],
+            "not a recording, an NMEA log or a .tlog",
+        ),
+        (
+            vec!["replay", no_fix.to_str().unwrap()],
+            "the log has no clock",
+        ),
+        (
+            vec!["replay", garbage.to_str().unwrap(), "--gps-outage", "5:1"],
+            "GPS outage '5:1'",
+        ),
+        (
+            vec!["replay", garbage.to_str().unwrap(), "--dr-windows", "-3"],
+            "--dr-windows -3",
+        ),
+    ] {
         let o = sans(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         let e = stderr(&o);
