@@ -1,6 +1,21 @@
 //! The command line (clap definitions only).
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
+
+/// What `sans sim` and `sans replay` change of a run.
+#[derive(Debug, Args)]
+pub struct Overrides {
+    /// A TOML configuration file whose [params] are applied before --set (see configs/).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Set a parameter, NAME=VALUE (repeatable; see `sans params`).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub sets: Vec<String>,
+    /// Withhold GPS from the filter in this window, START_S:END_S: simulated time, or seconds
+    /// from a log's first fix (repeatable).
+    #[arg(long = "gps-outage", value_name = "START_S:END_S")]
+    pub gps_outages: Vec<String>,
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -25,16 +40,8 @@ pub enum Command {
         /// Simulated seconds (default: the scenario's own length).
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
-        /// A TOML configuration file whose [params] are applied before --set (see configs/).
-        #[arg(long)]
-        config: Option<std::path::PathBuf>,
-        /// Set a parameter, NAME=VALUE (repeatable; see `sans params`).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-        /// Withhold GPS from the filter in this window of simulated time, START_S:END_S
-        /// (repeatable).
-        #[arg(long = "gps-outage", value_name = "START_S:END_S")]
-        gps_outages: Vec<String>,
+        #[command(flatten)]
+        overrides: Overrides,
         /// The output CSV ("-" for standard output).
         #[arg(long)]
         out: String,
@@ -90,16 +97,8 @@ pub enum Command {
     Replay {
         /// The log (its kind is told from its content).
         log: std::path::PathBuf,
-        /// A TOML configuration file whose [params] are applied before --set.
-        #[arg(long)]
-        config: Option<std::path::PathBuf>,
-        /// Set a parameter, NAME=VALUE (repeatable).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-        /// Withhold GPS from the filter in this window, START_S:END_S, seconds from the log's
-        /// first fix (repeatable).
-        #[arg(long = "gps-outage", value_name = "START_S:END_S")]
-        gps_outages: Vec<String>,
+        #[command(flatten)]
+        overrides: Overrides,
         /// The output CSV ("-" for standard output).
         #[arg(long)]
         out: Option<String>,

@@ -45,37 +45,17 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             scenario,
             seed,
             duration,
-            config,
-            sets,
-            gps_outages,
+            overrides,
             out,
         } => {
             let mut req = RunRequest::new(&scenario).seed(seed);
             req.duration_s = duration;
-            if let Some(path) = config {
-                let c = Config::load(&path).map_err(|e| Failure {
-                    code: 2,
-                    message: e.to_string(),
-                })?;
-                req.sets.extend(c.params);
-            }
-            for s in &sets {
-                let (name, value) = parse_assignment(s).map_err(RunError::from)?;
-                req = req.set(name, value);
-            }
-            for o in &gps_outages {
-                req.gps_outages.push(o.parse::<Outage>()?);
-            }
+            let o = read_overrides(&overrides)?;
+            req.sets = o.sets;
+            req.gps_outages = o.outages;
             req.validate()?;
             // Open the output before running: an unwritable path fails before minutes of simulation.
-            let mut sink: Box<dyn Write> = if out == "-" {
-                Box::new(std::io::stdout().lock())
-            } else {
-                Box::new(std::fs::File::create(&out).map_err(|e| Failure {
-                    code: 1,
-                    message: format!("cannot write '{out}': {e}"),
-                })?)
-            };
+            let mut sink = open_out(&out)?;
             let result = offline::run(&req)?;
             offline::write_csv(&result.rows, false, std::io::BufWriter::new(&mut sink)).map_err(
                 |e| Failure {
@@ -178,13 +158,11 @@ fn dispatch(command: Command) -> Result<(), Failure> {
         }
         Command::Replay {
             log,
-            config,
-            sets,
-            gps_outages,
+            overrides,
             out,
             dr_windows,
             dr_start,
-        } => replay(log, config, sets, gps_outages, out, dr_windows, dr_start),
+        } => replay(log, &overrides, out, dr_windows, dr_start),
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
@@ -234,20 +212,49 @@ fn open_out(out: &str) -> Result<Box<dyn Write>, Failure> {
     })
 }
 
+/// `--config`, `--set` and `--gps-outage`, read and checked.
+struct Read {
+    /// The config's parameters, then the `--set`s, in order.
+    sets: Vec<(String, f64)>,
+    outages: Vec<Outage>,
+    config: Config,
+}
+
+fn read_overrides(o: &cli::Overrides) -> Result<Read, Failure> {
+    let config = match &o.config {
+        Some(path) => Config::load(path).map_err(|e| bad_args(e.to_string()))?,
+        None => Config::default(),
+    };
+    let mut sets = config.params.clone();
+    for s in &o.sets {
+        let (name, value) = parse_assignment(s).map_err(RunError::from)?;
+        sets.push((name.to_string(), value));
+    }
+    let outages = o
+        .gps_outages
+        .iter()
+        .map(|g| g.parse::<Outage>())
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Read {
+        sets,
+        outages,
+        config,
+    })
+}
+
 fn replay(
     log_path: std::path::PathBuf,
-    config: Option<std::path::PathBuf>,
-    sets: Vec<String>,
-    gps_outages: Vec<String>,
+    overrides: &cli::Overrides,
     out: Option<String>,
     dr_windows: Option<f64>,
     dr_start: f64,
 ) -> Result<(), Failure> {
     use sans::replay;
-    let outages = gps_outages
-        .iter()
-        .map(|o| o.parse::<Outage>())
-        .collect::<Result<Vec<_>, _>>()?;
+    let Read {
+        sets: user,
+        outages,
+        config,
+    } = read_overrides(overrides)?;
     if let Some(w) = dr_windows {
         if !(w.is_finite() && w > 0.0) {
             return Err(bad_args(format!(
@@ -260,25 +267,14 @@ fn replay(
             "--dr-start {dr_start} is not a number of seconds >= 0"
         )));
     }
-    // The user's values, checked before the log is read; the log's own come first.
-    let mut user: Vec<(String, f64)> = Vec::new();
     // An NMEA log's instruments are mounted as the config's first NMEA input says.
-    let mut nmea_mounting = Default::default();
-    if let Some(path) = config {
-        let c = Config::load(&path).map_err(|e| bad_args(e.to_string()))?;
-        if let Some(i) = c
-            .inputs
-            .iter()
-            .find(|i| i.format == sans::inputs::Format::Nmea)
-        {
-            nmea_mounting = i.mounting.nmea();
-        }
-        user.extend(c.params);
-    }
-    for s in &sets {
-        let (name, value) = parse_assignment(s).map_err(RunError::from)?;
-        user.push((name.to_string(), value));
-    }
+    let nmea_mounting = config
+        .inputs
+        .iter()
+        .find(|i| i.format == sans::inputs::Format::Nmea)
+        .map(|i| i.mounting.nmea())
+        .unwrap_or_default();
+    // The user's values are checked before the log is read; the log's own come first.
     let mut params = sans::params::Params::default();
     for (n, v) in &user {
         params.set(n, *v).map_err(RunError::from)?;

@@ -159,6 +159,38 @@ pub struct Row {
 }
 
 impl Row {
+    /// The row of an estimate with no truth (NaN) and no logged fix.
+    pub fn estimate(s: &NavState, gps_used: bool) -> Row {
+        let nan = f64::NAN;
+        Row {
+            t_s: s.t_s,
+            roll_deg: s.roll_rad.to_degrees(),
+            pitch_deg: s.pitch_rad.to_degrees(),
+            yaw_deg: wrap_2pi(s.yaw_rad).to_degrees(),
+            vel_n_m_s: s.vel_ne_m_s.x,
+            vel_e_m_s: s.vel_ne_m_s.y,
+            pos_n_m: s.pos_ne_m.x,
+            pos_e_m: s.pos_ne_m.y,
+            depth_m: s.depth_m,
+            lat_deg: s.position.map(|p| p.lat_deg),
+            lon_deg: s.position.map(|p| p.lon_deg),
+            cur_n_m_s: s.current_ne_m_s.x,
+            cur_e_m_s: s.current_ne_m_s.y,
+            gps_used,
+            true_roll_deg: nan,
+            true_pitch_deg: nan,
+            true_yaw_deg: nan,
+            true_pos_n_m: nan,
+            true_pos_e_m: nan,
+            true_depth_m: nan,
+            true_cur_n_m_s: nan,
+            true_cur_e_m_s: nan,
+            gps_lat_deg: None,
+            gps_lon_deg: None,
+            err_m: None,
+        }
+    }
+
     /// Horizontal distance from the estimate to the truth, m.
     pub fn horizontal_error_m(&self) -> f64 {
         (self.pos_n_m - self.true_pos_n_m).hypot(self.pos_e_m - self.true_pos_e_m)
@@ -370,20 +402,6 @@ fn make_row(
         _ => [v.pos_ned_m.x, v.pos_ned_m.y, v.pos_ned_m.z],
     };
     Row {
-        t_s: s.t_s,
-        roll_deg: s.roll_rad.to_degrees(),
-        pitch_deg: s.pitch_rad.to_degrees(),
-        yaw_deg: wrap_2pi(s.yaw_rad).to_degrees(),
-        vel_n_m_s: s.vel_ne_m_s.x,
-        vel_e_m_s: s.vel_ne_m_s.y,
-        pos_n_m: s.pos_ne_m.x,
-        pos_e_m: s.pos_ne_m.y,
-        depth_m: s.depth_m,
-        lat_deg: s.position.map(|p| p.lat_deg),
-        lon_deg: s.position.map(|p| p.lon_deg),
-        cur_n_m_s: s.current_ne_m_s.x,
-        cur_e_m_s: s.current_ne_m_s.y,
-        gps_used,
         true_roll_deg: v.euler_rad.x.to_degrees(),
         true_pitch_deg: v.euler_rad.y.to_degrees(),
         true_yaw_deg: wrap_2pi(v.euler_rad.z).to_degrees(),
@@ -392,9 +410,7 @@ fn make_row(
         true_depth_m: v.pos_ned_m.z,
         true_cur_n_m_s: truth.current_ne_m_s.x,
         true_cur_e_m_s: truth.current_ne_m_s.y,
-        gps_lat_deg: None,
-        gps_lon_deg: None,
-        err_m: None,
+        ..Row::estimate(s, gps_used)
     }
 }
 

@@ -14,7 +14,8 @@
 use crate::measurement::{
     CompassSample, GpsFix, HeadingNorth, Measurement, Sample, WaterSpeedSample,
 };
-use crate::sensors::nmea::{decode, NmeaError, North, Reading, UtcStamp};
+use crate::sensors::nmea::{decode, North, Reading, UtcStamp};
+use crate::sensors::DecodeError;
 
 /// (year, month, day).
 type Date = (i32, u32, u32);
@@ -54,7 +55,7 @@ pub enum Outcome {
     /// A fix whose time did not advance: a repeat, not a fix.
     Repeated,
     /// Not a sentence, a bad checksum, a bad field.
-    Malformed(NmeaError),
+    Malformed(DecodeError),
 }
 
 /// Counts of what the lines were.
@@ -142,7 +143,7 @@ impl NmeaAssembler {
     pub fn feed_line(&mut self, t_s: f64, line: &str, out: &mut Vec<Measurement>) -> Outcome {
         match decode(line) {
             Ok(r) => self.feed_reading(t_s, formatter(line.trim_start()), r, out),
-            Err(NmeaError::Unused(_)) => {
+            Err(DecodeError::Unused(_)) => {
                 self.counts.unused += 1;
                 Outcome::Unused
             }

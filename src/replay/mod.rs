@@ -282,34 +282,12 @@ impl Runner {
             return;
         }
         self.next_row_s = ((s.t_s / self.out_period_s).floor() + 1.0) * self.out_period_s;
-        let nan = f64::NAN;
         let fix = self.pending_fix.take();
         self.rows.push(Row {
-            t_s: s.t_s,
-            roll_deg: s.roll_rad.to_degrees(),
-            pitch_deg: s.pitch_rad.to_degrees(),
-            yaw_deg: wrap_2pi(s.yaw_rad).to_degrees(),
-            vel_n_m_s: s.vel_ne_m_s.x,
-            vel_e_m_s: s.vel_ne_m_s.y,
-            pos_n_m: s.pos_ne_m.x,
-            pos_e_m: s.pos_ne_m.y,
-            depth_m: s.depth_m,
-            lat_deg: s.position.map(|p| p.lat_deg),
-            lon_deg: s.position.map(|p| p.lon_deg),
-            cur_n_m_s: s.current_ne_m_s.x,
-            cur_e_m_s: s.current_ne_m_s.y,
-            gps_used: s.gps_fixes_used > self.fixes_at_last_row,
-            true_roll_deg: nan,
-            true_pitch_deg: nan,
-            true_yaw_deg: nan,
-            true_pos_n_m: nan,
-            true_pos_e_m: nan,
-            true_depth_m: nan,
-            true_cur_n_m_s: nan,
-            true_cur_e_m_s: nan,
             gps_lat_deg: fix.map(|f| f.lat_deg),
             gps_lon_deg: fix.map(|f| f.lon_deg),
             err_m: fix.and_then(|f| f.err_m),
+            ..Row::estimate(s, s.gps_fixes_used > self.fixes_at_last_row)
         });
         self.fixes_at_last_row = s.gps_fixes_used;
     }

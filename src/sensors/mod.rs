@@ -1,5 +1,5 @@
 //! Sensor decoders: one per device format, PURE (bytes in, readings out). The tasks that read
-//! ports and the mapping of readings to measurements come with the real-sensor inputs.
+//! ports are in [`crate::link`]; readings become measurements in [`crate::inputs`].
 //!
 //! - [`nmea`]: NMEA 0183 sentences (GPS, heading, log, sounder).
 //! - [`tcm2`]: the PNI (Precision Navigation) TCM2 compass's standard output sentence.

@@ -6,7 +6,11 @@
 //! Readings are in SI units, angles in radians; nothing here judges whether a value is
 //! plausible (the estimator does, and counts).
 
+use super::DecodeError;
 use crate::measurement::FixType;
+
+/// The format's name in errors.
+const NMEA: &str = "NMEA 0183";
 use chrono::{Datelike, NaiveDate, NaiveTime, Timelike};
 use nmea::{parse_nmea_sentence, parse_str, ParseResult, SentenceType};
 
@@ -76,19 +80,6 @@ pub enum Reading {
     },
 }
 
-/// Why a line gave no reading.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum NmeaError {
-    #[error("not an NMEA sentence (binary or truncated)")]
-    Syntax,
-    #[error("bad checksum (computed {computed:02X}, sentence says {given:02X})")]
-    Checksum { computed: u8, given: u8 },
-    #[error("{0} sentence: not used")]
-    Unused(String),
-    #[error("{0}: a field is missing or not a number")]
-    Field(&'static str),
-}
-
 fn stamp(time: Option<NaiveTime>, date: Option<NaiveDate>) -> UtcStamp {
     UtcStamp {
         time_of_day_s: time
@@ -126,15 +117,15 @@ fn east_west(value: Option<&str>, hemisphere: Option<&str>) -> Result<Option<f64
 }
 
 /// Decodes one sentence (with or without its line ending).
-pub fn decode(line: &str) -> Result<Reading, NmeaError> {
+pub fn decode(line: &str) -> Result<Reading, DecodeError> {
     let line = line.trim_end_matches(['\r', '\n']);
     if !line.is_ascii() {
-        return Err(NmeaError::Syntax);
+        return Err(DecodeError::Syntax(NMEA));
     }
-    let s = parse_nmea_sentence(line).map_err(|_| NmeaError::Syntax)?;
+    let s = parse_nmea_sentence(line).map_err(|_| DecodeError::Syntax(NMEA))?;
     let computed = s.calc_checksum();
     if computed != s.checksum {
-        return Err(NmeaError::Checksum {
+        return Err(DecodeError::Checksum {
             computed,
             given: s.checksum,
         });
@@ -143,20 +134,20 @@ pub fn decode(line: &str) -> Result<Reading, NmeaError> {
     match s.message_id {
         SentenceType::HDG => {
             let heading = num(fields.next())
-                .map_err(|_| NmeaError::Field("HDG"))?
-                .ok_or(NmeaError::Field("HDG"))?;
+                .map_err(|_| DecodeError::Field("HDG"))?
+                .ok_or(DecodeError::Field("HDG"))?;
             let (d, dh, v, vh) = (fields.next(), fields.next(), fields.next(), fields.next());
             Ok(Reading::Heading {
                 heading_rad: heading.to_radians(),
                 north: North::Magnetic,
-                deviation_rad: east_west(d, dh).map_err(|_| NmeaError::Field("HDG"))?,
-                variation_rad: east_west(v, vh).map_err(|_| NmeaError::Field("HDG"))?,
+                deviation_rad: east_west(d, dh).map_err(|_| DecodeError::Field("HDG"))?,
+                variation_rad: east_west(v, vh).map_err(|_| DecodeError::Field("HDG"))?,
             })
         }
         SentenceType::HDM => {
             let heading = num(fields.next())
-                .map_err(|_| NmeaError::Field("HDM"))?
-                .ok_or(NmeaError::Field("HDM"))?;
+                .map_err(|_| DecodeError::Field("HDM"))?
+                .ok_or(DecodeError::Field("HDM"))?;
             Ok(Reading::Heading {
                 heading_rad: heading.to_radians(),
                 north: North::Magnetic,
@@ -167,9 +158,9 @@ pub fn decode(line: &str) -> Result<Reading, NmeaError> {
         SentenceType::DPT => {
             // Read here: the crate refuses the empty max-range field real sounders send.
             let depth = num(fields.next())
-                .map_err(|_| NmeaError::Field("DPT"))?
-                .ok_or(NmeaError::Field("DPT"))?;
-            let offset_m = num(fields.next()).map_err(|_| NmeaError::Field("DPT"))?;
+                .map_err(|_| DecodeError::Field("DPT"))?
+                .ok_or(DecodeError::Field("DPT"))?;
+            let offset_m = num(fields.next()).map_err(|_| DecodeError::Field("DPT"))?;
             Ok(Reading::WaterDepth {
                 below_transducer_m: depth,
                 offset_m,
@@ -178,11 +169,11 @@ pub fn decode(line: &str) -> Result<Reading, NmeaError> {
         SentenceType::DBT => {
             // Depth in feet, f, metres, M, fathoms, F: take the metres.
             let f: Vec<&str> = fields.collect();
-            let metres = num(f.get(2).copied()).map_err(|_| NmeaError::Field("DBT"))?;
-            let feet = num(f.first().copied()).map_err(|_| NmeaError::Field("DBT"))?;
+            let metres = num(f.get(2).copied()).map_err(|_| DecodeError::Field("DBT"))?;
+            let feet = num(f.first().copied()).map_err(|_| DecodeError::Field("DBT"))?;
             let depth = metres
                 .or(feet.map(|ft| ft * 0.3048))
-                .ok_or(NmeaError::Field("DBT"))?;
+                .ok_or(DecodeError::Field("DBT"))?;
             Ok(Reading::WaterDepth {
                 below_transducer_m: depth,
                 offset_m: None,
@@ -192,13 +183,13 @@ pub fn decode(line: &str) -> Result<Reading, NmeaError> {
     }
 }
 
-fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, NmeaError> {
+fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, DecodeError> {
     let name = format!("{id:?}");
     let parsed = parse_str(line).map_err(|e| match e {
         nmea::Error::Unsupported(_) | nmea::Error::DisabledSentence => {
-            NmeaError::Unused(name.clone())
+            DecodeError::Unused(name.clone())
         }
-        _ => NmeaError::Field(static_name(id)),
+        _ => DecodeError::Field(static_name(id)),
     })?;
     Ok(match parsed {
         ParseResult::RMC(r) => {
@@ -303,7 +294,7 @@ fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, NmeaError>
             })
         }
         ParseResult::HDT(h) => Reading::Heading {
-            heading_rad: deg(h.heading).ok_or(NmeaError::Field("HDT"))?,
+            heading_rad: deg(h.heading).ok_or(DecodeError::Field("HDT"))?,
             north: North::True,
             deviation_rad: None,
             variation_rad: None,
@@ -332,11 +323,11 @@ fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, NmeaError>
                     deviation_rad: None,
                     variation_rad: None,
                 },
-                (None, None, None) => return Err(NmeaError::Field("VHW")),
+                (None, None, None) => return Err(DecodeError::Field("VHW")),
             }
         }
         other => {
-            return Err(NmeaError::Unused(
+            return Err(DecodeError::Unused(
                 format!("{other:?}")
                     .chars()
                     .take_while(|c| *c != '(')
@@ -507,19 +498,19 @@ mod tests {
         ));
         let mut bad = good.clone();
         bad.replace_range(7..8, "1");
-        assert!(matches!(decode(&bad), Err(NmeaError::Checksum { .. })));
+        assert!(matches!(decode(&bad), Err(DecodeError::Checksum { .. })));
         assert!(matches!(
             decode("\u{0}\u{1}\u{2}garbage"),
-            Err(NmeaError::Syntax)
+            Err(DecodeError::Syntax(NMEA))
         ));
-        assert!(matches!(decode(&good[..8]), Err(NmeaError::Syntax)));
+        assert!(matches!(decode(&good[..8]), Err(DecodeError::Syntax(NMEA))));
         assert!(matches!(
             decode(&with_checksum("$IIMWV,120,R,05.2,N,A")),
-            Err(NmeaError::Unused(_))
+            Err(DecodeError::Unused(_))
         ));
         assert!(matches!(
             decode(&with_checksum("$IIHDG,abc,,,01,E")),
-            Err(NmeaError::Field("HDG"))
+            Err(DecodeError::Field("HDG"))
         ));
         let void = decode(&with_checksum("$GPRMC,123519,V,,,,,,,230394,,,N")).unwrap();
         assert!(matches!(void, Reading::NoFix { .. }), "{void:?}");
@@ -549,7 +540,7 @@ mod tests {
                 Ok(Reading::WaterSpeed { .. }) => speeds += 1,
                 Ok(Reading::WaterDepth { .. }) => depths += 1,
                 Ok(_) => {}
-                Err(NmeaError::Unused(_)) => unused += 1,
+                Err(DecodeError::Unused(_)) => unused += 1,
                 Err(e) => panic!("line {}: {e}: {line}", n + 1),
             }
         }
