@@ -291,7 +291,12 @@ fn replay(
     eprintln!("sans: {} {}: {}", log.kind, log_path.display(), log.summary);
     let result = replay::replay(&log, &params, &outages).map_err(|e| bad_args(e.to_string()))?;
     if let Some(sink) = sink.as_mut() {
-        let gps = !result.fixes.is_empty();
+        // A recording's CSV is laid out as its live run's; a raw log's has GPS if it had fixes.
+        let gps = if log.inputs.is_empty() {
+            !result.fixes.is_empty()
+        } else {
+            replay::gps_columns(&log.inputs)
+        };
         offline::write_csv(&result.rows, gps, std::io::BufWriter::new(sink)).map_err(|e| {
             Failure {
                 code: 1,

@@ -418,62 +418,94 @@ fn make_row(
 /// longitude are empty before the filter has an origin, the truth when there is none.
 /// Resolution: 1 mm, 0.1 mm/s, 0.0001°, 1e-8° of latitude and longitude.
 pub fn write_csv<W: Write>(rows: &[Row], gps_columns: bool, out: W) -> std::io::Result<()> {
-    let mut w = csv::Writer::from_writer(out);
-    if gps_columns {
-        w.write_record(CSV_HEADER.iter().chain(GPS_COLUMNS.iter()))?;
-    } else {
-        w.write_record(CSV_HEADER)?;
-    }
-    let mut ryu = ryu::Buffer::new();
-    // Rounded to the resolution, then printed shortest-exact by ryu: a tenth of the time of
-    // format!("{:.3}"), which was a third of a whole `sans sim` run.
-    let mut put = |w: &mut csv::Writer<W>, x: Option<f64>, decimals: i32| match x {
-        None => w.write_field(""),
-        Some(x) if !x.is_finite() => w.write_field(""),
-        Some(x) => {
-            let scale = 10f64.powi(decimals);
-            let v = (x * scale).round() / scale + 0.0; // + 0.0 turns −0 into 0
-            w.write_field(ryu.format(v).trim_end_matches(".0"))
-        }
-    };
-    for r in rows {
-        let (mm, deg, m_s, ll) = (3, 4, 4, 8);
-        for (v, d) in [
-            (r.t_s, mm),
-            (r.roll_deg, deg),
-            (r.pitch_deg, deg),
-            (r.yaw_deg, deg),
-            (r.vel_n_m_s, m_s),
-            (r.vel_e_m_s, m_s),
-            (r.pos_n_m, mm),
-            (r.pos_e_m, mm),
-            (r.depth_m, mm),
-        ] {
-            put(&mut w, Some(v), d)?;
-        }
-        put(&mut w, r.lat_deg, ll)?;
-        put(&mut w, r.lon_deg, ll)?;
-        put(&mut w, Some(r.cur_n_m_s), m_s)?;
-        put(&mut w, Some(r.cur_e_m_s), m_s)?;
-        w.write_field(if r.gps_used { "1" } else { "0" })?;
-        for (v, d) in [
-            (r.true_roll_deg, deg),
-            (r.true_pitch_deg, deg),
-            (r.true_yaw_deg, deg),
-            (r.true_pos_n_m, mm),
-            (r.true_pos_e_m, mm),
-            (r.true_depth_m, mm),
-            (r.true_cur_n_m_s, m_s),
-            (r.true_cur_e_m_s, m_s),
-        ] {
-            put(&mut w, Some(v), d)?;
-        }
-        if gps_columns {
-            put(&mut w, r.gps_lat_deg, ll)?;
-            put(&mut w, r.gps_lon_deg, ll)?;
-            put(&mut w, r.err_m, mm)?;
-        }
-        w.write_record(None::<&[u8]>)?;
-    }
+    let mut w = CsvRows::new(out, gps_columns)?;
+    w.write(rows)?;
     w.flush()
+}
+
+/// The CSV of [`write_csv`], written as the rows come (a long `sans run --out`).
+pub struct CsvRows<W: Write> {
+    w: csv::Writer<W>,
+    gps_columns: bool,
+    ryu: ryu::Buffer,
+}
+
+impl<W: Write> CsvRows<W> {
+    /// Starts the file: its header.
+    pub fn new(out: W, gps_columns: bool) -> std::io::Result<Self> {
+        let mut w = csv::Writer::from_writer(out);
+        if gps_columns {
+            w.write_record(CSV_HEADER.iter().chain(GPS_COLUMNS.iter()))?;
+        } else {
+            w.write_record(CSV_HEADER)?;
+        }
+        Ok(CsvRows {
+            w,
+            gps_columns,
+            ryu: ryu::Buffer::new(),
+        })
+    }
+
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.w.flush()
+    }
+
+    pub fn write(&mut self, rows: &[Row]) -> std::io::Result<()> {
+        let CsvRows {
+            w,
+            gps_columns,
+            ryu,
+        } = self;
+        // Rounded to the resolution, then printed shortest-exact by ryu: a tenth of the time
+        // of format!("{:.3}"), which was a third of a whole `sans sim` run.
+        let mut put = |w: &mut csv::Writer<W>, x: Option<f64>, decimals: i32| match x {
+            None => w.write_field(""),
+            Some(x) if !x.is_finite() => w.write_field(""),
+            Some(x) => {
+                let scale = 10f64.powi(decimals);
+                let v = (x * scale).round() / scale + 0.0; // + 0.0 turns −0 into 0
+                w.write_field(ryu.format(v).trim_end_matches(".0"))
+            }
+        };
+        for r in rows {
+            let (mm, deg, m_s, ll) = (3, 4, 4, 8);
+            for (v, d) in [
+                (r.t_s, mm),
+                (r.roll_deg, deg),
+                (r.pitch_deg, deg),
+                (r.yaw_deg, deg),
+                (r.vel_n_m_s, m_s),
+                (r.vel_e_m_s, m_s),
+                (r.pos_n_m, mm),
+                (r.pos_e_m, mm),
+                (r.depth_m, mm),
+            ] {
+                put(w, Some(v), d)?;
+            }
+            put(w, r.lat_deg, ll)?;
+            put(w, r.lon_deg, ll)?;
+            put(w, Some(r.cur_n_m_s), m_s)?;
+            put(w, Some(r.cur_e_m_s), m_s)?;
+            w.write_field(if r.gps_used { "1" } else { "0" })?;
+            for (v, d) in [
+                (r.true_roll_deg, deg),
+                (r.true_pitch_deg, deg),
+                (r.true_yaw_deg, deg),
+                (r.true_pos_n_m, mm),
+                (r.true_pos_e_m, mm),
+                (r.true_depth_m, mm),
+                (r.true_cur_n_m_s, m_s),
+                (r.true_cur_e_m_s, m_s),
+            ] {
+                put(w, Some(v), d)?;
+            }
+            if *gps_columns {
+                put(w, r.gps_lat_deg, ll)?;
+                put(w, r.gps_lon_deg, ll)?;
+                put(w, r.err_m, mm)?;
+            }
+            w.write_record(None::<&[u8]>)?;
+        }
+        Ok(())
+    }
 }

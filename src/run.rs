@@ -95,6 +95,8 @@ struct RealSensors {
     shown: Vec<InputStats>,
     shown_rejected: u64,
     frozen: Vec<bool>,
+    /// The output rows, written as they come.
+    csv: Option<crate::offline::CsvRows<std::io::BufWriter<std::fs::File>>>,
 }
 
 impl RealSensors {
@@ -109,6 +111,17 @@ impl RealSensors {
                 );
                 self.recorder = None;
             }
+        }
+    }
+}
+
+impl RealSensors {
+    /// Writes the rows made since the last call to --out.
+    fn write_rows(&mut self) -> std::io::Result<()> {
+        let rows = self.runner.take_rows();
+        match self.csv.as_mut() {
+            Some(c) => c.write(&rows),
+            None => Ok(()),
         }
     }
 }
@@ -250,19 +263,38 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 }
             };
             let n = config.inputs.len();
-            Core::Real(Box::new(RealSensors {
-                runner: Runner::new(
-                    component.params.clone(),
-                    base_cfg,
-                    config.inputs.clone(),
-                    Vec::new(),
+            // Opened now: an unwritable path fails before the run, not after hours of it.
+            let csv = match &opts.out {
+                None => None,
+                Some(path) => Some(
+                    std::fs::File::create(path)
+                        .and_then(|f| {
+                            crate::offline::CsvRows::new(
+                                std::io::BufWriter::new(f),
+                                crate::replay::gps_columns(&config.inputs),
+                            )
+                        })
+                        .map_err(|e| {
+                            StartError::Input(format!("cannot write '{}': {e}", path.display()))
+                        })?,
                 ),
+            };
+            let mut runner = Runner::new(
+                component.params.clone(),
+                base_cfg,
+                config.inputs.clone(),
+                Vec::new(),
+            );
+            runner.forget_fixes();
+            Core::Real(Box::new(RealSensors {
+                runner,
                 recorder,
                 record_path: opts.record.clone(),
                 last_arrival_s: [None; 5],
                 shown: vec![InputStats::default(); n],
                 shown_rejected: 0,
                 frozen: vec![false; n],
+                csv,
             }))
         }
     };
@@ -365,6 +397,10 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                                 eprintln!("sans: {text}");
                                 component.say(sev, text);
                             }
+                        }
+                        if let Err(e) = r.write_rows() {
+                            eprintln!("sans: --out stopped ({e}); what was written is kept");
+                            r.csv = None;
                         }
                         if last_log.elapsed() >= LOG_EVERY {
                             last_log = Instant::now();
@@ -481,22 +517,15 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 eprintln!("sans: the recording could not be completed: {e}");
             }
         }
-        if let Some(path) = &opts.out {
-            let result = r.runner.finish();
-            let written = std::fs::File::create(path).and_then(|f| {
-                crate::offline::write_csv(
-                    &result.rows,
-                    !result.fixes.is_empty(),
-                    std::io::BufWriter::new(f),
-                )
-            });
-            if let Err(e) = written {
-                eprintln!("sans: cannot write '{}': {e}", path.display());
-                return Err(StartError::Input(format!(
-                    "cannot write '{}': {e}",
-                    path.display()
-                )));
-            }
+        if let Err(e) = r
+            .write_rows()
+            .and_then(|_| r.csv.as_mut().map_or(Ok(()), |c| c.flush()))
+        {
+            let path = opts
+                .out
+                .as_ref()
+                .map_or(String::new(), |p| p.display().to_string());
+            return Err(StartError::Input(format!("cannot write '{path}': {e}")));
         }
     }
     drop(inputs);

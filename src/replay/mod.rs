@@ -114,6 +114,7 @@ pub struct Runner {
     gps_withheld: u64,
     fixes_at_last_row: u64,
     scratch: Vec<Measurement>,
+    keep_fixes: bool,
 }
 
 impl Runner {
@@ -146,6 +147,7 @@ impl Runner {
             gps_withheld: 0,
             fixes_at_last_row: 0,
             scratch: Vec::new(),
+            keep_fixes: true,
         }
     }
 
@@ -241,7 +243,9 @@ impl Runner {
                         .zip(self.plain.at(m.t_s))
                         .map(|(z, p)| (p - z).norm()),
                 };
-                self.fixes.push(logged);
+                if self.keep_fixes {
+                    self.fixes.push(logged);
+                }
                 self.pending_fix = Some(logged);
                 if withheld {
                     self.gps_withheld += 1;
@@ -292,6 +296,16 @@ impl Runner {
         self.fixes_at_last_row = s.gps_fixes_used;
     }
 
+    /// The rows made so far, taken away (a long run writes them as it goes).
+    pub fn take_rows(&mut self) -> Vec<Row> {
+        std::mem::take(&mut self.rows)
+    }
+
+    /// Stops keeping the logged fixes (a live run never reads them back).
+    pub fn forget_fixes(&mut self) {
+        self.keep_fixes = false;
+    }
+
     pub fn finish(self) -> ReplayOutput {
         ReplayOutput {
             last: self.filter.state(),
@@ -305,6 +319,12 @@ impl Runner {
                 .collect(),
         }
     }
+}
+
+/// Whether the CSV of a run on these inputs has the GPS columns: when one of them feeds GPS
+/// (the same answer live and in the replay of its recording, so the two files are identical).
+pub fn gps_columns(inputs: &[InputSpec]) -> bool {
+    inputs.iter().any(|i| i.feeds.contains(&Sensor::Gps))
 }
 
 /// A log read into events, ready to run.
