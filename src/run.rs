@@ -404,7 +404,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                         }
                         if last_log.elapsed() >= LOG_EVERY {
                             last_log = Instant::now();
-                            log_counts(r, &nav);
+                            log_counts(r, &nav, false);
                         }
                         nav
                     }
@@ -511,7 +511,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     );
     if let Core::Real(mut r) = core {
         let nav = r.runner.state();
-        log_counts(&mut r, &nav);
+        log_counts(&mut r, &nav, true);
         if let Some(rec) = r.recorder.as_mut() {
             if let Err(e) = rec.flush() {
                 eprintln!("sans: the recording could not be completed: {e}");
@@ -535,11 +535,12 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
 /// How often `sans run` logs its inputs' counts when they change.
 const LOG_EVERY: Duration = Duration::from_secs(10);
 
-/// One line per input whose counts changed, and the filter's rejections.
-fn log_counts(r: &mut RealSensors, nav: &NavState) {
+/// One line per input whose counts changed (every input when `all`), and the filter's
+/// rejections.
+fn log_counts(r: &mut RealSensors, nav: &NavState, all: bool) {
     for (i, d) in r.runner.decoders.iter().enumerate() {
         let s = d.stats;
-        if s != r.shown[i] {
+        if all || s != r.shown[i] {
             eprintln!(
                 "sans: input {}: {} bytes, {} used, {} unused, {} malformed",
                 d.spec.name, s.bytes, s.used, s.unused, s.malformed

@@ -484,6 +484,11 @@ impl InputDecoder {
         self.stats.bytes += bytes.len() as u64;
         let first = out.len();
         if let Parser::Mavlink(framer) = &mut self.parser {
+            if datagram {
+                // Each datagram on its own, as the MAVLink links take them: a truncated frame
+                // never holds up the next datagram's.
+                **framer = Framer::new();
+            }
             let (skipped, bad) = (framer.skipped_bytes, framer.bad_frames);
             framer.push(bytes);
             let mut frames = Vec::new();
@@ -522,7 +527,8 @@ impl InputDecoder {
                 }
             }
             self.append_partial(&bytes[start..]);
-            if datagram && !self.partial.is_empty() {
+            // A datagram ends its line, an overlong one too: the next datagram starts afresh.
+            if datagram && (!self.partial.is_empty() || self.overlong) {
                 self.line(arrival_s, &[], tuning, out);
             }
         }
