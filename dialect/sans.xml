@@ -21,6 +21,17 @@
     </enum>
   </enums>
   <messages>
+    <!-- ardupilotmega.xml's VISION_POSITION_DELTA, copied field for field (name, type, order:
+         the CRC extra, 106, is computed from them), so that the unit can send what ArduSub's
+         DVL drivers send without taking in all of ardupilotmega and its includes. -->
+    <message id="11011" name="VISION_POSITION_DELTA">
+      <description>Camera vision based attitude and position deltas.</description>
+      <field name="time_usec" type="uint64_t" units="us">Timestamp (synced to UNIX time or since system boot).</field>
+      <field name="time_delta_usec" type="uint64_t" units="us">Time since the last reported camera frame.</field>
+      <field type="float[3]" name="angle_delta" units="rad">Defines a rotation vector [roll, pitch, yaw] to the current MAV_FRAME_BODY_FRD from the previous MAV_FRAME_BODY_FRD.</field>
+      <field type="float[3]" name="position_delta" units="m">Change in position to the current MAV_FRAME_BODY_FRD from the previous FRAME_BODY_FRD rotated to the current MAV_FRAME_BODY_FRD.</field>
+      <field type="float" name="confidence" units="%">Normalised confidence value from 0 to 100.</field>
+    </message>
     <message id="45000" name="SANS_CURRENT">
       <description>The unit's estimate of the water current (the apparent current of the SANS filter: the velocity the water gives the vehicle over the ground). Mirrored as NAMED_VALUE_FLOAT "CUR_N" and "CUR_E".</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Time since the unit started.</field>

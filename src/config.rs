@@ -50,7 +50,15 @@ impl Config {
             text.parse()
                 .map_err(|e: toml::de::Error| ConfigError::Syntax {
                     path: path.to_string(),
-                    message: e.message().to_string(),
+                    message: match e.span() {
+                        // Where: "duplicate key" alone does not say which.
+                        Some(s) => format!(
+                            "{} (line {})",
+                            e.message(),
+                            text[..s.start.min(text.len())].lines().count().max(1)
+                        ),
+                        None => e.message().to_string(),
+                    },
                 })?;
         let mut config = Config::default();
         let mut check = Params::default();

@@ -361,7 +361,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                             prepared.sim.step(buf);
                             for m in buf.iter() {
                                 if let Sample::Gps(fix) = &m.sample {
-                                    component.note_gps(*fix, m.t_s);
+                                    component.note_gps(*fix, m.t_s, now.as_micros() as u64);
                                 }
                                 filter.handle(m);
                             }
@@ -409,6 +409,12 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                         nav
                     }
                 };
+                // With real sensors the state is valid at its last measurement's arrival; the
+                // simulation is stepped up to now.
+                component.state_valid_us = match &core {
+                    Core::Real(_) => Some((nav.t_s.max(0.0) * 1e6) as u64),
+                    Core::Sim { .. } => None,
+                };
                 let out = component.tick(now.as_micros() as u64, &nav);
                 send(&mut component, &links, out);
                 let t_s = match &core {
@@ -430,7 +436,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 for m in r.runner.bytes(t_s, chunk.input, bytes, *datagram) {
                     r.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
                     if let Sample::Gps(fix) = &m.sample {
-                        component.note_gps(*fix, m.t_s);
+                        component.note_gps(*fix, m.t_s, (t_s * 1e6) as u64);
                     }
                 }
             }

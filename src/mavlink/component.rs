@@ -2,6 +2,7 @@
 //! intervals and event texts. PURE: messages and the time come in, messages and effects go out;
 //! the caller owns the sockets, the filter and the parameter file.
 
+use super::autopilot::{Feed, FeedConfig};
 use super::dialect::sans::*;
 use super::telemetry::{self, Context, Stream};
 use crate::estimator::NavState;
@@ -110,6 +111,15 @@ pub struct Component {
     /// Autopilots heard: system id, first and last heartbeat, µs.
     autopilots: Vec<(u8, u64, u64)>,
     warned_several: bool,
+    /// The external navigation fed to the autopilot of our system (peripheral mode).
+    pub feed: Feed,
+    /// When the autopilot of our system last sent a heartbeat, µs.
+    autopilot_seen_us: Option<u64>,
+    /// Messages for the autopilot made between ticks (GPS_INPUT of a raw fix).
+    feed_queue: Vec<MavMessage>,
+    /// When the state handed to `tick` was valid, on the unit's clock, µs (the caller knows);
+    /// `None`: at the tick's time.
+    pub state_valid_us: Option<u64>,
 }
 
 /// An autopilot counts as present for this long after its last heartbeat, µs ...
@@ -157,6 +167,10 @@ impl Component {
             estimator: 0,
             autopilots: Vec::new(),
             warned_several: false,
+            feed: Feed::default(),
+            autopilot_seen_us: None,
+            feed_queue: Vec::new(),
+            state_valid_us: None,
         }
     }
 
@@ -179,9 +193,22 @@ impl Component {
         self.texts.push_back((severity, text.into()));
     }
 
-    /// A GPS fix as received, for GPS_RAW_INT.
-    pub fn note_gps(&mut self, fix: GpsFix, t_s: f64) {
+    /// A GPS fix as received at `t_s` of the measurement clock and `now_us` of the unit's: for
+    /// GPS_RAW_INT, and raw for the autopilot (GPS_INPUT, the surface fix).
+    pub fn note_gps(&mut self, fix: GpsFix, t_s: f64, now_us: u64) {
         self.last_gps = Some((fix, t_s));
+        if self.feeding() {
+            let cfg = FeedConfig::from_params(&self.params);
+            let sysid = self.id.system_id;
+            let msgs = self.feed.raw_fix(&cfg, sysid, &fix, t_s, now_us);
+            self.feed_queue.extend(msgs);
+        }
+    }
+
+    /// An autopilot of our system is there to be fed (peripheral mode only: standalone, the
+    /// unit is the vehicle).
+    fn feeding(&self) -> bool {
+        self.id.mode == Mode::Peripheral && self.autopilot_seen_us.is_some()
     }
 
     /// Interval of a stream now, µs; `None` when it is off.
@@ -457,6 +484,12 @@ impl Component {
         }
     }
 
+    fn is_our_autopilot(&self, h: &MavHeader) -> bool {
+        self.id.mode == Mode::Peripheral
+            && h.component_id == 1
+            && h.system_id == u32::from(self.id.system_id)
+    }
+
     fn context<'a>(&'a self, time_boot_ms: u32, nav: &'a NavState) -> Context<'a> {
         Context {
             time_boot_ms,
@@ -480,6 +513,11 @@ impl Component {
         let reply = Dest::Link(link);
         let time_boot_ms = (now_us / 1000) as u32;
         self.heard_peer = true;
+        if let MavMessage::HEARTBEAT(hb) = msg {
+            if self.is_our_autopilot(h) && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
+                self.autopilot_seen_us = Some(now_us);
+            }
+        }
         match msg {
             // Latch the system id of the autopilot we sit beside, once it is the only one.
             MavMessage::HEARTBEAT(hb)
@@ -566,14 +604,26 @@ impl Component {
                 );
             }
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
+                // On the clock `time_usec` is sent in, so an autopilot that converts with this
+                // exchange converts those correctly.
                 out.push((
                     reply,
                     MavMessage::TIMESYNC(TIMESYNC_DATA {
-                        tc1: (now_us * 1000) as i64,
+                        tc1: (self.feed.autopilot_time_us(now_us) * 1000) as i64,
                         ts1: t.ts1,
-                        ..Default::default()
+                        target_system: h.system_id as u8,
+                        target_component: h.component_id,
                     }),
                 ));
+            }
+            MavMessage::GPS_GLOBAL_ORIGIN(_) | MavMessage::TIMESYNC(_)
+                if self.is_our_autopilot(h) =>
+            {
+                let mut texts = Vec::new();
+                self.feed.handle(msg, now_us, &mut texts);
+                for (sev, t) in texts {
+                    self.say(sev, t);
+                }
             }
             MavMessage::MISSION_REQUEST_LIST(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
@@ -659,6 +709,30 @@ impl Component {
             for m in telemetry::messages(stream, &ctx) {
                 out.push((Dest::All, m));
             }
+        }
+        if self
+            .autopilot_seen_us
+            .is_some_and(|t| now_us.saturating_sub(t) > AUTOPILOT_TIMEOUT_US)
+        {
+            self.autopilot_seen_us = None;
+        }
+        if self.feeding() {
+            let cfg = FeedConfig::from_params(&self.params);
+            let mut texts = Vec::new();
+            let valid_us = self.state_valid_us.unwrap_or(now_us).min(now_us);
+            let sysid = self.id.system_id;
+            for m in self
+                .feed
+                .tick(&cfg, sysid, now_us, valid_us, nav, &mut texts)
+            {
+                out.push((Dest::All, m));
+            }
+            out.extend(self.feed_queue.drain(..).map(|m| (Dest::All, m)));
+            for (sev, t) in texts {
+                self.say(sev, t);
+            }
+        } else {
+            self.feed_queue.clear();
         }
         while now_us >= self.next_param_us {
             let Some((i, dest)) = self.param_queue.pop_front() else {

@@ -4,6 +4,7 @@
 /// `sans-dialect`, built from dialect/sans.xml).
 pub use sans_dialect as dialect;
 
+pub mod autopilot;
 pub mod component;
 pub mod frame;
 pub mod telemetry;

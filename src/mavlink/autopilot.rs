@@ -1,0 +1,799 @@
+//! The unit as an autopilot's external navigation source: PURE (messages and the time in,
+//! messages out). Neither ArduPilot nor PX4 navigates on another component's
+//! GLOBAL_POSITION_INT or ATTITUDE; they take external navigation through the messages here
+//! (`../shared/reference/mavlink.md`, "Autopilots"):
+//!
+//! * ODOMETRY, in ArduPilot's frames (`MAV_FRAME_LOCAL_FRD` / `MAV_FRAME_BODY_FRD`: any other
+//!   pair is dropped silently by `GCS_MAVLINK::handle_odometry`) or PX4's (`MAV_FRAME_LOCAL_NED`
+//!   / `MAV_FRAME_BODY_FRD`), position relative to the autopilot's EKF origin;
+//! * VISION_POSITION_DELTA, as the DVL drivers send it to ArduSub;
+//! * GPS_INPUT, with only the raw fixes the unit received (never the fused solution: the
+//!   autopilot would count the IMU twice);
+//! * at the first fix after a dive, MAV_CMD_EXTERNAL_POSITION_ESTIMATE (ArduPilot) or
+//!   GLOBAL_POSITION_SENSOR (PX4).
+//!
+//! The EKF origin: the autopilot's is read (MAV_CMD_REQUEST_MESSAGE for GPS_GLOBAL_ORIGIN) and
+//! set with SET_GPS_GLOBAL_ORIGIN only when it has none, never moved. Time: the unit's own boot
+//! clock until a TIMESYNC exchange with the autopilot has given the offset, then the autopilot's
+//! clock, in `time_usec` and in the unit's TIMESYNC replies alike, so a PX4 that converts with
+//! its own exchange finds an offset of zero. ODOMETRY waits for both handshakes, so its time
+//! base never changes under it.
+
+use super::dialect::sans::*;
+use super::telemetry::horizontal_accuracy_m;
+use crate::estimator::angles::wrap_pi;
+use crate::estimator::geo::{GeoPoint, LocalFrame};
+use crate::estimator::NavState;
+use crate::measurement::{FixType, GpsFix, Sensor};
+use crate::params::Params;
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+
+/// Which frames ODOMETRY is sent in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flavour {
+    Off,
+    ArduPilot,
+    Px4,
+}
+
+impl Flavour {
+    fn of(v: f64) -> Flavour {
+        match v as u8 {
+            1 => Flavour::ArduPilot,
+            2 => Flavour::Px4,
+            _ => Flavour::Off,
+        }
+    }
+}
+
+/// What to send, from the parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedConfig {
+    pub odometry: Flavour,
+    pub odometry_hz: f64,
+    /// VISION_POSITION_DELTA rate, Hz; 0: off.
+    pub delta_hz: f64,
+    pub gps_input: bool,
+    pub surface_fix: Flavour,
+}
+
+impl FeedConfig {
+    pub fn from_params(p: &Params) -> Self {
+        FeedConfig {
+            odometry: Flavour::of(p.get("SANS_ODOM")),
+            odometry_hz: p.get("SANS_SR_ODOM"),
+            delta_hz: p.get("SANS_SR_VPD"),
+            gps_input: p.get("SANS_GPS_IN") != 0.0,
+            surface_fix: Flavour::of(p.get("SANS_SURF_FIX")),
+        }
+    }
+    pub fn any(&self) -> bool {
+        self.odometry != Flavour::Off
+            || self.delta_hz > 0.0
+            || self.gps_input
+            || self.surface_fix != Flavour::Off
+    }
+}
+
+/// The autopilot's EKF origin as the unit knows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Origin {
+    /// Not heard yet: asking.
+    Asking {
+        requests: u32,
+    },
+    /// The autopilot has none and ours was sent: asking again to see it taken.
+    Set {
+        requests: u32,
+    },
+    Known(GeoPoint),
+}
+
+/// Requests for the origin before the autopilot is taken to have none.
+const ORIGIN_REQUESTS: u32 = 3;
+/// TIMESYNC requests before the autopilot is taken not to answer.
+const TIMESYNC_REQUESTS: u32 = 3;
+const REQUEST_PERIOD_US: u64 = 1_000_000;
+/// A position that moves this much more than its velocity says between two ODOMETRY is a
+/// reset (a GPS fix after a dive), m.
+const JUMP_M: f64 = 3.0;
+/// A fix this long after the previous one ends a dive, s.
+const DIVE_S: f64 = 30.0;
+/// GPS time: 1980-01-06 in UNIX seconds, and GPS − UTC (leap seconds since 1980, 2017 on).
+const GPS_EPOCH_UNIX_S: f64 = 315_964_800.0;
+const GPS_LEAP_S: f64 = 18.0;
+
+/// The state of the feed of one autopilot.
+#[derive(Debug, Clone)]
+pub struct Feed {
+    pub origin: Origin,
+    /// Autopilot clock − unit clock, µs, once a TIMESYNC exchange has given it.
+    pub clock_offset_us: Option<i64>,
+    timesync_requests: u32,
+    /// The `ts1` of our last TIMESYNC request, ns.
+    timesync_pending_ns: Option<i64>,
+    pub reset_counter: u8,
+    next_request_us: u64,
+    next_odometry_us: u64,
+    next_delta_us: u64,
+    /// (state time s, north, east, down) of the last ODOMETRY, for jump detection: on the
+    /// state's own clock, which a sped-up simulation runs faster than the wall.
+    last_odometry: Option<(f64, Vector3<f64>)>,
+    last_delta_us: Option<u64>,
+    last_euler: Option<Vector3<f64>>,
+    last_fix_t_s: Option<f64>,
+}
+
+/// Texts the feed wants said (the component's STATUSTEXT).
+pub type Texts = Vec<(MavSeverity, String)>;
+
+impl Default for Feed {
+    fn default() -> Self {
+        Feed {
+            origin: Origin::Asking { requests: 0 },
+            clock_offset_us: None,
+            timesync_requests: 0,
+            timesync_pending_ns: None,
+            reset_counter: 0,
+            next_request_us: 0,
+            next_odometry_us: 0,
+            next_delta_us: 0,
+            last_odometry: None,
+            last_delta_us: None,
+            last_euler: None,
+            last_fix_t_s: None,
+        }
+    }
+}
+
+impl Feed {
+    /// The unit's clock as the autopilot should read it, µs.
+    pub fn autopilot_time_us(&self, unit_us: u64) -> u64 {
+        (unit_us as i64 + self.clock_offset_us.unwrap_or(0)).max(0) as u64
+    }
+
+    fn timesync_done(&self) -> bool {
+        self.clock_offset_us.is_some() || self.timesync_requests >= TIMESYNC_REQUESTS
+    }
+
+    /// A message from the autopilot (system `sysid`, component 1).
+    pub fn handle(&mut self, msg: &MavMessage, now_us: u64, texts: &mut Texts) {
+        match msg {
+            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+                let p = GeoPoint::new(
+                    o.latitude as f64 * 1e-7,
+                    o.longitude as f64 * 1e-7,
+                    o.altitude as f64 * 1e-3,
+                );
+                match self.origin {
+                    Origin::Known(q) if q == p => {}
+                    Origin::Known(_) => {
+                        // The autopilot rebooted with another origin: follow it, and say that
+                        // the position jumped.
+                        self.origin = Origin::Known(p);
+                        self.reset_counter = self.reset_counter.wrapping_add(1);
+                        self.last_odometry = None;
+                        texts.push((
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "autopilot EKF origin changed".into(),
+                        ));
+                    }
+                    _ => {
+                        self.origin = Origin::Known(p);
+                        texts.push((
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            format!("EKF origin {:.6} {:.6}", p.lat_deg, p.lon_deg),
+                        ));
+                    }
+                }
+            }
+            MavMessage::TIMESYNC(t) if t.tc1 != 0 && Some(t.ts1) == self.timesync_pending_ns => {
+                let now_ns = (now_us * 1000) as i64;
+                let rtt_ns = now_ns - t.ts1;
+                // The autopilot read its clock halfway through the round trip.
+                let offset_ns = t.tc1 - (t.ts1 + now_ns) / 2;
+                self.clock_offset_us = Some(offset_ns / 1000);
+                self.timesync_pending_ns = None;
+                texts.push((
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    format!("timesync: rtt {:.1} ms", rtt_ns as f64 * 1e-6),
+                ));
+            }
+            _ => {}
+        }
+    }
+
+    /// The time of a state valid at `valid_us` of the unit's clock, as sent.
+    fn stamp(&self, valid_us: u64) -> u64 {
+        self.autopilot_time_us(valid_us)
+    }
+
+    /// What is due at `now_us` for autopilot `sysid`; `valid_us`: when the state was valid on
+    /// the unit's clock.
+    pub fn tick(
+        &mut self,
+        cfg: &FeedConfig,
+        sysid: u8,
+        now_us: u64,
+        valid_us: u64,
+        nav: &NavState,
+        texts: &mut Texts,
+    ) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        if !cfg.any() {
+            return out;
+        }
+        if now_us >= self.next_request_us {
+            self.next_request_us = now_us + REQUEST_PERIOD_US;
+            if !self.timesync_done() {
+                self.timesync_requests += 1;
+                let ts1 = (now_us * 1000) as i64;
+                self.timesync_pending_ns = Some(ts1);
+                out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                    tc1: 0,
+                    ts1,
+                    target_system: sysid,
+                    target_component: 1,
+                }));
+            }
+            match self.origin {
+                Origin::Asking { requests } if requests >= ORIGIN_REQUESTS => {
+                    // No answer: the autopilot has no origin. Give it ours, once we have one.
+                    if let Some(o) = nav.origin {
+                        out.push(set_origin(sysid, &o, self.stamp(now_us)));
+                        self.origin = Origin::Set { requests: 0 };
+                        texts.push((
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            "autopilot has no EKF origin: setting ours".into(),
+                        ));
+                    }
+                }
+                Origin::Asking { requests } | Origin::Set { requests } => {
+                    out.push(request_origin(sysid));
+                    match &mut self.origin {
+                        Origin::Asking { requests: r } | Origin::Set { requests: r } => {
+                            *r = requests + 1
+                        }
+                        Origin::Known(_) => {}
+                    }
+                }
+                Origin::Known(_) => {}
+            }
+        }
+        let Origin::Known(origin) = self.origin else {
+            return out;
+        };
+        if !self.timesync_done() || !nav.aligned {
+            return out;
+        }
+        let Some(position) = nav.position else {
+            return out;
+        };
+        let frame = LocalFrame::new(origin);
+        let ned = frame.to_ned(&position);
+        // Depth below the surface as z: the autopilots take the vertical from their own
+        // pressure sensor (EK3_SRC1_POSZ = 1), and the surface is the frame's level.
+        let pos = Vector3::new(ned[0], ned[1], nav.depth_m);
+        let vel_ned = Vector3::new(nav.vel_ne_m_s.x, nav.vel_ne_m_s.y, 0.0);
+        let r = Rotation3::from_euler_angles(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
+        let vel_body = r.inverse() * vel_ned;
+        let quality = quality(nav);
+
+        if cfg.odometry != Flavour::Off && cfg.odometry_hz > 0.0 && now_us >= self.next_odometry_us
+        {
+            self.next_odometry_us = next_due(self.next_odometry_us, now_us, cfg.odometry_hz);
+            if let Some((t_s, p)) = self.last_odometry {
+                let dt = (nav.t_s - t_s).max(0.0);
+                if ((pos - p) - vel_ned * dt).xy().norm() > JUMP_M {
+                    self.reset_counter = self.reset_counter.wrapping_add(1);
+                }
+            }
+            self.last_odometry = Some((nav.t_s, pos));
+            let q = UnitQuaternion::from_rotation_matrix(&r);
+            let frame_id = match cfg.odometry {
+                Flavour::Px4 => MavFrame::MAV_FRAME_LOCAL_NED,
+                _ => MavFrame::MAV_FRAME_LOCAL_FRD,
+            };
+            out.push(MavMessage::ODOMETRY(ODOMETRY_DATA {
+                time_usec: self.stamp(valid_us),
+                frame_id,
+                child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                x: pos.x as f32,
+                y: pos.y as f32,
+                z: pos.z as f32,
+                q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+                vx: vel_body.x as f32,
+                vy: vel_body.y as f32,
+                vz: vel_body.z as f32,
+                rollspeed: nav.rates_rad_s.x as f32,
+                pitchspeed: nav.rates_rad_s.y as f32,
+                yawspeed: nav.rates_rad_s.z as f32,
+                pose_covariance: pose_covariance(nav),
+                velocity_covariance: velocity_covariance(nav),
+                reset_counter: self.reset_counter,
+                estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_GPS_INS,
+                quality,
+            }));
+        }
+
+        if cfg.delta_hz > 0.0 && now_us >= self.next_delta_us {
+            self.next_delta_us = next_due(self.next_delta_us, now_us, cfg.delta_hz);
+            let euler = Vector3::new(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
+            if let (Some(t_us), Some(e0)) = (self.last_delta_us, self.last_euler) {
+                let dt_us = valid_us.saturating_sub(t_us);
+                if dt_us > 0 {
+                    // The move from the velocity, as a DVL measures it: a GPS reset of the
+                    // position is not a movement of the vehicle.
+                    let d = vel_body * (dt_us as f64 * 1e-6);
+                    out.push(MavMessage::VISION_POSITION_DELTA(
+                        VISION_POSITION_DELTA_DATA {
+                            time_usec: self.stamp(valid_us),
+                            time_delta_usec: dt_us,
+                            angle_delta: [
+                                wrap_pi(euler.x - e0.x) as f32,
+                                (euler.y - e0.y) as f32,
+                                wrap_pi(euler.z - e0.z) as f32,
+                            ],
+                            position_delta: [d.x as f32, d.y as f32, d.z as f32],
+                            confidence: quality.max(0) as f32,
+                        },
+                    ));
+                }
+            }
+            self.last_delta_us = Some(valid_us);
+            self.last_euler = Some(euler);
+        }
+        out
+    }
+
+    /// A raw fix as the GPS delivered it, received at `now_us`: GPS_INPUT, and after a dive
+    /// the surface fix.
+    pub fn raw_fix(
+        &mut self,
+        cfg: &FeedConfig,
+        sysid: u8,
+        fix: &GpsFix,
+        t_s: f64,
+        now_us: u64,
+    ) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        let surfaced = self.last_fix_t_s.is_some_and(|t| t_s - t >= DIVE_S);
+        self.last_fix_t_s = Some(t_s);
+        if fix.fix < FixType::Fix2d {
+            return out;
+        }
+        let stamp = self.stamp(now_us);
+        if cfg.gps_input {
+            out.push(gps_input(fix, stamp));
+        }
+        if surfaced {
+            let accuracy = fix.hdop.map_or(f32::NAN, |h| (h * 2.5) as f32);
+            match cfg.surface_fix {
+                Flavour::ArduPilot => out.push(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+                    target_system: sysid,
+                    target_component: 1,
+                    frame: MavFrame::MAV_FRAME_GLOBAL,
+                    command: MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE,
+                    // Seconds of the sender's clock, wrapped at 250 s as the message asks.
+                    param1: ((stamp as f64 * 1e-6) % 250.0) as f32,
+                    param2: 0.0,
+                    param3: accuracy,
+                    param4: f32::NAN,
+                    x: (fix.lat_deg * 1e7).round() as i32,
+                    y: (fix.lon_deg * 1e7).round() as i32,
+                    z: f32::NAN,
+                    ..Default::default()
+                })),
+                Flavour::Px4 => out.push(MavMessage::GLOBAL_POSITION_SENSOR(
+                    GLOBAL_POSITION_SENSOR_DATA {
+                        target_system: sysid,
+                        target_component: 1,
+                        id: 0,
+                        time_usec: stamp,
+                        processing_time: 0,
+                        source: GlobalPositionSrc::GLOBAL_POSITION_SRC_GNSS,
+                        flags: GlobalPositionFlags::empty(),
+                        lat: (fix.lat_deg * 1e7).round() as i32,
+                        lon: (fix.lon_deg * 1e7).round() as i32,
+                        alt_ellipsoid: f32::NAN,
+                        alt: fix.alt_m as f32,
+                        eph: accuracy,
+                        epv: f32::NAN,
+                    },
+                )),
+                Flavour::Off => {}
+            }
+        }
+        out
+    }
+}
+
+/// SET_GPS_GLOBAL_ORIGIN: superseded in common.xml by MAV_CMD_DO_SET_GLOBAL_ORIGIN (2025), but
+/// that is what ArduPilot and PX4 releases in service take.
+#[allow(deprecated)]
+fn set_origin(sysid: u8, o: &GeoPoint, time_usec: u64) -> MavMessage {
+    MavMessage::SET_GPS_GLOBAL_ORIGIN(SET_GPS_GLOBAL_ORIGIN_DATA {
+        target_system: sysid,
+        latitude: (o.lat_deg * 1e7).round() as i32,
+        longitude: (o.lon_deg * 1e7).round() as i32,
+        altitude: (o.alt_m * 1e3).round() as i32,
+        time_usec,
+    })
+}
+
+fn request_origin(sysid: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: sysid,
+        target_component: 1,
+        command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        param1: 49.0, // GPS_GLOBAL_ORIGIN
+        ..Default::default()
+    })
+}
+
+/// The next due time of a stream of `hz` that was due at `due_us`: one period on, never a
+/// burst after a stall.
+fn next_due(due_us: u64, now_us: u64, hz: f64) -> u64 {
+    let period = (1e6 / hz).round() as u64;
+    let next = due_us + period;
+    if next <= now_us {
+        now_us + period
+    } else {
+        next
+    }
+}
+
+/// 100 with a fix just fused, falling to 10 over ten minutes without GPS; −1 before the
+/// calibration at rest has finished (the ODOMETRY convention for "failed").
+fn quality(nav: &NavState) -> i8 {
+    if !nav.aligned {
+        return -1;
+    }
+    match nav.last_gps_t_s {
+        Some(t) => (100.0 - 0.15 * (nav.t_s - t).max(0.0)).clamp(10.0, 100.0) as i8,
+        None => 10,
+    }
+}
+
+/// Diagonal of the 6×6 upper-right triangle (21 values): indices 0, 6, 11, 15, 18, 20.
+fn diagonal(d: [f64; 6]) -> [f32; 21] {
+    let mut c = [0.0f32; 21];
+    for (k, i) in [0usize, 6, 11, 15, 18, 20].into_iter().enumerate() {
+        c[i] = d[k] as f32;
+    }
+    c
+}
+
+/// The complementary filter has no covariance: its heuristic accuracy (as in
+/// ESTIMATOR_STATUS), 0.1 m in depth, 1° in roll and pitch, 2° in heading. NaN in the first
+/// element (unknown, as ODOMETRY defines) before any fix.
+fn pose_covariance(nav: &NavState) -> [f32; 21] {
+    let h = horizontal_accuracy_m(nav);
+    if !h.is_finite() {
+        let mut c = [0.0f32; 21];
+        c[0] = f32::NAN;
+        return c;
+    }
+    let (tilt, yaw) = (1f64.to_radians(), 2f64.to_radians());
+    diagonal([h * h, h * h, 0.01, tilt * tilt, tilt * tilt, yaw * yaw])
+}
+
+fn velocity_covariance(nav: &NavState) -> [f32; 21] {
+    // The water speed's noise with a log; inertial alone it drifts.
+    let v: f64 = if nav.live[Sensor::WaterSpeed as usize] {
+        0.1
+    } else {
+        0.5
+    };
+    let rate = 0.01f64;
+    diagonal([
+        v * v,
+        v * v,
+        0.05 * 0.05,
+        rate * rate,
+        rate * rate,
+        rate * rate,
+    ])
+}
+
+/// A raw fix as GPS_INPUT (GPS1_TYPE = 14 on ArduPilot).
+fn gps_input(fix: &GpsFix, time_usec: u64) -> MavMessage {
+    use GpsInputIgnoreFlags as F;
+    let mut ignore = F::GPS_INPUT_IGNORE_FLAG_VDOP
+        | F::GPS_INPUT_IGNORE_FLAG_VEL_VERT
+        | F::GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+        | F::GPS_INPUT_IGNORE_FLAG_HORIZONTAL_ACCURACY
+        | F::GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY;
+    if fix.hdop.is_none() {
+        ignore |= F::GPS_INPUT_IGNORE_FLAG_HDOP;
+    }
+    let (vn, ve) = match (fix.sog_m_s, fix.cog_rad) {
+        (Some(s), Some(c)) => (s * c.cos(), s * c.sin()),
+        _ => {
+            ignore |= F::GPS_INPUT_IGNORE_FLAG_VEL_HORIZ;
+            (0.0, 0.0)
+        }
+    };
+    // GPS time of the fix: ArduPilot corrects jitter only with a week number.
+    let (week, week_ms) = match fix.utc_unix_s {
+        Some(u) => {
+            let gps_s = u - GPS_EPOCH_UNIX_S + GPS_LEAP_S;
+            let week = (gps_s / 604_800.0).floor();
+            (
+                week as u16,
+                ((gps_s - week * 604_800.0) * 1000.0).round() as u32,
+            )
+        }
+        None => (0, 0),
+    };
+    MavMessage::GPS_INPUT(GPS_INPUT_DATA {
+        time_usec,
+        gps_id: 0,
+        ignore_flags: ignore,
+        time_week_ms: week_ms,
+        time_week: week,
+        fix_type: match fix.fix {
+            FixType::NoFix => GpsFixType::GPS_FIX_TYPE_NO_FIX,
+            FixType::Fix2d => GpsFixType::GPS_FIX_TYPE_2D_FIX,
+            FixType::Fix3d => GpsFixType::GPS_FIX_TYPE_3D_FIX,
+            FixType::Dgps => GpsFixType::GPS_FIX_TYPE_DGPS,
+            FixType::RtkFloat => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
+            FixType::RtkFixed => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
+        },
+        lat: (fix.lat_deg * 1e7).round() as i32,
+        lon: (fix.lon_deg * 1e7).round() as i32,
+        alt: fix.alt_m as f32,
+        hdop: fix.hdop.map_or(u16::MAX as f32, |h| h as f32),
+        vdop: u16::MAX as f32,
+        vn: vn as f32,
+        ve: ve as f32,
+        vd: 0.0,
+        speed_accuracy: 0.0,
+        horiz_accuracy: 0.0,
+        vert_accuracy: 0.0,
+        satellites_visible: fix.satellites.unwrap_or(u8::MAX),
+        // 0: no yaw (a GPS compass would give 36000 for north).
+        yaw: 0,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::{ComplementaryFilter, Estimator};
+    use mavlink_core::{Message, MessageData};
+
+    fn nav_at(t_s: f64, north_m: f64) -> NavState {
+        let mut s = ComplementaryFilter::new(Default::default()).state();
+        let origin = GeoPoint::new(36.6, -121.9, 0.0);
+        s.t_s = t_s;
+        s.aligned = true;
+        s.origin = Some(origin);
+        s.position = Some(LocalFrame::new(origin).to_geo([north_m, 0.0, 2.0]));
+        s.depth_m = 2.0;
+        s.vel_ne_m_s = nalgebra::Vector2::new(1.0, 0.0);
+        s.last_gps_t_s = Some(t_s);
+        s
+    }
+
+    fn cfg() -> FeedConfig {
+        FeedConfig {
+            odometry: Flavour::ArduPilot,
+            odometry_hz: 10.0,
+            delta_hz: 5.0,
+            gps_input: true,
+            surface_fix: Flavour::ArduPilot,
+        }
+    }
+
+    /// Runs the feed for `seconds` at 100 Hz, the vehicle going north at 1 m/s; returns every
+    /// message sent.
+    fn run(feed: &mut Feed, from_s: f64, seconds: f64, jump_at_s: Option<f64>) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        let mut texts = Vec::new();
+        let mut t = from_s;
+        while t < from_s + seconds {
+            let north = t + if jump_at_s.is_some_and(|j| t >= j) {
+                10.0
+            } else {
+                0.0
+            };
+            let us = (t * 1e6) as u64;
+            out.extend(feed.tick(&cfg(), 7, us, us, &nav_at(t, north), &mut texts));
+            t += 0.01;
+        }
+        out
+    }
+
+    fn count(msgs: &[MavMessage], id: u32) -> usize {
+        msgs.iter().filter(|m| m.message_id() == id).count()
+    }
+
+    #[test]
+    #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: see set_origin
+    fn an_autopilot_without_origin_is_given_ours_once_and_then_fed() {
+        let mut feed = Feed::default();
+        let first = run(&mut feed, 0.0, 2.5, None);
+        // Three requests for GPS_GLOBAL_ORIGIN, three TIMESYNC, nothing else yet.
+        assert_eq!(count(&first, COMMAND_LONG_DATA::ID), 3);
+        assert_eq!(count(&first, TIMESYNC_DATA::ID), 3);
+        assert_eq!(count(&first, ODOMETRY_DATA::ID), 0);
+        let set = run(&mut feed, 2.5, 1.0, None);
+        let origins: Vec<_> = set
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => Some(o.clone()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(origins.len(), 1);
+        assert_eq!(
+            (origins[0].latitude, origins[0].longitude),
+            (366_000_000, -1_219_000_000)
+        );
+        assert_eq!(origins[0].target_system, 7);
+        // The autopilot takes it and says so: the feed starts, and never sets it again.
+        let mut texts = Vec::new();
+        feed.handle(
+            &MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                latitude: 366_000_000,
+                longitude: -1_219_000_000,
+                altitude: 0,
+                time_usec: 0,
+            }),
+            4_600_000,
+            &mut texts,
+        );
+        let fed = run(&mut feed, 4.6, 10.0, None);
+        assert_eq!(count(&fed, 48), 0, "the origin is never moved");
+        let n = count(&fed, ODOMETRY_DATA::ID);
+        assert!((99..=101).contains(&n), "{n} ODOMETRY in 10 s at 10 Hz");
+        let o = fed
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o.clone()),
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(o.frame_id, MavFrame::MAV_FRAME_LOCAL_FRD);
+        assert_eq!(o.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+        assert!(
+            (o.x - 4.6).abs() < 0.05 && o.y.abs() < 0.01 && (o.z - 2.0).abs() < 1e-6,
+            "{o:?}"
+        );
+        assert!(!o.pose_covariance[0].is_nan() && o.quality == 100);
+        // Heading north, level: the body velocity is the north velocity.
+        assert!((o.vx - 1.0).abs() < 1e-6 && o.vy.abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_known_origin_is_used_and_a_position_jump_steps_the_reset_counter() {
+        let mut feed = Feed::default();
+        let mut texts = Vec::new();
+        // The autopilot's origin 100 m south of ours.
+        let south = LocalFrame::new(GeoPoint::new(36.6, -121.9, 0.0)).to_geo([-100.0, 0.0, 0.0]);
+        feed.handle(
+            &MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                latitude: (south.lat_deg * 1e7).round() as i32,
+                longitude: (south.lon_deg * 1e7).round() as i32,
+                altitude: 0,
+                time_usec: 0,
+            }),
+            0,
+            &mut texts,
+        );
+        let msgs = run(&mut feed, 0.0, 10.0, Some(6.0));
+        assert_eq!(
+            count(&msgs, 48),
+            0,
+            "an autopilot with an origin is never given one"
+        );
+        let odo: Vec<_> = msgs
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o.clone()),
+                _ => None,
+            })
+            .collect();
+        // After the three TIMESYNC tries time out (3 s), 10 Hz.
+        assert!(odo.len() >= 69, "{}", odo.len());
+        // 100 m north of the autopilot's origin, plus 1 m/s since t = 0.
+        let t0_s = odo[0].time_usec as f64 * 1e-6;
+        assert!(
+            (odo[0].x as f64 - (100.0 + t0_s)).abs() < 0.1,
+            "{} at {t0_s} s",
+            odo[0].x
+        );
+        let before = odo.iter().filter(|o| o.reset_counter == 0).count();
+        let after = odo.iter().filter(|o| o.reset_counter == 1).count();
+        assert_eq!(before + after, odo.len(), "one reset, for the one jump");
+        assert!(before > 20 && after > 20);
+        // The deltas are movements (1 m/s · 0.2 s), not the jump.
+        for m in &msgs {
+            if let MavMessage::VISION_POSITION_DELTA(d) = m {
+                assert!((d.position_delta[0] - 0.2).abs() < 0.02, "{d:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn raw_fixes_go_out_as_gps_input_and_the_first_after_a_dive_as_a_position_estimate() {
+        let mut feed = Feed::default();
+        let fix = GpsFix {
+            lat_deg: 36.6,
+            lon_deg: -121.9,
+            alt_m: 1.0,
+            fix: FixType::Dgps,
+            hdop: Some(0.9),
+            satellites: Some(9),
+            cog_rad: Some(0.0),
+            sog_m_s: Some(1.5),
+            // 2024-06-18 08:40:00 UTC, a Tuesday: GPS week 2319, 2 d 8 h 40 min 18 s into it.
+            utc_unix_s: Some(1_718_700_000.0),
+        };
+        let a = feed.raw_fix(&cfg(), 7, &fix, 10.0, 10_000_000);
+        assert_eq!(a.len(), 1);
+        let MavMessage::GPS_INPUT(g) = &a[0] else {
+            panic!()
+        };
+        assert_eq!(
+            (g.lat, g.lon, g.fix_type),
+            (366_000_000, -1_219_000_000, GpsFixType::GPS_FIX_TYPE_DGPS)
+        );
+        assert_eq!(g.time_week, 2319);
+        assert_eq!(g.time_week_ms, 204_018_000);
+        assert!((g.vn - 1.5).abs() < 1e-6 && g.yaw == 0);
+        // 1 s later: GPS_INPUT only. 40 s later (a dive): the surface fix too.
+        assert_eq!(feed.raw_fix(&cfg(), 7, &fix, 11.0, 11_000_000).len(), 1);
+        let b = feed.raw_fix(&cfg(), 7, &fix, 51.0, 51_000_000);
+        assert_eq!(b.len(), 2);
+        let MavMessage::COMMAND_INT(c) = &b[1] else {
+            panic!()
+        };
+        assert_eq!(c.command, MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE);
+        assert_eq!(
+            (c.x, c.y, c.target_system),
+            (366_000_000, -1_219_000_000, 7)
+        );
+        // Sent at 51 s of the unit's clock, wrapped at 250 s.
+        assert!((c.param1 - 51.0).abs() < 1e-3, "{}", c.param1);
+    }
+
+    #[test]
+    fn timesync_puts_the_stamps_on_the_autopilot_clock() {
+        let mut feed = Feed::default();
+        let mut texts = Vec::new();
+        let out = feed.tick(
+            &cfg(),
+            7,
+            1_000_000,
+            1_000_000,
+            &nav_at(1.0, 0.0),
+            &mut texts,
+        );
+        let ts1 = out
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::TIMESYNC(t) => Some(t.ts1),
+                _ => None,
+            })
+            .unwrap();
+        // The autopilot is 500 s ahead and answers after a 4 ms round trip.
+        let reply = TIMESYNC_DATA {
+            tc1: ts1 + 500_000_000_000 + 2_000_000,
+            ts1,
+            target_system: 0,
+            target_component: 0,
+        };
+        feed.handle(&MavMessage::TIMESYNC(reply), 1_004_000, &mut texts);
+        assert_eq!(feed.clock_offset_us, Some(500_000_000));
+        assert_eq!(feed.autopilot_time_us(2_000_000), 502_000_000);
+    }
+
+    #[test]
+    fn vision_position_delta_is_ardupilotmegas_own() {
+        // CRC extra 106, as pymavlink's ardupilotmega gives it: the same message on the wire.
+        assert_eq!(VISION_POSITION_DELTA_DATA::EXTRA_CRC, 106);
+        assert_eq!(VISION_POSITION_DELTA_DATA::ID, 11011);
+    }
+}
