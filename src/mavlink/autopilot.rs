@@ -20,7 +20,7 @@
 //! base never changes under it.
 
 use super::dialect::sans::*;
-use super::telemetry::horizontal_accuracy_m;
+use super::telemetry::{gps_fix_type, horizontal_accuracy_m};
 use crate::estimator::angles::wrap_pi;
 use crate::estimator::geo::{GeoPoint, LocalFrame};
 use crate::estimator::NavState;
@@ -532,14 +532,7 @@ fn gps_input(fix: &GpsFix, time_usec: u64) -> MavMessage {
         ignore_flags: ignore,
         time_week_ms: week_ms,
         time_week: week,
-        fix_type: match fix.fix {
-            FixType::NoFix => GpsFixType::GPS_FIX_TYPE_NO_FIX,
-            FixType::Fix2d => GpsFixType::GPS_FIX_TYPE_2D_FIX,
-            FixType::Fix3d => GpsFixType::GPS_FIX_TYPE_3D_FIX,
-            FixType::Dgps => GpsFixType::GPS_FIX_TYPE_DGPS,
-            FixType::RtkFloat => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
-            FixType::RtkFixed => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
-        },
+        fix_type: gps_fix_type(fix.fix),
         lat: (fix.lat_deg * 1e7).round() as i32,
         lon: (fix.lon_deg * 1e7).round() as i32,
         alt: fix.alt_m as f32,

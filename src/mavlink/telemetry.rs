@@ -90,6 +90,18 @@ fn named(name: &str, value: f64, t: u32) -> MavMessage {
     })
 }
 
+/// A fix's quality as MAVLink's GPS_FIX_TYPE.
+pub fn gps_fix_type(f: FixType) -> GpsFixType {
+    match f {
+        FixType::NoFix => GpsFixType::GPS_FIX_TYPE_NO_FIX,
+        FixType::Fix2d => GpsFixType::GPS_FIX_TYPE_2D_FIX,
+        FixType::Fix3d => GpsFixType::GPS_FIX_TYPE_3D_FIX,
+        FixType::Dgps => GpsFixType::GPS_FIX_TYPE_DGPS,
+        FixType::RtkFloat => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
+        FixType::RtkFixed => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
+    }
+}
+
 /// Heuristic 1σ horizontal accuracy of the complementary filter, m: it has no covariance, so
 /// this grows from the DGPS figure by 2 % of the distance a 1.5 m/s vehicle covers without GPS.
 pub fn horizontal_accuracy_m(nav: &NavState) -> f64 {
@@ -279,14 +291,7 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
             let Some((fix, _age)) = c.last_gps else {
                 return Vec::new();
             };
-            let fix_type = match fix.fix {
-                FixType::NoFix => GpsFixType::GPS_FIX_TYPE_NO_FIX,
-                FixType::Fix2d => GpsFixType::GPS_FIX_TYPE_2D_FIX,
-                FixType::Fix3d => GpsFixType::GPS_FIX_TYPE_3D_FIX,
-                FixType::Dgps => GpsFixType::GPS_FIX_TYPE_DGPS,
-                FixType::RtkFloat => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
-                FixType::RtkFixed => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
-            };
+            let fix_type = gps_fix_type(fix.fix);
             vec![MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                 time_usec: fix.utc_unix_s.map_or(0, |u| (u * 1e6) as u64),
                 lat: (fix.lat_deg * 1e7).round() as i32,

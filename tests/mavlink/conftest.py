@@ -1,6 +1,7 @@
 """Fixtures for the real-client tests: a `sans run` process on loopback, and pymavlink
 connections to it that decode the dialect generated from dialect/sans.xml."""
 
+import contextlib
 import os
 import signal
 import socket
@@ -25,6 +26,23 @@ from pymavlink import mavutil  # noqa: E402
 
 mavutil.set_dialect("sans")
 sys.modules.setdefault("sans_dialect", mavutil.mavlink)
+
+
+def pty_pair(tmp_path, name):
+    """A socat pty pair: the unit's end and the test's end, at fixed paths (a USB adapter)."""
+    unit_end, test_end = tmp_path / f"{name}-unit", tmp_path / f"{name}-test"
+    for p in (unit_end, test_end):
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    cable = subprocess.Popen(
+        ["socat", f"pty,raw,echo=0,link={unit_end}", f"pty,raw,echo=0,link={test_end}"],
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 5
+    while not (unit_end.exists() and test_end.exists()):
+        assert time.monotonic() < deadline, "socat made no ptys"
+        time.sleep(0.02)
+    return cable, unit_end, test_end
 
 
 def free_port() -> int:

@@ -23,7 +23,7 @@ import tty
 
 import pytest
 
-from conftest import BIN, free_port, mavutil, wait_param
+from conftest import BIN, free_port, mavutil, pty_pair, wait_param
 
 M = mavutil.mavlink
 GPS_BIT = M.MAV_SYS_STATUS_SENSOR_GPS
@@ -210,23 +210,6 @@ class NmeaFeeder:
 
 # ---------------------------------------------------------------------------------------------
 # Transports
-
-
-def pty_pair(tmp_path, name):
-    """A socat pty pair: the unit's end and the test's end, at fixed paths (a USB adapter)."""
-    unit_end, test_end = tmp_path / f"{name}-unit", tmp_path / f"{name}-test"
-    for p in (unit_end, test_end):
-        with contextlib.suppress(FileNotFoundError):
-            p.unlink()
-    cable = subprocess.Popen(
-        ["socat", f"pty,raw,echo=0,link={unit_end}", f"pty,raw,echo=0,link={test_end}"],
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 5
-    while not (unit_end.exists() and test_end.exists()):
-        assert time.monotonic() < deadline, "socat made no ptys"
-        time.sleep(0.02)
-    return cable, unit_end, test_end
 
 
 def unplug(cable):

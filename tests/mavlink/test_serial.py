@@ -4,23 +4,9 @@ that goes away and comes back (the USB cable pulled and plugged in again) is reo
 import subprocess
 import time
 
-from conftest import BIN, mavutil, wait_param
+from conftest import BIN, mavutil, pty_pair, wait_param
 
 # socat is installed by tools/test-all.sh; without it this fails rather than skips.
-
-
-def plug(tmp_path):
-    """A pty pair: the unit's end and the ground station's end, at fixed paths."""
-    unit_end, gcs_end = tmp_path / "ttyUNIT", tmp_path / "ttyGCS"
-    p = subprocess.Popen(
-        ["socat", f"pty,raw,echo=0,link={unit_end}", f"pty,raw,echo=0,link={gcs_end}"],
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.time() + 5
-    while not (unit_end.exists() and gcs_end.exists()):
-        assert time.time() < deadline, "socat made no ptys"
-        time.sleep(0.05)
-    return p, unit_end, gcs_end
 
 
 def heartbeat_within(conn, seconds):
@@ -28,7 +14,7 @@ def heartbeat_within(conn, seconds):
 
 
 def test_serial_link_carries_mavlink_and_survives_unplugging(tmp_path):
-    cable, unit_end, gcs_end = plug(tmp_path)
+    cable, unit_end, gcs_end = pty_pair(tmp_path, "tty")
     unit = subprocess.Popen(
         [str(BIN), "run", "--link", f"serial:{unit_end}:57600", "--param-file", str(tmp_path / "p.toml"), "--speedup", "5"],
         stderr=subprocess.PIPE,
@@ -49,7 +35,7 @@ def test_serial_link_carries_mavlink_and_survives_unplugging(tmp_path):
         time.sleep(1.5)
         assert unit.poll() is None, "the unit died with its serial device"
 
-        cable, unit_end, gcs_end = plug(tmp_path)
+        cable, unit_end, gcs_end = pty_pair(tmp_path, "tty")
         gcs = mavutil.mavlink_connection(str(gcs_end), baud=57600, source_system=255)
         assert heartbeat_within(gcs, 10) is not None, "no HEARTBEAT after the device came back"
         gcs.mav.param_request_read_send(1, 1, b"SANS_K3", -1)
