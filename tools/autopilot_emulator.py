@@ -57,7 +57,7 @@ class Checker:
         self.last_reset = None
         self.last_time_usec = {}
         self.unit = None  # (sysid, compid) of the unit
-        self.synced = False  # the unit has had our TIMESYNC answer
+        self.synced_at = None  # when the unit was sent our TIMESYNC answer (monotonic s)
         self.origin_sets = 0
         self.last_global = None  # the unit's GLOBAL_POSITION_INT (fused)
         self.raw_fixes = []  # the unit's GPS_RAW_INT (raw) lat/lon, 1e7
@@ -81,7 +81,8 @@ class Checker:
         if prev is not None and time_usec < prev:
             self.fail("a timestamp going back is a jump of the offboard clock", f"{name}.time_usec went back {prev} -> {time_usec}")
         self.last_time_usec[name] = time_usec
-        if self.synced:
+        # A message sent before our answer reached the unit may still be on the way: 0.2 s grace.
+        if self.synced_at is not None and time.monotonic() - self.synced_at > 0.2:
             lag_ms = (ap_now_ns() / 1000 - time_usec) / 1000
             if not (-20 <= lag_ms <= 250):
                 self.fail("time_usec on the autopilot's clock after TIMESYNC", f"{name}.time_usec is {lag_ms:.0f} ms from our clock")
@@ -261,7 +262,8 @@ def main():
             if m.tc1 == 0:
                 # GCS_MAVLINK::handle_timesync answers with its clock, to the sender.
                 conn.mav.timesync_send(ap_now_ns(), m.ts1, src[0], src[1])
-                ck.synced = True
+                if ck.synced_at is None:
+                    ck.synced_at = time.monotonic()
             else:
                 rtt = ap_now_ns() - m.ts1
                 px4_offsets.append((m.tc1 - (m.ts1 + ap_now_ns()) / 2) / 1e6)

@@ -359,7 +359,8 @@ impl Feed {
         let mut out = Vec::new();
         let surfaced = self.last_fix_t_s.is_some_and(|t| t_s - t >= DIVE_S);
         self.last_fix_t_s = Some(t_s);
-        if fix.fix < FixType::Fix2d {
+        // Not before the clock is settled: a time base that changes under a stream is a jump.
+        if fix.fix < FixType::Fix2d || !self.timesync_done() {
             return out;
         }
         let stamp = self.stamp(now_us);
@@ -724,6 +725,9 @@ mod tests {
             // 2024-06-18 08:40:00 UTC, a Tuesday: GPS week 2319, 2 d 8 h 40 min 18 s into it.
             utc_unix_s: Some(1_718_700_000.0),
         };
+        // Nothing before the clock is settled (TIMESYNC answered, or given up on).
+        assert!(feed.raw_fix(&cfg(), 7, &fix, 9.0, 9_000_000).is_empty());
+        feed.clock_offset_us = Some(0);
         let a = feed.raw_fix(&cfg(), 7, &fix, 10.0, 10_000_000);
         assert_eq!(a.len(), 1);
         let MavMessage::GPS_INPUT(g) = &a[0] else {
