@@ -9,7 +9,7 @@
 
 use crate::config::Config;
 use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
-use crate::inputs::InputStats;
+use crate::inputs::{InputStats, Source};
 use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
 use crate::mavlink::dialect::sans::{MavMessage, MavSeverity};
@@ -116,6 +116,34 @@ impl RealSensors {
 }
 
 impl RealSensors {
+    /// Bytes input `input` received at `t_s` (s since the start): recorded, decoded, fed to the
+    /// filter; the sensors heard and the raw fixes noted.
+    fn take_bytes(
+        &mut self,
+        component: &mut Component,
+        t_s: f64,
+        input: usize,
+        bytes: Vec<u8>,
+        datagram: bool,
+    ) {
+        let e = Event::Bytes {
+            t_s,
+            input,
+            bytes,
+            datagram,
+        };
+        self.record(&e);
+        let Event::Bytes { bytes, .. } = &e else {
+            unreachable!("built just above")
+        };
+        for m in self.runner.bytes(t_s, input, bytes, datagram) {
+            self.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
+            if let Sample::Gps(fix) = &m.sample {
+                component.note_gps(*fix, m.t_s, (t_s * 1e6) as u64);
+            }
+        }
+    }
+
     /// Writes the rows made since the last call to --out.
     fn write_rows(&mut self) -> std::io::Result<()> {
         let rows = self.runner.take_rows();
@@ -206,15 +234,29 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     // Sensor inputs are links that only receive; their handles are kept so they live.
     let mut inputs: Vec<Link> = Vec::new();
     for (i, spec) in config.inputs.iter().enumerate() {
-        let sink = Sink::Raw {
-            input: i,
-            tx: chunk_tx.clone(),
-        };
-        inputs.push(
-            link::open(spec.url.clone(), sink)
-                .await
-                .map_err(|e| StartError::Input(format!("input '{}': {}", spec.name, e.why)))?,
-        );
+        match &spec.url {
+            Source::Url(url) => {
+                let sink = Sink::Raw {
+                    input: i,
+                    tx: chunk_tx.clone(),
+                };
+                inputs.push(
+                    link::open(url.clone(), sink).await.map_err(|e| {
+                        StartError::Input(format!("input '{}': {}", spec.name, e.why))
+                    })?,
+                );
+            }
+            Source::Link(n) if *n < links.len() => {}
+            Source::Link(n) => {
+                return Err(StartError::Input(format!(
+                    "input '{}': link:{n}, but there are {} --link(s), numbered from 0",
+                    spec.name,
+                    links.len()
+                )))
+            }
+            // Only a replayed log's decoder has this source; a config never gives it.
+            Source::Log => {}
+        }
     }
     drop(chunk_tx);
 
@@ -430,15 +472,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let Some(chunk) = chunk else { inputs_open = false; continue };
                 let Core::Real(r) = &mut core else { continue };
                 let t_s = chunk.arrival.saturating_duration_since(boot).as_secs_f64();
-                let e = Event::Bytes { t_s, input: chunk.input, bytes: chunk.bytes, datagram: chunk.datagram };
-                r.record(&e);
-                let Event::Bytes { bytes, datagram, .. } = &e else { unreachable!() };
-                for m in r.runner.bytes(t_s, chunk.input, bytes, *datagram) {
-                    r.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
-                    if let Sample::Gps(fix) = &m.sample {
-                        component.note_gps(*fix, m.t_s, (t_s * 1e6) as u64);
-                    }
-                }
+                r.take_bytes(&mut component, t_s, chunk.input, chunk.bytes, chunk.datagram);
             }
             incoming = in_rx.recv() => {
                 let Some(inc) = incoming else { break };
@@ -446,6 +480,17 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let now_s = now_us as f64 * 1e-6;
                 let nav = core.state();
                 let before = component.params.clone();
+                if let Core::Real(r) = &mut core {
+                    // An autopilot's sensors on this link, for an input of url link:N: framed
+                    // again, so that the recording holds them as bytes like any input's.
+                    let wanted: Vec<usize> = config.inputs.iter().enumerate()
+                        .filter(|(_, i)| i.url == Source::Link(inc.link))
+                        .map(|(k, _)| k)
+                        .collect();
+                    for k in wanted {
+                        r.take_bytes(&mut component, now_s, k, encode(inc.header, &inc.msg), true);
+                    }
+                }
                 let (out, effects) = component.handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
                 send(&mut component, &links, out);
                 for e in effects {

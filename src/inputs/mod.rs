@@ -101,12 +101,33 @@ impl Default for Mounting {
     }
 }
 
+/// Where an input's bytes come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Source {
+    /// A port of its own, as the URLs of `--link` give it.
+    Url(LinkSpec),
+    /// The MAVLink messages of the unit's `--link` number N (from 0): an autopilot's sensors on
+    /// the link that also carries its navigation.
+    Link(usize),
+    /// A log being replayed.
+    Log,
+}
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Source::Url(u) => write!(f, "{u}"),
+            Source::Link(n) => write!(f, "link:{n}"),
+            Source::Log => write!(f, "log"),
+        }
+    }
+}
+
 /// One declared input.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputSpec {
     pub name: String,
-    /// Where its bytes come from (the URLs of `--link`).
-    pub url: LinkSpec,
+    pub url: Source,
     pub format: Format,
     /// The sensors whose measurements from this input feed the filter (a multiplexer's GPS can
     /// be left out when a better one is fitted). The first is where undecodable input is counted.
@@ -217,15 +238,9 @@ impl InputSpec {
                 KEYS.join(", ")
             )));
         }
-        let url: LinkSpec = string("url")?
-            .ok_or_else(|| err("url is missing (serial:DEVICE:BAUD, udpin:ADDR:PORT, tcpout:HOST:PORT, tcpin:ADDR:PORT)".into()))?
-            .parse()
-            .map_err(|e: crate::link::LinkError| err(e.to_string()))?;
-        if matches!(url, LinkSpec::UdpOut(_)) {
-            return Err(err(
-                "udpout sends; a sensor input listens: use udpin:ADDR:PORT (NMEA over UDP is usually port 10110)".into(),
-            ));
-        }
+        let url_text = string("url")?.ok_or_else(|| {
+            err("url is missing (serial:DEVICE:BAUD, udpin:ADDR:PORT, tcpout:HOST:PORT, tcpin:ADDR:PORT, link:N)".into())
+        })?;
         let format_name = string("format")?
             .ok_or_else(|| err(format!("format is missing ({})", Format::NAMES)))?;
         let format = Format::parse(format_name).ok_or_else(|| {
@@ -234,6 +249,32 @@ impl InputSpec {
                 Format::NAMES
             ))
         })?;
+        let url = match url_text.strip_prefix("link:") {
+            Some(n) => {
+                let n: usize = n.parse().map_err(|_| {
+                    err(format!(
+                        "'{url_text}': link:N takes the number of a --link, from 0"
+                    ))
+                })?;
+                if format != Format::Mavlink {
+                    return Err(err(
+                        "link:N carries MAVLink: use format = \"mavlink\"".into()
+                    ));
+                }
+                Source::Link(n)
+            }
+            None => {
+                let u: LinkSpec = url_text
+                    .parse()
+                    .map_err(|e: crate::link::LinkError| err(e.to_string()))?;
+                if matches!(u, LinkSpec::UdpOut(_)) {
+                    return Err(err(
+                        "udpout sends; a sensor input listens: use udpin:ADDR:PORT (NMEA over UDP is usually port 10110)".into(),
+                    ));
+                }
+                Source::Url(u)
+            }
+        };
         let possible = sensors_of(format);
         let feeds = match t.get("use") {
             None => possible.clone(),

@@ -5,8 +5,7 @@
 //! would be; everything else is skipped. Times count from the first GPS fix.
 
 use super::{Event, Log, LogError};
-use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Tuning};
-use crate::link::LinkSpec;
+use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Source, Tuning};
 use crate::measurement::{FixType, Sample, Sensor};
 
 /// A frame's whole length from its first bytes, or `None` if it is not a frame start.
@@ -23,7 +22,7 @@ fn frame_len(b: &[u8]) -> Option<usize> {
 pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError> {
     let spec = InputSpec {
         name: "tlog".into(),
-        url: LinkSpec::UdpIn("tlog:0".into()),
+        url: Source::Log,
         format: Format::Mavlink,
         feeds: vec![Sensor::Imu, Sensor::Compass, Sensor::Depth, Sensor::Gps],
         mounting: Mounting::default(),

@@ -254,6 +254,10 @@ fn a_bad_input_table_is_refused_with_its_name_and_key() {
     assert!(e.contains("reflection"), "{e}");
     let e = err("url = \"serial:/dev/x:4800\"\nformat = \"tcm2\"\nuse = [\"gps\"]");
     assert!(e.contains("a tcm2 input gives no gps"), "{e}");
+    let e = err("url = \"link:0\"\nformat = \"nmea\"");
+    assert!(e.contains("link:N carries MAVLink"), "{e}");
+    let e = err("url = \"link:x\"\nformat = \"mavlink\"");
+    assert!(e.contains("link:N takes the number of a --link"), "{e}");
     let e = err("format = \"nmea\"");
     assert!(e.contains("url is missing"), "{e}");
     let two = "[[input]]\nname = \"a\"\nurl = \"udpin:127.0.0.1:1\"\nformat = \"nmea\"\n";

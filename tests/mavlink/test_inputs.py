@@ -886,16 +886,22 @@ def test_a_recording_replays_to_the_same_rows_bit_for_bit(tmp_path, unit_factory
 # 7: an autopilot's sensors over MAVLink
 
 
-def test_mavlink_sensor_input_attitude_heading_and_depth(tmp_path, unit_factory, stack):
+@pytest.mark.parametrize("via", ["own port", "the unit's link"])
+def test_mavlink_sensor_input_attitude_heading_and_depth(tmp_path, unit_factory, stack, via):
+    # An autopilot's sensors on an input port of their own, or on the MAVLink link the unit
+    # already has with it (url link:0: the first --link, conftest's udpin).
     port = free_port()
     CAL_S, HDG, DEPTH = 2.0, 60.0, 10.0
+    url = f"udpin:127.0.0.1:{port}" if via == "own port" else "link:0"
     cfg = write_config(
         tmp_path,
-        [dict(name="ap", url=f"udpin:127.0.0.1:{port}", format="mavlink", pressure_instance=1)],
+        [dict(name="ap", url=url, format="mavlink", pressure_instance=1)],
         SANS_CAL_S=CAL_S,
     )
     u = unit_factory("--config", str(cfg))
     c = u.connect()
+    if via != "own port":
+        port = u.port
     ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     stack.callback(ap.close)
     press_hpa = (101325.0 + 1025.0 * G0 * DEPTH) / 100.0
