@@ -288,11 +288,7 @@ impl Prepared {
     /// The filter configuration for (possibly changed) parameters, keeping what is not a
     /// parameter.
     pub fn config_for(&self, params: &Params) -> FilterConfig {
-        FilterConfig {
-            origin: self.filter_config.origin,
-            utc_at_t0_s: self.filter_config.utc_at_t0_s,
-            ..FilterConfig::from_params(params)
-        }
+        self.filter_config.with_params(params)
     }
 }
 

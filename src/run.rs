@@ -133,13 +133,12 @@ impl RealSensors {
             datagram,
         };
         self.record(&e);
-        let Event::Bytes { bytes, .. } = &e else {
-            unreachable!("built just above")
-        };
-        for m in self.runner.bytes(t_s, input, bytes, datagram) {
-            self.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
-            if let Sample::Gps(fix) = &m.sample {
-                component.note_gps(*fix, m.t_s, (t_s * 1e6) as u64);
+        if let Event::Bytes { bytes, .. } = e {
+            for m in self.runner.bytes(t_s, input, &bytes, datagram) {
+                self.last_arrival_s[m.sample.sensor() as usize] = Some(t_s);
+                if let Sample::Gps(fix) = &m.sample {
+                    component.note_gps(*fix, m.t_s, (t_s * 1e6) as u64);
+                }
             }
         }
     }

@@ -102,6 +102,18 @@ impl FilterConfig {
     }
 }
 
+impl FilterConfig {
+    /// This configuration with new parameter values, keeping what is not a parameter (the
+    /// origin, the date).
+    pub fn with_params(&self, p: &Params) -> Self {
+        FilterConfig {
+            origin: self.origin,
+            utc_at_t0_s: self.utc_at_t0_s,
+            ..FilterConfig::from_params(p)
+        }
+    }
+}
+
 impl Default for FilterConfig {
     fn default() -> Self {
         FilterConfig::from_params(&Params::default())

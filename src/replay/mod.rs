@@ -125,13 +125,8 @@ impl Runner {
         inputs: Vec<InputSpec>,
         outages: Vec<Outage>,
     ) -> Self {
-        let cfg = FilterConfig {
-            origin: base.origin,
-            utc_at_t0_s: base.utc_at_t0_s,
-            ..FilterConfig::from_params(&params)
-        };
         Runner {
-            filter: ComplementaryFilter::new(cfg),
+            filter: ComplementaryFilter::new(base.with_params(&params)),
             base,
             tuning: Tuning::from_params(&params),
             out_period_s: 1.0 / params.get("SANS_OUT_HZ"),
@@ -152,11 +147,7 @@ impl Runner {
     }
 
     fn config(&self) -> FilterConfig {
-        FilterConfig {
-            origin: self.base.origin,
-            utc_at_t0_s: self.base.utc_at_t0_s,
-            ..FilterConfig::from_params(&self.params)
-        }
+        self.base.with_params(&self.params)
     }
 
     pub fn state(&self) -> NavState {
