@@ -574,15 +574,11 @@ impl InputDecoder {
             }
         }
         // What the user said this input does not feed is dropped here, not counted as bad.
-        let feeds = &self.spec.feeds;
-        let mut k = first;
-        while k < out.len() {
-            if feeds.contains(&out[k].sample.sensor()) {
-                k += 1;
-            } else {
-                out.remove(k);
-            }
-        }
+        let mut k = 0;
+        out.retain(|m| {
+            k += 1;
+            k <= first || self.spec.feeds.contains(&m.sample.sensor())
+        });
     }
 
     fn append_partial(&mut self, bytes: &[u8]) {

@@ -266,8 +266,10 @@ impl Runner {
             }
             _ => self.filter.handle(m),
         }
-        let s = self.filter.state();
-        if m.sample.sensor() != Sensor::Gps || s.t_s >= self.next_row_s {
+        // The state (positions through WGS-84, live flags) is built only when a row may be due:
+        // this runs for every measurement, 100 times a second and more.
+        if m.t_s >= self.next_row_s {
+            let s = self.filter.state();
             self.maybe_row(&s);
         }
     }

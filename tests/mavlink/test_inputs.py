@@ -399,6 +399,20 @@ def is_fix_sent_since(m, feeder, t0, tol_deg=1e-5):
     return any(max(abs(m.lat * 1e-7 - lat), abs(m.lon * 1e-7 - lon)) <= tol_deg for lat, lon in cands)
 
 
+def seconds_to_a_new_fix(c, feeder, t0, timeout=10.0):
+    """Seconds from `t0` to the first GLOBAL_POSITION_INT that is a fix sent after `t0`, or None
+    if none comes within `timeout`."""
+    back = []
+
+    def new_fix(m):
+        if m.get_type() == "GLOBAL_POSITION_INT" and is_fix_sent_since(m, feeder, t0):
+            back.append(time.monotonic() - t0)
+        return bool(back)
+
+    watch(c, timeout, stop=new_fix)
+    return back[0] if back else None
+
+
 def assert_follows(gpis, feeder, what, at_least=10, tol_deg=1e-5):
     assert len(gpis) >= at_least, f"{what}: only {len(gpis)} GLOBAL_POSITION_INT"
     errs = position_errors_deg(gpis, feeder)
@@ -527,16 +541,8 @@ def test_serial_gps_unplugged_and_plugged_in_again(tmp_path, unit_factory, stack
     port.open(test_end2)
     t_plug = time.monotonic()
 
-    back = []
-
-    def new_fix(m):
-        if m.get_type() == "GLOBAL_POSITION_INT" and is_fix_sent_since(m, feeder, t_plug):
-            back.append(time.monotonic() - t_plug)
-        return bool(back)
-
-    watch(c, 10.0, stop=new_fix)
-    assert back, "fixes not used again within 10 s of plugging the device back in"
-    back_s = back[0]
+    back_s = seconds_to_a_new_fix(c, feeder, t_plug)
+    assert back_s is not None, "fixes not used again within 10 s of plugging the device back in"
     msgs = watch(c, 1.5)
     assert_follows(of(msgs, "GLOBAL_POSITION_INT"), feeder, f"after plugging back in ({back_s:.1f} s)")
     print(f"serial: fixes used again {back_s:.2f} s after plugging back in")
@@ -626,17 +632,9 @@ def test_nmea_over_tcp_and_the_server_going_away_and_coming_back(tmp_path, unit_
     server.open()
     t_open = time.monotonic()
 
-    back = []
-
-    def new_fix(m):
-        if m.get_type() == "GLOBAL_POSITION_INT" and is_fix_sent_since(m, feeder, t_open):
-            back.append(time.monotonic() - t_open)
-        return bool(back)
-
-    watch(c, 10.0, stop=new_fix)
+    back_s = seconds_to_a_new_fix(c, feeder, t_open)
     assert server.accepted == 2, "the unit did not connect again within 10 s"
-    assert back, "no position from the new connection's fixes within 10 s"
-    back_s = back[0]
+    assert back_s is not None, "no position from the new connection's fixes within 10 s"
     assert_follows(of(watch(c, 1.5), "GLOBAL_POSITION_INT"), feeder, f"after reconnecting ({back_s:.1f} s)")
     print(f"tcp: fixes used again {back_s:.2f} s after the server came back")
 
