@@ -35,7 +35,6 @@ fn main() {
             time_boot_ms: k as u32,
             nav: &nav,
             last_gps: None,
-            estimator: 0,
         };
         let header = mavlink_core::MavHeader {
             system_id: 1,

@@ -3,7 +3,7 @@
 
 use crate::estimator::angles::wrap_2pi;
 use crate::estimator::geo::LocalFrame;
-use crate::estimator::{ComplementaryFilter, Counters, Estimator, FilterConfig, NavState};
+use crate::estimator::{Counters, Estimator, FilterConfig, NavFilter, NavState};
 use crate::measurement::{Sample, Sensor};
 use crate::params::{deviation_name, ParamError, Params};
 use crate::sim::{find_scenario, Simulation, Truth, SCENARIOS};
@@ -328,7 +328,7 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
         filter_config: cfg,
         duration_s,
     } = prepare(req)?;
-    let mut filter = ComplementaryFilter::new(cfg);
+    let mut filter = NavFilter::new(cfg);
 
     let dt_s = sim.dt_s();
     let ticks = (duration_s / dt_s).round() as u64;

@@ -8,7 +8,7 @@
 //! ```
 
 use crate::config::Config;
-use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use crate::estimator::{Estimator, FilterConfig, NavFilter, NavState};
 use crate::inputs::{InputStats, Source};
 use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
@@ -76,7 +76,7 @@ pub fn run(opts: RunOptions) -> Result<(), StartError> {
 enum Core {
     Sim {
         prepared: Box<crate::offline::Prepared>,
-        filter: Box<ComplementaryFilter>,
+        filter: NavFilter,
         sim_t_s: f64,
         buf: Vec<Measurement>,
     },
@@ -261,9 +261,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
 
     let mut core = match prepared {
         Some(prepared) => Core::Sim {
-            filter: Box::new(ComplementaryFilter::new(
-                prepared.config_for(&component.params),
-            )),
+            filter: (NavFilter::new(prepared.config_for(&component.params))),
             prepared: Box::new(prepared),
             sim_t_s: 0.0,
             buf: Vec::with_capacity(8),
@@ -515,7 +513,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                         Effect::SaveParams => save(&param_file, &mut component),
                         Effect::RestartFilter => {
                             match &mut core {
-                                Core::Sim { prepared, filter, .. } => **filter = ComplementaryFilter::new(prepared.config_for(&component.params)),
+                                Core::Sim { prepared, filter, .. } => *filter = NavFilter::new(prepared.config_for(&component.params)),
                                 Core::Real(r) => {
                                     r.record(&Event::Restart { t_s: now_s });
                                     let _ = r.runner.event(&Event::Restart { t_s: now_s });

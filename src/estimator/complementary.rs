@@ -15,18 +15,16 @@
 //! the exact discrete factor 1 − e^(−K·Δt), which stays stable over any gap.
 
 use super::angles::{wrap_2pi, wrap_pi};
-use super::compass::wmm_declination_rad;
-use super::geo::{GeoPoint, LocalFrame};
-use super::{Counters, Declination, Estimator, FilterConfig, NavState, Rejection};
-use crate::measurement::{
-    CompassSample, FixType, GpsFix, HeadingNorth, ImuSample, Measurement, Sample, Sensor,
+use super::common::{
+    resolve_heading, tilt_from_specific_force, validate, Admission, Alignment, Clock, CompassHeld,
+    MagneticDeclination, GPS_DELAY_MAX_S, GRAVITY_M_S2,
 };
+use super::geo::{GeoPoint, LocalFrame};
+use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
+use crate::measurement::{CompassSample, GpsFix, ImuSample, Measurement, Sample, Sensor};
 use crate::sensors::mag::tilt_compensated_heading_rad;
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
-
-/// Standard gravity, m/s².
-pub const GRAVITY_M_S2: f64 = 9.80665;
 
 /// An IMU sample is held for at most this long; past it the IMU counts as missing (s).
 const IMU_HOLD_S: f64 = 0.1;
@@ -45,22 +43,6 @@ const SPEED_RATE_TAU_S: f64 = 2.0;
 const GPS_JUMP_SLACK_M: f64 = 25.0;
 /// After this many jumps in a row the fixes are believed and the position is reset to them.
 const GPS_JUMPS_BEFORE_RESET: u32 = 5;
-/// A measurement this much older than the state counts toward a clock jump (s) ...
-const CLOCK_JUMP_S: f64 = 1.0;
-/// ... and this many of them in a row re-base the filter's time on the new clock.
-const CLOCK_JUMP_COUNT: u32 = 50;
-/// Recompute the magnetic declination when the vehicle has moved this far (m).
-const DECLINATION_RECOMPUTE_M: f64 = 20_000.0;
-/// Largest credible gyro rate (rad/s, about 2000 °/s) and specific force (m/s², 16 g).
-const GYRO_MAX_RAD_S: f64 = 35.0;
-const ACCEL_MAX_M_S2: f64 = 160.0;
-/// Largest credible speed through water (m/s) and depth (m).
-const SPEED_MAX_M_S: f64 = 20.0;
-const DEPTH_MIN_M: f64 = -10.0;
-const DEPTH_MAX_M: f64 = 11_000.0;
-/// A GPS fix may be this much older than the state (its latency) and still be fused against the
-/// position the filter had at the fix's time (s).
-const GPS_DELAY_MAX_S: f64 = 2.0;
 /// The water-speed scale is learnt only above this speed (m/s): below it a log wheel's
 /// threshold, not its scale, makes the error.
 const SCALE_MIN_SPEED_M_S: f64 = 0.5;
@@ -75,16 +57,6 @@ const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 struct Held<T> {
     t_s: f64,
     value: T,
-}
-
-/// The compass reading as the filter holds it: corrected for deviation; magnetic when
-/// `declination_applies`, else already true (the instrument gave its variation, or true north).
-#[derive(Debug, Clone, Copy)]
-struct CompassHeld {
-    heading_rad: f64,
-    declination_applies: bool,
-    pitch_rad: Option<f64>,
-    roll_rad: Option<f64>,
 }
 
 /// The numeric state; copied after every good step so a non-finite value can be undone.
@@ -118,21 +90,6 @@ impl Core {
     }
 }
 
-/// Sums taken during the calibration at rest.
-#[derive(Debug, Clone, Copy, Default)]
-struct Alignment {
-    start_t_s: Option<f64>,
-    done: bool,
-    imu_samples: u32,
-    gyro_sum: Vector3<f64>,
-    accel_sum: Vector3<f64>,
-    compass_samples: u32,
-    heading_sin_sum: f64,
-    heading_cos_sum: f64,
-    /// The summed headings are magnetic (the declination is added at the end).
-    declination_applies: bool,
-}
-
 /// The discrete gain factors 1 − e^(−K·Δt), cached for the last Δt (the IMU's period).
 #[derive(Debug, Clone, Copy)]
 struct GainFactors {
@@ -155,21 +112,17 @@ pub struct ComplementaryFilter {
     /// Low-passed d(speed)/dt, m/s².
     speed_rate_m_s2: f64,
     depth_t_s: Option<f64>,
-    /// Time of the newest accepted sample of each sensor.
-    last_t_s: [Option<f64>; 5],
+    clock: Clock,
     align: Alignment,
     yaw_initialised: bool,
     frame: Option<LocalFrame>,
-    declination_rad: f64,
-    /// Where and when the declination was last taken from the magnetic model.
-    declination_from: Option<(GeoPoint, f64)>,
+    decl: MagneticDeclination,
     /// Time and position of the last accepted fix.
     last_fix: Option<(f64, Vector2<f64>)>,
     /// Recent (time, position) of the state, to fuse a late GPS fix at its own time.
     pos_history: VecDeque<(f64, Vector2<f64>)>,
     gps_jumps_in_row: u32,
     gps_fixes_used: u64,
-    stale_in_row: u32,
     compass_innovation_rad: f64,
     water_speed_innovation_m_s: f64,
     gps_innovation_ne_m: Vector2<f64>,
@@ -179,7 +132,7 @@ pub struct ComplementaryFilter {
 
 impl ComplementaryFilter {
     pub fn new(cfg: FilterConfig) -> Self {
-        let mut f = ComplementaryFilter {
+        ComplementaryFilter {
             core: Core {
                 euler_rad: Vector3::zeros(),
                 vel_water_ne_m_s: Vector2::zeros(),
@@ -195,17 +148,15 @@ impl ComplementaryFilter {
             speed: None,
             speed_rate_m_s2: 0.0,
             depth_t_s: None,
-            last_t_s: [None; 5],
+            clock: Clock::default(),
             align: Alignment::default(),
             yaw_initialised: false,
             frame: cfg.origin.map(LocalFrame::new),
-            declination_rad: 0.0,
-            declination_from: None,
+            decl: MagneticDeclination::new(&cfg),
             last_fix: None,
             pos_history: VecDeque::with_capacity(512),
             gps_jumps_in_row: 0,
             gps_fixes_used: 0,
-            stale_in_row: 0,
             compass_innovation_rad: 0.0,
             water_speed_innovation_m_s: 0.0,
             gps_innovation_ne_m: Vector2::zeros(),
@@ -217,43 +168,46 @@ impl ComplementaryFilter {
                 k3: 0.0,
             },
             cfg,
-        };
-        f.apply_declination_config();
-        if let (Some(origin), Some(utc)) = (f.cfg.origin, f.cfg.utc_at_t0_s) {
-            f.update_declination(origin, utc);
         }
+    }
+
+    /// A filter that carries on from another estimator's solution (a switch of SANS_FILTER):
+    /// aligned, at the solution's time, with its attitude, velocity, position, current, biases,
+    /// origin and counters. Held samples start afresh: the next of each sensor arrives soon.
+    pub fn from_state(cfg: FilterConfig, s: &NavState) -> Self {
+        let mut f = ComplementaryFilter::new(cfg);
+        let (roll, pitch, yaw) = s.attitude.euler_angles();
+        f.core = Core {
+            euler_rad: Vector3::new(
+                roll,
+                pitch.clamp(-PITCH_LIMIT_RAD, PITCH_LIMIT_RAD),
+                wrap_2pi(yaw),
+            ),
+            vel_water_ne_m_s: s.vel_ne_m_s - s.current_ne_m_s,
+            pos_ne_m: s.pos_ne_m,
+            cur_ne_m_s: s.current_ne_m_s,
+            bias_rad_s: s.gyro_bias_rad_s,
+            depth_m: s.depth_m,
+            speed_scale: s.speed_scale,
+        };
+        f.t_s = Some(s.t_s);
+        f.align.done = s.aligned;
+        f.yaw_initialised = s.aligned;
+        if let Some(origin) = s.origin {
+            f.frame = Some(LocalFrame::new(origin));
+        }
+        if matches!(f.cfg.declination, super::Declination::Auto { .. }) {
+            f.decl.rad = s.declination_rad;
+        }
+        f.last_fix = s.last_gps_t_s.map(|t| (t, s.pos_ne_m));
+        f.gps_fixes_used = s.gps_fixes_used;
+        f.counters = s.counters;
         f
     }
 
     fn reject(&mut self, sensor: Sensor, why: Rejection) {
         self.counters.sensors[sensor as usize].rejected += 1;
         self.counters.reasons[why as usize] += 1;
-    }
-
-    fn apply_declination_config(&mut self) {
-        match self.cfg.declination {
-            Declination::Fixed(d) => {
-                self.declination_rad = d;
-                self.declination_from = None;
-            }
-            Declination::Auto { fallback_rad } => {
-                if self.declination_from.is_none() {
-                    self.declination_rad = fallback_rad;
-                }
-            }
-        }
-    }
-
-    /// Takes the declination from the magnetic model at `p` and UTC time `utc_s`, when in auto
-    /// mode and the model answers.
-    fn update_declination(&mut self, p: GeoPoint, utc_s: f64) {
-        if !matches!(self.cfg.declination, Declination::Auto { .. }) {
-            return;
-        }
-        if let Some(d) = wmm_declination_rad(p.lat_deg, p.lon_deg, p.alt_m, utc_s) {
-            self.declination_rad = d;
-            self.declination_from = Some((p, utc_s));
-        }
     }
 
     fn factors(&mut self, dt_s: f64) -> GainFactors {
@@ -271,79 +225,6 @@ impl ComplementaryFilter {
         self.factors
     }
 
-    /// Checks a sample's values; `Err` names why it cannot be used.
-    fn validate(&self, sample: &Sample) -> Result<(), Rejection> {
-        let finite3 = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
-        match sample {
-            Sample::Imu(s) => {
-                if !finite3(&s.gyro_rad_s) || !finite3(&s.accel_m_s2) {
-                    return Err(Rejection::NotFinite);
-                }
-                if s.gyro_rad_s.amax() > GYRO_MAX_RAD_S || s.accel_m_s2.amax() > ACCEL_MAX_M_S2 {
-                    return Err(Rejection::Absurd);
-                }
-            }
-            Sample::Compass(c) => {
-                let opt_finite = |o: Option<f64>| o.is_none_or(f64::is_finite);
-                if !c.heading_rad.is_finite()
-                    || !opt_finite(c.pitch_rad)
-                    || !opt_finite(c.roll_rad)
-                    || !opt_finite(c.variation_rad)
-                {
-                    return Err(Rejection::NotFinite);
-                }
-                let tau = std::f64::consts::TAU;
-                if c.heading_rad.abs() > tau
-                    || c.variation_rad
-                        .is_some_and(|v| v.abs() > std::f64::consts::PI)
-                    || c.pitch_rad
-                        .is_some_and(|p| p.abs() > std::f64::consts::FRAC_PI_2)
-                    || c.roll_rad.is_some_and(|r| r.abs() > std::f64::consts::PI)
-                {
-                    return Err(Rejection::Absurd);
-                }
-            }
-            Sample::Magnetometer(m) => {
-                if !finite3(&m.field_body) {
-                    return Err(Rejection::NotFinite);
-                }
-            }
-            Sample::WaterSpeed(w) => {
-                if !w.speed_m_s.is_finite() {
-                    return Err(Rejection::NotFinite);
-                }
-                if !(0.0..=SPEED_MAX_M_S).contains(&w.speed_m_s) {
-                    return Err(Rejection::Absurd);
-                }
-            }
-            Sample::Depth(d) => {
-                if !d.depth_m.is_finite() {
-                    return Err(Rejection::NotFinite);
-                }
-                if !(DEPTH_MIN_M..=DEPTH_MAX_M).contains(&d.depth_m) {
-                    return Err(Rejection::Absurd);
-                }
-            }
-            Sample::Gps(g) => {
-                if !(g.lat_deg.is_finite() && g.lon_deg.is_finite() && g.alt_m.is_finite()) {
-                    return Err(Rejection::NotFinite);
-                }
-                if !GeoPoint::new(g.lat_deg, g.lon_deg, g.alt_m).is_valid() {
-                    return Err(Rejection::Absurd);
-                }
-                if g.fix < FixType::Fix2d
-                    // What the receiver does not report cannot be gated on.
-                    || g.hdop.is_some_and(|h| !(h.is_finite() && h <= self.cfg.gps_hdop_max))
-                    || g.satellites
-                        .is_some_and(|n| n < self.cfg.gps_min_satellites)
-                {
-                    return Err(Rejection::Quality);
-                }
-            }
-        }
-        Ok(())
-    }
-
     /// Moves the filter's time base to `t_s` after the input clock jumped back for good. Held
     /// samples are dropped (their times are on the old clock); the last fix keeps its age.
     fn rebase_time(&mut self, t_s: f64) {
@@ -354,7 +235,7 @@ impl ComplementaryFilter {
         self.compass = None;
         self.speed = None;
         self.depth_t_s = None;
-        self.last_t_s = [None; 5];
+        self.clock.rebased();
         if let Some((t, p)) = self.last_fix {
             self.last_fix = Some((t + shift, p));
         }
@@ -362,7 +243,6 @@ impl ComplementaryFilter {
         if let Some(start) = self.align.start_t_s.as_mut() {
             *start += shift;
         }
-        self.stale_in_row = 0;
         self.counters.time_rebases += 1;
     }
 
@@ -370,38 +250,16 @@ impl ComplementaryFilter {
     /// specific force and the mean compass heading.
     fn finish_alignment(&mut self) {
         let a = self.align;
-        if a.imu_samples > 0 {
-            let n = a.imu_samples as f64;
-            self.core.bias_rad_s = a.gyro_sum / n;
-            let (roll, pitch) = tilt_from_specific_force(&(a.accel_sum / n));
+        if let (Some(bias), Some((roll, pitch))) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
+            self.core.bias_rad_s = bias;
             self.core.euler_rad.x = roll;
             self.core.euler_rad.y = pitch;
         }
         if a.compass_samples > 0 {
-            self.core.euler_rad.z = self.aligned_heading_rad();
+            self.core.euler_rad.z = a.heading_rad(self.decl.rad);
             self.yaw_initialised = true;
         }
         self.align.done = true;
-    }
-
-    /// The mean heading of the calibration at rest, true, rad.
-    fn aligned_heading_rad(&self) -> f64 {
-        let a = &self.align;
-        let decl = if a.declination_applies {
-            self.declination_rad
-        } else {
-            0.0
-        };
-        wrap_2pi(a.heading_sin_sum.atan2(a.heading_cos_sum) + decl)
-    }
-
-    /// A held compass reading as a true heading, rad (not wrapped).
-    fn true_heading_rad(&self, h: &CompassHeld) -> f64 {
-        if h.declination_applies {
-            h.heading_rad + self.declination_rad
-        } else {
-            h.heading_rad
-        }
     }
 
     /// Brings the state from its time to `t_s` with the held samples.
@@ -415,12 +273,7 @@ impl ComplementaryFilter {
             return;
         }
         self.t_s = Some(t_s);
-        if !self.align.done
-            && self
-                .align
-                .start_t_s
-                .is_some_and(|s| t_s - s >= self.cfg.calibration_s)
-        {
+        if self.align.due(t_s, self.cfg.calibration_s) {
             self.finish_alignment();
         }
 
@@ -430,7 +283,7 @@ impl ComplementaryFilter {
         let compass = self
             .compass
             .filter(|h| t0 - h.t_s <= COMPASS_TIMEOUT_S)
-            .map(|h| (self.true_heading_rad(&h.value), h.value));
+            .map(|h| (self.decl.true_heading_rad(&h.value), h.value));
         let scale = self.core.speed_scale;
         let speed = self
             .speed
@@ -552,12 +405,8 @@ impl ComplementaryFilter {
 
     fn take_imu(&mut self, t_s: f64, s: ImuSample) {
         if !self.align.done {
-            let a = &mut self.align;
-            a.start_t_s.get_or_insert(t_s);
-            a.imu_samples += 1;
-            a.gyro_sum += s.gyro_rad_s;
-            a.accel_sum += s.accel_m_s2;
-            let (roll, pitch) = tilt_from_specific_force(&(a.accel_sum / a.imu_samples as f64));
+            self.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
+            let (roll, pitch) = self.align.tilt_rad().expect("an IMU sample was just taken");
             self.core.euler_rad.x = roll;
             self.core.euler_rad.y = pitch;
             if self.cfg.calibration_s <= 0.0 {
@@ -567,37 +416,12 @@ impl ComplementaryFilter {
         self.imu = Some(Held { t_s, value: s });
     }
 
-    /// A reading as the filter holds it: the deviation table applied to a compass's own
-    /// reading, the instrument's variation to a magnetic one that comes with it.
-    fn resolve_heading(&self, s: &CompassSample) -> CompassHeld {
-        let base = match (&self.cfg.deviation, s.north) {
-            (Some(table), HeadingNorth::Compass) => table.correct(s.heading_rad),
-            _ => wrap_2pi(s.heading_rad),
-        };
-        let (heading_rad, declination_applies) = match (s.north, s.variation_rad) {
-            (HeadingNorth::True, _) => (base, false),
-            (_, Some(v)) => (wrap_2pi(base + v), false),
-            (_, None) => (base, true),
-        };
-        CompassHeld {
-            heading_rad,
-            declination_applies,
-            pitch_rad: s.pitch_rad,
-            roll_rad: s.roll_rad,
-        }
-    }
-
     fn take_compass(&mut self, t_s: f64, s: CompassSample) {
-        let held = self.resolve_heading(&s);
-        let psi_c = wrap_2pi(self.true_heading_rad(&held));
+        let held = resolve_heading(&self.cfg, &s);
+        let psi_c = wrap_2pi(self.decl.true_heading_rad(&held));
         if !self.align.done {
-            let a = &mut self.align;
-            a.start_t_s.get_or_insert(t_s);
-            a.compass_samples += 1;
-            a.heading_sin_sum += held.heading_rad.sin();
-            a.heading_cos_sum += held.heading_rad.cos();
-            a.declination_applies = held.declination_applies;
-            self.core.euler_rad.z = self.aligned_heading_rad();
+            self.align.take_heading(t_s, &held);
+            self.core.euler_rad.z = self.align.heading_rad(self.decl.rad);
         } else if !self.yaw_initialised || !self.live(Sensor::Imu) {
             // First heading after the calibration, or no IMU: the compass is the attitude.
             self.core.euler_rad.z = psi_c;
@@ -646,7 +470,7 @@ impl ComplementaryFilter {
                 self.core.pos_ne_m = Vector2::zeros();
                 self.last_fix = Some((t_s, Vector2::zeros()));
                 if let Some(u) = utc {
-                    self.update_declination(p, u);
+                    self.decl.update(&self.cfg, p, u);
                 }
                 self.gps_fixes_used += 1;
                 return Ok(());
@@ -701,15 +525,7 @@ impl ComplementaryFilter {
         self.core.pos_ne_m += e * self.cfg.kp;
         self.last_fix = Some((t_s, z));
         self.gps_fixes_used += 1;
-        if let Some(u) = utc {
-            let moved = self.declination_from.is_none_or(|(q, _)| {
-                let d = LocalFrame::new(q).to_ned(&p);
-                d[0].hypot(d[1]) > DECLINATION_RECOMPUTE_M
-            });
-            if moved {
-                self.update_declination(p, u);
-            }
-        }
+        self.decl.on_fix(&self.cfg, p, utc);
         Ok(())
     }
 
@@ -726,47 +542,18 @@ impl ComplementaryFilter {
     }
 }
 
-/// Roll and pitch (rad) of a specific force in body axes, as if it were gravity alone.
-/// atan2 forms of the paper's θ = asin(f_x/g), φ = −asin(f_y/(g·cos θ)): the same at rest, but
-/// free of the asin domain and of the accelerometers' scale error.
-#[inline]
-pub fn tilt_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
-    let roll = (-f.y).atan2(-f.z);
-    // sqrt, not hypot: the components are of order g, far from overflow, and hypot is slow.
-    let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
-    (roll, pitch)
-}
-
 impl Estimator for ComplementaryFilter {
     fn handle(&mut self, m: &Measurement) {
         let sensor = m.sample.sensor();
-        if !m.t_s.is_finite() {
-            return self.reject(sensor, Rejection::NotFinite);
+        match self.clock.admit(self.t_s, m) {
+            Admission::Reject(why) => return self.reject(sensor, why),
+            Admission::Rebase => self.rebase_time(m.t_s),
+            Admission::Now | Admission::LateGps => {}
         }
-        let late_gps = matches!(m.sample, Sample::Gps(_))
-            && self
-                .t_s
-                .is_some_and(|t| m.t_s < t && t - m.t_s <= GPS_DELAY_MAX_S);
-        if let Some(t) = self.t_s.filter(|_| !late_gps) {
-            if m.t_s < t {
-                if t - m.t_s > CLOCK_JUMP_S {
-                    self.stale_in_row += 1;
-                    if self.stale_in_row < CLOCK_JUMP_COUNT {
-                        return self.reject(sensor, Rejection::Stale);
-                    }
-                    self.rebase_time(m.t_s);
-                } else {
-                    return self.reject(sensor, Rejection::Stale);
-                }
-            }
-        }
-        if self.last_t_s[sensor as usize].is_some_and(|last| m.t_s <= last) {
-            return self.reject(sensor, Rejection::Stale);
-        }
-        if let Err(why) = self.validate(&m.sample) {
+        if let Err(why) = validate(&self.cfg, &m.sample) {
             return self.reject(sensor, why);
         }
-        self.stale_in_row = 0;
+        self.clock.passed();
         let good = self.core;
         self.propagate_to(m.t_s);
         match &m.sample {
@@ -787,7 +574,7 @@ impl Estimator for ComplementaryFilter {
             Sample::Gps(fix) => {
                 if let Err(why) = self.take_gps(m.t_s, fix) {
                     // The state was still propagated to the fix's time; only the fix is unused.
-                    self.last_t_s[sensor as usize] = Some(m.t_s);
+                    self.clock.used(sensor, m.t_s);
                     return self.reject(sensor, why);
                 }
             }
@@ -797,7 +584,7 @@ impl Estimator for ComplementaryFilter {
             self.core = good;
             self.counters.state_restores += 1;
         }
-        self.last_t_s[sensor as usize] = Some(m.t_s);
+        self.clock.used(sensor, m.t_s);
         self.counters.sensors[sensor as usize].accepted += 1;
     }
 
@@ -817,6 +604,13 @@ impl Estimator for ComplementaryFilter {
             roll_rad: c.euler_rad.x,
             pitch_rad: c.euler_rad.y,
             yaw_rad: c.euler_rad.z,
+            attitude: UnitQuaternion::from_euler_angles(
+                c.euler_rad.x,
+                c.euler_rad.y,
+                c.euler_rad.z,
+            ),
+            estimator: super::FilterKind::Complementary,
+            uncertainty: None,
             vel_ne_m_s: c.vel_water_ne_m_s + c.cur_ne_m_s,
             pos_ne_m: c.pos_ne_m,
             depth_m: c.depth_m,
@@ -825,7 +619,7 @@ impl Estimator for ComplementaryFilter {
             current_ne_m_s: c.cur_ne_m_s,
             speed_scale: c.speed_scale,
             gyro_bias_rad_s: c.bias_rad_s,
-            declination_rad: self.declination_rad,
+            declination_rad: self.decl.rad,
             aligned: self.align.done,
             gps_fixes_used: self.gps_fixes_used,
             last_gps_t_s: self.last_fix.map(|f| f.0),
@@ -847,9 +641,6 @@ impl Estimator for ComplementaryFilter {
         }
         self.cfg = cfg;
         self.factors.dt_s = f64::NAN;
-        self.apply_declination_config();
-        if let Some((p, utc)) = self.declination_from {
-            self.update_declination(p, utc);
-        }
+        self.decl.configure(&self.cfg);
     }
 }

@@ -5,17 +5,58 @@
 //! errors that stop anything.
 
 pub mod angles;
+pub mod common;
 pub mod compass;
 pub mod complementary;
 pub mod geo;
+pub mod kalman;
+pub mod select;
 
 use crate::measurement::{Measurement, Sensor};
 use crate::params::Params;
 use compass::DeviationTable;
 use geo::GeoPoint;
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, Matrix6, UnitQuaternion, Vector2, Vector3};
 
 pub use complementary::ComplementaryFilter;
+pub use kalman::KalmanFilter;
+pub use select::NavFilter;
+
+/// Which estimator runs (SANS_FILTER).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FilterKind {
+    /// The paper's constant-gain complementary filter.
+    Complementary = 0,
+    /// The error-state Kalman filter.
+    Kalman = 1,
+}
+
+/// The Kalman filter's noise model and gates (SANS_KF_*), SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KalmanConfig {
+    /// Innovation gate, standard deviations.
+    pub gate_sigma: f64,
+    /// A measurement rejected by the gate this long in a row resets the state to it, s.
+    pub reset_after_s: f64,
+    /// GPS white noise per axis at HDOP 1, m.
+    pub gps_sd_m: f64,
+    /// Wandering GPS error (Gauss–Markov) 1σ per axis, m, and its time constant, s.
+    pub gps_bias_sd_m: f64,
+    pub gps_bias_tau_s: f64,
+    /// Current (Gauss–Markov) 1σ per axis, m/s, and its time constant, s.
+    pub current_sd_m_s: f64,
+    pub current_tau_s: f64,
+    /// Water-speed noise, m/s.
+    pub speed_sd_m_s: f64,
+    /// Sideways water velocity (non-holonomic constraint), m/s.
+    pub slip_sd_m_s: f64,
+    /// Compass heading noise, rad.
+    pub heading_sd_rad: f64,
+    /// Accelerometer noise as a gravity reference, m/s².
+    pub accel_sd_m_s2: f64,
+    /// Prior 1σ of the water-speed scale error (0: not estimated).
+    pub speed_scale_sd: f64,
+}
 
 /// How the magnetic declination is found.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,6 +72,10 @@ pub enum Declination {
 /// parameter (a surveyed start point, a date).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FilterConfig {
+    /// The estimator that runs.
+    pub kind: FilterKind,
+    /// The Kalman filter's noise model.
+    pub kalman: KalmanConfig,
     /// Tilt reference gain, 1/s.
     pub k1_per_s: f64,
     /// Compass gain, 1/s.
@@ -73,6 +118,25 @@ impl FilterConfig {
     pub fn from_params(p: &Params) -> Self {
         let decl_rad = p.get("SANS_DECL_DEG").to_radians();
         FilterConfig {
+            kind: if p.get("SANS_FILTER") == 1.0 {
+                FilterKind::Kalman
+            } else {
+                FilterKind::Complementary
+            },
+            kalman: KalmanConfig {
+                gate_sigma: p.get("SANS_KF_GATE"),
+                reset_after_s: p.get("SANS_KF_RESET_S"),
+                gps_sd_m: p.get("SANS_KF_GPS_SD"),
+                gps_bias_sd_m: p.get("SANS_KF_GPSB_SD"),
+                gps_bias_tau_s: p.get("SANS_KF_GPSB_TAU"),
+                current_sd_m_s: p.get("SANS_KF_CUR_SD"),
+                current_tau_s: p.get("SANS_KF_CUR_TAU"),
+                speed_sd_m_s: p.get("SANS_KF_SPD_SD"),
+                slip_sd_m_s: p.get("SANS_KF_SLIP_SD"),
+                heading_sd_rad: p.get("SANS_KF_HDG_SD").to_radians(),
+                accel_sd_m_s2: p.get("SANS_KF_ACC_SD"),
+                speed_scale_sd: p.get("SANS_KF_SCALE_SD"),
+            },
             k1_per_s: p.get("SANS_K1"),
             k2_per_s: p.get("SANS_K2"),
             k3_per_s: p.get("SANS_K3"),
@@ -133,6 +197,9 @@ pub enum Rejection {
     Jump,
     /// A GPS fix of too poor a quality (no fix, HDOP, satellites).
     Quality,
+    /// Further from the prediction than the Kalman filter's innovation gate (a GPS glitch, a
+    /// compass or water-speed spike).
+    Outlier,
 }
 
 /// Per-sensor counts of accepted and rejected inputs.
@@ -148,11 +215,14 @@ pub struct Counters {
     /// Indexed by [`Sensor`] as usize.
     pub sensors: [SensorCounters; 5],
     /// Rejections by reason, indexed by [`Rejection`] as usize, all sensors together.
-    pub reasons: [u64; 5],
+    pub reasons: [u64; 6],
     /// The state held a non-finite value and was restored from its last good copy.
     pub state_restores: u64,
     /// The input clock went backwards for good and the filter re-based its time.
     pub time_rebases: u64,
+    /// The state was reset to a measurement it had rejected for too long (a persistent GPS
+    /// offset, a heading that stayed away): the position, or the heading, stepped.
+    pub resets: u64,
 }
 
 impl Counters {
@@ -161,6 +231,47 @@ impl Counters {
     }
     pub fn total_rejected(&self) -> u64 {
         self.sensors.iter().map(|c| c.rejected).sum()
+    }
+}
+
+/// The Kalman filter's own uncertainty of its solution: covariances (SI units, squared) and
+/// innovation test ratios (innovation² / (gate² · innovation variance): 1 is the gate).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Uncertainty {
+    /// Covariance of (north, east, down position, m; roll, pitch, yaw, rad), the order of
+    /// ODOMETRY's pose_covariance.
+    pub pose: Matrix6<f64>,
+    /// Covariance of the ground velocity (north, east, down), m²/s².
+    pub vel_ned: Matrix3<f64>,
+    /// Covariance of the current (north, east), m²/s².
+    pub current_ne: Matrix2<f64>,
+    /// Covariance of the gyro biases (p, q, r), rad²/s².
+    pub gyro_bias: Matrix3<f64>,
+    /// Test ratio of the last GPS fix.
+    pub gps_ratio: f64,
+    /// Test ratio of the last heading (compass or magnetometer).
+    pub heading_ratio: f64,
+    /// Test ratio of the last water speed.
+    pub speed_ratio: f64,
+    /// Test ratio of the last depth.
+    pub depth_ratio: f64,
+}
+
+impl Uncertainty {
+    /// 1σ of the horizontal position, m: the square root of the larger eigenvalue of its
+    /// covariance (the semi-major axis of the 1σ ellipse).
+    pub fn horizontal_sd_m(&self) -> f64 {
+        let a = self.pose[(0, 0)];
+        let b = self.pose[(0, 1)];
+        let d = self.pose[(1, 1)];
+        let m = 0.5 * (a + d);
+        (m + (0.25 * (a - d) * (a - d) + b * b).sqrt())
+            .max(0.0)
+            .sqrt()
+    }
+    /// 1σ of the depth, m.
+    pub fn vertical_sd_m(&self) -> f64 {
+        self.pose[(2, 2)].max(0.0).sqrt()
     }
 }
 
@@ -175,6 +286,13 @@ pub struct NavState {
     pub pitch_rad: f64,
     /// Yaw (true heading), rad, in [0, 2π), clockwise from true north.
     pub yaw_rad: f64,
+    /// The same attitude as a unit quaternion turning body FRD into NED
+    /// (v_ned = q · v_body · q*), free of the Euler angles' singularity at ±90° pitch.
+    pub attitude: UnitQuaternion<f64>,
+    /// The estimator that produced this solution.
+    pub estimator: FilterKind,
+    /// The estimator's own uncertainty; `None` for the complementary filter, which has none.
+    pub uncertainty: Option<Uncertainty>,
     /// Body rates (p, q, r) from the latest IMU sample less the estimated biases, rad/s, body
     /// FRD; zero without an IMU.
     pub rates_rad_s: Vector3<f64>,
@@ -214,7 +332,20 @@ pub struct NavState {
     pub counters: Counters,
 }
 
-/// The interface every estimator offers (the complementary filter now, the Kalman filter later).
+impl NavState {
+    /// 1σ horizontal position accuracy, m: the Kalman filter's own; for the complementary
+    /// filter, which has no covariance, a heuristic that grows from the DGPS figure by 2 % of
+    /// the distance a 1.5 m/s vehicle covers without GPS. NaN before any fix.
+    pub fn horizontal_sd_m(&self) -> f64 {
+        match (&self.uncertainty, self.last_gps_t_s) {
+            (Some(u), _) => u.horizontal_sd_m(),
+            (None, Some(t)) => 2.0 + 0.03 * (self.t_s - t).max(0.0),
+            (None, None) => f64::NAN,
+        }
+    }
+}
+
+/// The interface every estimator offers (the complementary filter, the Kalman filter).
 pub trait Estimator {
     /// Takes one measurement. Bad measurements are rejected and counted, never panicked on.
     fn handle(&mut self, m: &Measurement);

@@ -20,7 +20,7 @@
 //! base never changes under it.
 
 use super::dialect::sans::*;
-use super::telemetry::{gps_fix_type, horizontal_accuracy_m};
+use super::telemetry::gps_fix_type;
 use crate::estimator::angles::wrap_pi;
 use crate::estimator::geo::{GeoPoint, LocalFrame};
 use crate::estimator::NavState;
@@ -469,7 +469,7 @@ fn diagonal(d: [f64; 6]) -> [f32; 21] {
 /// ESTIMATOR_STATUS), 0.1 m in depth, 1° in roll and pitch, 2° in heading. NaN in the first
 /// element (unknown, as ODOMETRY defines) before any fix.
 fn pose_covariance(nav: &NavState) -> [f32; 21] {
-    let h = horizontal_accuracy_m(nav);
+    let h = nav.horizontal_sd_m();
     if !h.is_finite() {
         let mut c = [0.0f32; 21];
         c[0] = f32::NAN;

@@ -106,8 +106,6 @@ pub struct Component {
     /// The live flags of the last tick, to tell when a sensor is lost or regained.
     last_live: Option<[bool; 5]>,
     sequence: u8,
-    /// The estimator in use, for SANS_FILTER_STATUS.
-    pub estimator: u8,
     /// Autopilots heard: system id, first and last heartbeat, µs.
     autopilots: Vec<(u8, u64, u64)>,
     warned_several: bool,
@@ -164,7 +162,6 @@ impl Component {
             last_gps: None,
             last_live: None,
             sequence: 0,
-            estimator: 0,
             autopilots: Vec::new(),
             warned_several: false,
             feed: Feed::default(),
@@ -495,7 +492,6 @@ impl Component {
             time_boot_ms,
             nav,
             last_gps: self.last_gps.as_ref().map(|(f, t)| (f, nav.t_s - t)),
-            estimator: self.estimator,
         }
     }
 

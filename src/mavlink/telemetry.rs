@@ -17,8 +17,6 @@ pub struct Context<'a> {
     pub nav: &'a NavState,
     /// The last fix the GPS delivered, as received, with its age in seconds.
     pub last_gps: Option<(&'a GpsFix, f64)>,
-    /// The estimator in use (0 complementary, 1 Kalman), for SANS_FILTER_STATUS.
-    pub estimator: u8,
 }
 
 /// The telemetry the unit streams, each at its own rate.
@@ -99,15 +97,6 @@ pub fn gps_fix_type(f: FixType) -> GpsFixType {
         FixType::Dgps => GpsFixType::GPS_FIX_TYPE_DGPS,
         FixType::RtkFloat => GpsFixType::GPS_FIX_TYPE_RTK_FLOAT,
         FixType::RtkFixed => GpsFixType::GPS_FIX_TYPE_RTK_FIXED,
-    }
-}
-
-/// Heuristic 1σ horizontal accuracy of the complementary filter, m: it has no covariance, so
-/// this grows from the DGPS figure by 2 % of the distance a 1.5 m/s vehicle covers without GPS.
-pub fn horizontal_accuracy_m(nav: &NavState) -> f64 {
-    match nav.last_gps_t_s {
-        Some(t) => 2.0 + 0.03 * (nav.t_s - t).max(0.0),
-        None => f64::NAN,
     }
 }
 
@@ -219,7 +208,7 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                 rejected_depth: rej(Sensor::Depth),
                 rejected_gps: rej(Sensor::Gps),
                 sensors_live: live,
-                estimator: c.estimator,
+                estimator: n.estimator as u8,
                 aligned: u8::from(n.aligned),
             })]
         }
@@ -236,7 +225,7 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
             }
             vec![MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
                 time_usec: t as u64 * 1000,
-                pos_horiz_accuracy: horizontal_accuracy_m(n) as f32,
+                pos_horiz_accuracy: n.horizontal_sd_m() as f32,
                 pos_vert_accuracy: 0.1,
                 flags,
                 ..Default::default()

@@ -13,7 +13,7 @@ pub mod tlog;
 
 use crate::estimator::angles::wrap_2pi;
 use crate::estimator::geo::LocalFrame;
-use crate::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState};
+use crate::estimator::{Estimator, FilterConfig, NavFilter, NavState};
 use crate::inputs::nmea::NmeaMounting;
 use crate::inputs::{InputDecoder, InputSpec, Tuning};
 use crate::measurement::{HeadingNorth, Measurement, Sample, Sensor};
@@ -98,7 +98,7 @@ pub struct ReplayOutput {
 
 /// The filter and everything around it that a replay and `sans run` share. PURE.
 pub struct Runner {
-    filter: ComplementaryFilter,
+    filter: NavFilter,
     base: FilterConfig,
     pub params: Params,
     pub decoders: Vec<InputDecoder>,
@@ -126,7 +126,7 @@ impl Runner {
         outages: Vec<Outage>,
     ) -> Self {
         Runner {
-            filter: ComplementaryFilter::new(base.with_params(&params)),
+            filter: NavFilter::new(base.with_params(&params)),
             base,
             tuning: Tuning::from_params(&params),
             out_period_s: 1.0 / params.get("SANS_OUT_HZ"),
@@ -179,7 +179,7 @@ impl Runner {
                 self.set_params(p);
             }
             Event::Calibrate { .. } => self.filter.begin_calibration(),
-            Event::Restart { .. } => self.filter = ComplementaryFilter::new(self.config()),
+            Event::Restart { .. } => self.filter = NavFilter::new(self.config()),
         }
         Ok(())
     }

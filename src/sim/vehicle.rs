@@ -7,7 +7,7 @@
 //! integrated by a perfect filter reproduces the truth.
 
 use crate::estimator::angles::wrap_pi;
-use crate::estimator::complementary::GRAVITY_M_S2;
+use crate::estimator::common::GRAVITY_M_S2;
 use nalgebra::{Vector2, Vector3};
 use std::f64::consts::TAU;
 

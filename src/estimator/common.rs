@@ -1,0 +1,335 @@
+//! What both estimators do the same way: checking a sample, admitting it in time (stale, late,
+//! a clock that jumped), turning a compass reading into a heading, the magnetic declination,
+//! and the calibration at rest. PURE, like the filters.
+
+use super::angles::wrap_2pi;
+use super::compass::wmm_declination_rad;
+use super::geo::{GeoPoint, LocalFrame};
+use super::{Declination, FilterConfig, Rejection};
+use crate::measurement::{CompassSample, FixType, HeadingNorth, Measurement, Sample, Sensor};
+use nalgebra::Vector3;
+
+/// Standard gravity, m/s².
+pub const GRAVITY_M_S2: f64 = 9.80665;
+/// A GPS fix may be this much older than the state (its latency) and still be fused at its own
+/// time (s): SANS_GPS_LAT's maximum, for acoustic and other late fixes.
+pub const GPS_DELAY_MAX_S: f64 = 10.0;
+/// A measurement this much older than the state counts toward a clock jump (s) ...
+const CLOCK_JUMP_S: f64 = 1.0;
+/// ... and this many of them in a row re-base the filter's time on the new clock.
+const CLOCK_JUMP_COUNT: u32 = 50;
+/// Recompute the magnetic declination when the vehicle has moved this far (m).
+const DECLINATION_RECOMPUTE_M: f64 = 20_000.0;
+/// Largest credible gyro rate (rad/s, about 2000 °/s) and specific force (m/s², 16 g).
+const GYRO_MAX_RAD_S: f64 = 35.0;
+const ACCEL_MAX_M_S2: f64 = 160.0;
+/// Largest credible speed through water (m/s) and depth (m).
+const SPEED_MAX_M_S: f64 = 20.0;
+const DEPTH_MIN_M: f64 = -10.0;
+const DEPTH_MAX_M: f64 = 11_000.0;
+
+/// Checks a sample's values; `Err` names why it cannot be used.
+pub fn validate(cfg: &FilterConfig, sample: &Sample) -> Result<(), Rejection> {
+    let finite3 = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+    match sample {
+        Sample::Imu(s) => {
+            if !finite3(&s.gyro_rad_s) || !finite3(&s.accel_m_s2) {
+                return Err(Rejection::NotFinite);
+            }
+            if s.gyro_rad_s.amax() > GYRO_MAX_RAD_S || s.accel_m_s2.amax() > ACCEL_MAX_M_S2 {
+                return Err(Rejection::Absurd);
+            }
+        }
+        Sample::Compass(c) => {
+            let opt_finite = |o: Option<f64>| o.is_none_or(f64::is_finite);
+            if !c.heading_rad.is_finite()
+                || !opt_finite(c.pitch_rad)
+                || !opt_finite(c.roll_rad)
+                || !opt_finite(c.variation_rad)
+            {
+                return Err(Rejection::NotFinite);
+            }
+            let tau = std::f64::consts::TAU;
+            if c.heading_rad.abs() > tau
+                || c.variation_rad
+                    .is_some_and(|v| v.abs() > std::f64::consts::PI)
+                || c.pitch_rad
+                    .is_some_and(|p| p.abs() > std::f64::consts::FRAC_PI_2)
+                || c.roll_rad.is_some_and(|r| r.abs() > std::f64::consts::PI)
+            {
+                return Err(Rejection::Absurd);
+            }
+        }
+        Sample::Magnetometer(m) => {
+            if !finite3(&m.field_body) {
+                return Err(Rejection::NotFinite);
+            }
+        }
+        Sample::WaterSpeed(w) => {
+            if !w.speed_m_s.is_finite() {
+                return Err(Rejection::NotFinite);
+            }
+            if !(0.0..=SPEED_MAX_M_S).contains(&w.speed_m_s) {
+                return Err(Rejection::Absurd);
+            }
+        }
+        Sample::Depth(d) => {
+            if !d.depth_m.is_finite() {
+                return Err(Rejection::NotFinite);
+            }
+            if !(DEPTH_MIN_M..=DEPTH_MAX_M).contains(&d.depth_m) {
+                return Err(Rejection::Absurd);
+            }
+        }
+        Sample::Gps(g) => {
+            if !(g.lat_deg.is_finite() && g.lon_deg.is_finite() && g.alt_m.is_finite()) {
+                return Err(Rejection::NotFinite);
+            }
+            if !GeoPoint::new(g.lat_deg, g.lon_deg, g.alt_m).is_valid() {
+                return Err(Rejection::Absurd);
+            }
+            if g.fix < FixType::Fix2d
+                // What the receiver does not report cannot be gated on.
+                || g.hdop.is_some_and(|h| !(h.is_finite() && h <= cfg.gps_hdop_max))
+                || g.satellites
+                    .is_some_and(|n| n < cfg.gps_min_satellites)
+            {
+                return Err(Rejection::Quality);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// What to do with a measurement, by its time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Admission {
+    /// At or after the state's time: propagate to it and use it.
+    Now,
+    /// A GPS fix older than the state, within [`GPS_DELAY_MAX_S`]: fuse it at its own time.
+    LateGps,
+    /// The input clock jumped back for good: re-base the filter's time on it, then use it.
+    Rebase,
+    Reject(Rejection),
+}
+
+/// The time checks of every input: the newest time of each sensor, and the count of
+/// measurements in a row from a clock that seems to have jumped back.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Clock {
+    /// Time of the newest accepted sample of each sensor.
+    pub last_t_s: [Option<f64>; 5],
+    stale_in_row: u32,
+}
+
+impl Clock {
+    /// Decides what to do with `m`, given the time the state is valid at.
+    pub fn admit(&mut self, state_t_s: Option<f64>, m: &Measurement) -> Admission {
+        let sensor = m.sample.sensor();
+        if !m.t_s.is_finite() {
+            return Admission::Reject(Rejection::NotFinite);
+        }
+        let mut admission = Admission::Now;
+        if let Some(t) = state_t_s.filter(|t| m.t_s < *t) {
+            if matches!(m.sample, Sample::Gps(_)) && t - m.t_s <= GPS_DELAY_MAX_S {
+                admission = Admission::LateGps;
+            } else if t - m.t_s > CLOCK_JUMP_S {
+                self.stale_in_row += 1;
+                if self.stale_in_row < CLOCK_JUMP_COUNT {
+                    return Admission::Reject(Rejection::Stale);
+                }
+                admission = Admission::Rebase;
+            } else {
+                return Admission::Reject(Rejection::Stale);
+            }
+        }
+        if admission != Admission::Rebase
+            && self.last_t_s[sensor as usize].is_some_and(|last| m.t_s <= last)
+        {
+            return Admission::Reject(Rejection::Stale);
+        }
+        admission
+    }
+
+    /// The measurement passed its checks.
+    pub fn passed(&mut self) {
+        self.stale_in_row = 0;
+    }
+
+    /// The measurement was used (or, for a GPS fix, looked at): later ones of the sensor must be
+    /// newer.
+    pub fn used(&mut self, sensor: Sensor, t_s: f64) {
+        self.last_t_s[sensor as usize] = Some(t_s);
+    }
+
+    /// Forgets every sensor's time, after a re-base onto a new clock.
+    pub fn rebased(&mut self) {
+        *self = Clock::default();
+    }
+}
+
+/// A compass reading as the filters hold it: corrected for deviation; magnetic when
+/// `declination_applies`, else already true (the instrument gave its variation, or true north).
+#[derive(Debug, Clone, Copy)]
+pub struct CompassHeld {
+    pub heading_rad: f64,
+    pub declination_applies: bool,
+    pub pitch_rad: Option<f64>,
+    pub roll_rad: Option<f64>,
+}
+
+/// A reading as the filters hold it: the deviation table applied to a compass's own reading,
+/// the instrument's variation to a magnetic one that comes with it.
+pub fn resolve_heading(cfg: &FilterConfig, s: &CompassSample) -> CompassHeld {
+    let base = match (&cfg.deviation, s.north) {
+        (Some(table), HeadingNorth::Compass) => table.correct(s.heading_rad),
+        _ => wrap_2pi(s.heading_rad),
+    };
+    let (heading_rad, declination_applies) = match (s.north, s.variation_rad) {
+        (HeadingNorth::True, _) => (base, false),
+        (_, Some(v)) => (wrap_2pi(base + v), false),
+        (_, None) => (base, true),
+    };
+    CompassHeld {
+        heading_rad,
+        declination_applies,
+        pitch_rad: s.pitch_rad,
+        roll_rad: s.roll_rad,
+    }
+}
+
+/// The magnetic declination in use, from the parameter or the World Magnetic Model.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MagneticDeclination {
+    /// Declination, rad, east positive.
+    pub rad: f64,
+    /// Where and when it was last taken from the magnetic model.
+    pub from: Option<(GeoPoint, f64)>,
+}
+
+impl MagneticDeclination {
+    pub fn new(cfg: &FilterConfig) -> Self {
+        let mut d = MagneticDeclination::default();
+        d.configure(cfg);
+        if let (Some(origin), Some(utc)) = (cfg.origin, cfg.utc_at_t0_s) {
+            d.update(cfg, origin, utc);
+        }
+        d
+    }
+
+    /// Applies a (new) configuration: a fixed value, or the model again where it was last asked.
+    pub fn configure(&mut self, cfg: &FilterConfig) {
+        match cfg.declination {
+            Declination::Fixed(d) => {
+                self.rad = d;
+                self.from = None;
+            }
+            Declination::Auto { fallback_rad } => match self.from {
+                Some((p, utc)) => self.update(cfg, p, utc),
+                None => self.rad = fallback_rad,
+            },
+        }
+    }
+
+    /// Takes the declination from the magnetic model at `p` and UTC time `utc_s`, when in auto
+    /// mode and the model answers.
+    pub fn update(&mut self, cfg: &FilterConfig, p: GeoPoint, utc_s: f64) {
+        if !matches!(cfg.declination, Declination::Auto { .. }) {
+            return;
+        }
+        if let Some(d) = wmm_declination_rad(p.lat_deg, p.lon_deg, p.alt_m, utc_s) {
+            self.rad = d;
+            self.from = Some((p, utc_s));
+        }
+    }
+
+    /// After a fused fix at `p`: asks the model again when the vehicle has moved far.
+    pub fn on_fix(&mut self, cfg: &FilterConfig, p: GeoPoint, utc_s: Option<f64>) {
+        let Some(u) = utc_s else { return };
+        let moved = self.from.is_none_or(|(q, _)| {
+            let d = LocalFrame::new(q).to_ned(&p);
+            d[0].hypot(d[1]) > DECLINATION_RECOMPUTE_M
+        });
+        if moved {
+            self.update(cfg, p, u);
+        }
+    }
+
+    /// A held reading as a true heading, rad (not wrapped).
+    pub fn true_heading_rad(&self, h: &CompassHeld) -> f64 {
+        if h.declination_applies {
+            h.heading_rad + self.rad
+        } else {
+            h.heading_rad
+        }
+    }
+}
+
+/// Sums taken during the calibration at rest.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Alignment {
+    pub start_t_s: Option<f64>,
+    pub done: bool,
+    pub imu_samples: u32,
+    pub gyro_sum: Vector3<f64>,
+    pub accel_sum: Vector3<f64>,
+    pub compass_samples: u32,
+    heading_sin_sum: f64,
+    heading_cos_sum: f64,
+    /// The summed headings are magnetic (the declination is added at the end).
+    declination_applies: bool,
+}
+
+impl Alignment {
+    pub fn take_heading(&mut self, t_s: f64, h: &CompassHeld) {
+        self.start_t_s.get_or_insert(t_s);
+        self.compass_samples += 1;
+        self.heading_sin_sum += h.heading_rad.sin();
+        self.heading_cos_sum += h.heading_rad.cos();
+        self.declination_applies = h.declination_applies;
+    }
+
+    pub fn take_imu(&mut self, t_s: f64, gyro_rad_s: Vector3<f64>, accel_m_s2: Vector3<f64>) {
+        self.start_t_s.get_or_insert(t_s);
+        self.imu_samples += 1;
+        self.gyro_sum += gyro_rad_s;
+        self.accel_sum += accel_m_s2;
+    }
+
+    /// The calibration has lasted `calibration_s` at `t_s`.
+    pub fn due(&self, t_s: f64, calibration_s: f64) -> bool {
+        !self.done && self.start_t_s.is_some_and(|s| t_s - s >= calibration_s)
+    }
+
+    /// The mean heading so far, true, rad.
+    pub fn heading_rad(&self, declination_rad: f64) -> f64 {
+        let decl = if self.declination_applies {
+            declination_rad
+        } else {
+            0.0
+        };
+        wrap_2pi(self.heading_sin_sum.atan2(self.heading_cos_sum) + decl)
+    }
+
+    /// Roll and pitch of the mean specific force so far, rad.
+    pub fn tilt_rad(&self) -> Option<(f64, f64)> {
+        (self.imu_samples > 0)
+            .then(|| tilt_from_specific_force(&(self.accel_sum / self.imu_samples as f64)))
+    }
+
+    /// The mean gyro rate so far, rad/s.
+    pub fn gyro_mean_rad_s(&self) -> Option<Vector3<f64>> {
+        (self.imu_samples > 0).then(|| self.gyro_sum / self.imu_samples as f64)
+    }
+}
+
+/// Roll and pitch (rad) of a specific force in body axes, as if it were gravity alone.
+/// atan2 forms of the paper's θ = asin(f_x/g), φ = −asin(f_y/(g·cos θ)): the same at rest, but
+/// free of the asin domain and of the accelerometers' scale error.
+#[inline]
+pub fn tilt_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
+    let roll = (-f.y).atan2(-f.z);
+    // sqrt, not hypot: the components are of order g, far from overflow, and hypot is slow.
+    let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
+    (roll, pitch)
+}

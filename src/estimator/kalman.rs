@@ -1,0 +1,1169 @@
+//! The error-state Kalman filter (SANS_FILTER = 1): the asynchronous Kalman filter the paper
+//! announced (its reference [26]), grown to the whole navigation problem, with the defects that
+//! `../shared/reference/filter.md` lists corrected.
+//!
+//! Nominal state: attitude as a unit quaternion q (body FRD → NED, so no attitude is
+//! singular), ground velocity north/east, position north/east, water current north/east, gyro
+//! biases, the wandering GPS error north/east, and the water-speed scale. The filter tracks the
+//! 15 errors of that state (attitude error as a small rotation in NED, `δθ`, with
+//! `q_true = exp(δθ) ⊗ q`) and their covariance P. Depth, measured directly by the pressure
+//! sensor, is a scalar of its own.
+//!
+//! * Propagation: the gyro (less its bias) turns q, the accelerometer (gravity removed, turned
+//!   to NED) is the control input of the velocity, the position integrates the ground
+//!   velocity (carried forward: defect 1), the current and the GPS error are first-order
+//!   Gauss–Markov with physical time constants (current slow, GPS error faster: defect 2).
+//! * Each measurement is fused when it arrives, at its own rate: the specific force as a
+//!   gravity reference (tilt), a compass heading or a magnetometer (heading only, so a
+//!   disturbed field never tilts the attitude), the water speed with the vehicle's sideways
+//!   water velocity taken as zero, a GPS fix with a real noise (defect 3) in Joseph form.
+//! * Every innovation is gated: beyond SANS_KF_GATE standard deviations the measurement is
+//!   rejected and counted; a GPS fix or a heading that stays away for SANS_KF_RESET_S is a
+//!   persistent offset, and the state is reset to it (`Counters::resets`).
+//! * A GPS fix that arrives late is fused at the time it was taken: the filter keeps
+//!   snapshots of itself and the measurements since, goes back, fuses the fix, and takes the
+//!   later measurements again.
+//!
+//! Choices beyond the thesis: the accelerometer as a control input (defect 4); current and GPS
+//! error are separated by the history of fixes and the manoeuvres (defect 5), not at one fix.
+
+use super::angles::{wrap_2pi, wrap_pi};
+use super::common::{
+    resolve_heading, validate, Admission, Alignment, Clock, MagneticDeclination, GPS_DELAY_MAX_S,
+    GRAVITY_M_S2,
+};
+use super::geo::{GeoPoint, LocalFrame};
+use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
+use crate::measurement::{GpsFix, ImuSample, Measurement, Sample, Sensor};
+use nalgebra::{Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
+use std::collections::VecDeque;
+
+/// Error-state size and the index of each block.
+const N: usize = 15;
+const TH: usize = 0;
+const VEL: usize = 3;
+const POS: usize = 5;
+const CUR: usize = 7;
+const BG: usize = 9;
+const BP: usize = 12;
+const SC: usize = 14;
+
+type Mat = SMatrix<f64, N, N>;
+
+/// An IMU sample is held for at most this long; past it the IMU counts as missing (s).
+const IMU_HOLD_S: f64 = 0.1;
+/// A compass or magnetometer reading counts as live for this long (s).
+const COMPASS_LIVE_S: f64 = 1.0;
+/// A water speed older than this is not used (s).
+const SPEED_TIMEOUT_S: f64 = 2.5;
+const DEPTH_TIMEOUT_S: f64 = 2.0;
+const GPS_LIVE_S: f64 = 3.0;
+/// The covariance is propagated, and the accelerometer fused as a gravity reference, at most
+/// this often (s): the mean specific force over 20 ms is a better reference than one sample,
+/// and a 15×15 propagation at every 285 Hz sample would be most of the filter's work.
+const COV_STEP_S: f64 = 0.02;
+/// A snapshot of the filter every this long (s), to go back to for a late GPS fix.
+const SNAPSHOT_S: f64 = 0.1;
+/// Gyro angle random walk, rad/√s (0.1 °/s/√Hz: the white noise of the simulator's gyro,
+/// doubled for its scale error on turns).
+const GYRO_ARW: f64 = 0.1 * std::f64::consts::PI / 180.0;
+/// Gyro bias instability, rad/s, and its correlation time, s.
+const GYRO_BIAS_SD: f64 = 0.02 * std::f64::consts::PI / 180.0;
+const GYRO_BIAS_TAU_S: f64 = 300.0;
+/// Velocity random walk, m/s/√s: the accelerometer bias and noise, and the vehicle's own
+/// manoeuvres when there is no IMU.
+const VEL_RW_IMU: f64 = 0.03;
+const VEL_RW_NO_IMU: f64 = 0.3;
+/// Position random walk, m/√s (numerical floor).
+const POS_RW: f64 = 0.01;
+/// Random walk of the water-speed scale, 1/√s.
+const SCALE_RW: f64 = 1e-4;
+/// 1σ of the depth sensor, m.
+const DEPTH_SD_M: f64 = 0.05;
+/// Priors after the calibration at rest: tilt, rad; gyro bias, rad/s (the mean at rest is
+/// good to a few hundredths of a °/s; without a calibration the turn-on bias is ±0.5 °/s);
+/// velocity, m/s; heading without a compass, rad.
+const TILT_PRIOR_SD: f64 = 2.0 * std::f64::consts::PI / 180.0;
+const BIAS_PRIOR_CAL_SD: f64 = 0.05 * std::f64::consts::PI / 180.0;
+const BIAS_PRIOR_SD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+const VEL_PRIOR_SD: f64 = 0.5;
+const HEADING_PRIOR_SD: f64 = std::f64::consts::PI;
+/// A magnetometer whose field strength differs from the reference by more than this fraction,
+/// or whose dip differs by more than this angle, is in a disturbed field and is not used.
+const MAG_NORM_TOL: f64 = 0.08;
+const MAG_DIP_TOL_RAD: f64 = 4.0 * std::f64::consts::PI / 180.0;
+/// A field that stays different this long is the new normal (a vehicle moved to another place,
+/// a new payload), s; the reference follows accepted samples with this time constant, s.
+const MAG_NEW_NORMAL_S: f64 = 60.0;
+const MAG_REF_TAU_S: f64 = 30.0;
+/// Bounds of the water-speed scale.
+const SPEED_SCALE_MIN: f64 = 0.5;
+const SPEED_SCALE_MAX: f64 = 2.0;
+/// Below this water speed a paddle wheel may have stalled (reads 0): the reading is trusted
+/// less, m/s.
+const STALL_SPEED_M_S: f64 = 0.25;
+
+#[derive(Debug, Clone, Copy)]
+struct Held<T> {
+    t_s: f64,
+    value: T,
+}
+
+/// The nominal state. Frames: NED, body FRD.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Nominal {
+    /// Body FRD → NED.
+    q: UnitQuaternion<f64>,
+    /// Ground velocity, north and east, m/s.
+    vel_ne_m_s: Vector2<f64>,
+    /// Position from the origin, north and east, m.
+    pos_ne_m: Vector2<f64>,
+    /// Apparent water current, north and east, m/s.
+    cur_ne_m_s: Vector2<f64>,
+    /// Gyro biases, rad/s, body FRD.
+    bias_rad_s: Vector3<f64>,
+    /// The GPS's own slowly wandering error, north and east, m (fix = position + this).
+    gps_bias_ne_m: Vector2<f64>,
+    /// True water speed = scale · reading.
+    speed_scale: f64,
+    /// Depth, m, down, and its variance, m².
+    depth_m: f64,
+    depth_var_m2: f64,
+}
+
+impl Nominal {
+    fn is_finite(&self) -> bool {
+        let q = self.q.as_ref().coords;
+        q.iter().all(|v| v.is_finite())
+            && self.vel_ne_m_s.iter().all(|v| v.is_finite())
+            && self.pos_ne_m.iter().all(|v| v.is_finite())
+            && self.cur_ne_m_s.iter().all(|v| v.is_finite())
+            && self.bias_rad_s.iter().all(|v| v.is_finite())
+            && self.gps_bias_ne_m.iter().all(|v| v.is_finite())
+            && self.speed_scale.is_finite()
+            && self.depth_m.is_finite()
+            && self.depth_var_m2.is_finite()
+    }
+}
+
+/// Innovation test ratios of the last measurement of each kind (1 = at the gate).
+#[derive(Debug, Clone, Copy, Default)]
+struct Ratios {
+    gps: f64,
+    heading: f64,
+    speed: f64,
+    depth: f64,
+}
+
+/// Everything that changes with the measurements (cloned for the snapshots).
+#[derive(Debug, Clone)]
+struct Core {
+    t_s: Option<f64>,
+    x: Nominal,
+    p: Mat,
+    /// Time not yet applied to P, s (the covariance is propagated every [`COV_STEP_S`]).
+    p_pending_s: f64,
+    imu: Option<Held<ImuSample>>,
+    /// Specific force summed since the last gravity update, and the count.
+    accel_sum: Vector3<f64>,
+    accel_n: u32,
+    /// Time of the last gravity update, s.
+    gravity_t_s: Option<f64>,
+    speed: Option<Held<f64>>,
+    compass_t_s: Option<f64>,
+    depth_t_s: Option<f64>,
+    align: Alignment,
+    /// A heading has been fused (before it, the yaw is unknown and its prior is wide).
+    heading_known: bool,
+    frame: Option<LocalFrame>,
+    decl: MagneticDeclination,
+    /// Reference magnetic field: strength (sensor units) and dip, rad.
+    mag_ref: Option<(f64, f64)>,
+    /// Since when the field has been out of the reference, s.
+    mag_disturbed_since: Option<f64>,
+    /// Since when GPS fixes, and headings, have been rejected by the gate, s.
+    gps_rejected_since: Option<f64>,
+    heading_rejected_since: Option<f64>,
+    last_fix_t_s: Option<f64>,
+    gps_fixes_used: u64,
+    compass_innovation_rad: f64,
+    water_speed_innovation_m_s: f64,
+    gps_innovation_ne_m: Vector2<f64>,
+    ratios: Ratios,
+    counters: Counters,
+}
+
+/// The Kalman filter. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct KalmanFilter {
+    cfg: FilterConfig,
+    clock: Clock,
+    core: Core,
+    /// Snapshots of the core, oldest first, one every [`SNAPSHOT_S`], over [`GPS_DELAY_MAX_S`].
+    snapshots: VecDeque<Core>,
+    /// Every measurement used since the oldest snapshot, in the order used.
+    recent: VecDeque<Measurement>,
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// The rotation vector as a unit quaternion.
+fn rotation(v: &Vector3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_scaled_axis(*v)
+}
+
+impl KalmanFilter {
+    pub fn new(cfg: FilterConfig) -> Self {
+        let core = Core {
+            t_s: None,
+            x: Nominal {
+                q: UnitQuaternion::identity(),
+                vel_ne_m_s: Vector2::zeros(),
+                pos_ne_m: Vector2::zeros(),
+                cur_ne_m_s: Vector2::zeros(),
+                bias_rad_s: Vector3::zeros(),
+                gps_bias_ne_m: Vector2::zeros(),
+                speed_scale: 1.0,
+                depth_m: 0.0,
+                depth_var_m2: 100.0,
+            },
+            p: Mat::zeros(),
+            p_pending_s: 0.0,
+            imu: None,
+            accel_sum: Vector3::zeros(),
+            accel_n: 0,
+            gravity_t_s: None,
+            speed: None,
+            compass_t_s: None,
+            depth_t_s: None,
+            align: Alignment::default(),
+            heading_known: false,
+            frame: cfg.origin.map(LocalFrame::new),
+            decl: MagneticDeclination::new(&cfg),
+            mag_ref: None,
+            mag_disturbed_since: None,
+            gps_rejected_since: None,
+            heading_rejected_since: None,
+            last_fix_t_s: None,
+            gps_fixes_used: 0,
+            compass_innovation_rad: 0.0,
+            water_speed_innovation_m_s: 0.0,
+            gps_innovation_ne_m: Vector2::zeros(),
+            ratios: Ratios::default(),
+            counters: Counters::default(),
+        };
+        let mut f = KalmanFilter {
+            cfg,
+            clock: Clock::default(),
+            core,
+            snapshots: VecDeque::new(),
+            recent: VecDeque::new(),
+        };
+        f.core.p = f.prior(false, false);
+        f
+    }
+
+    /// A filter that carries on from another estimator's solution (a switch of SANS_FILTER),
+    /// with its covariance when it has one, else this filter's priors.
+    pub fn from_state(cfg: FilterConfig, s: &NavState) -> Self {
+        let mut f = KalmanFilter::new(cfg);
+        let c = &mut f.core;
+        c.t_s = Some(s.t_s);
+        c.x.q = s.attitude;
+        c.x.vel_ne_m_s = s.vel_ne_m_s;
+        c.x.pos_ne_m = s.pos_ne_m;
+        c.x.cur_ne_m_s = s.current_ne_m_s;
+        c.x.bias_rad_s = s.gyro_bias_rad_s;
+        c.x.speed_scale = s.speed_scale;
+        c.x.depth_m = s.depth_m;
+        c.x.depth_var_m2 = DEPTH_SD_M * DEPTH_SD_M;
+        c.align.done = s.aligned;
+        c.heading_known = s.aligned;
+        c.frame = s.origin.map(LocalFrame::new).or(c.frame);
+        if matches!(f.cfg.declination, super::Declination::Auto { .. }) {
+            c.decl.rad = s.declination_rad;
+        }
+        c.last_fix_t_s = s.last_gps_t_s;
+        c.gps_fixes_used = s.gps_fixes_used;
+        c.counters = s.counters;
+        f.core.p = f.prior(s.aligned, true);
+        if let Some(u) = &s.uncertainty {
+            let p = &mut f.core.p;
+            p.fixed_view_mut::<2, 2>(POS, POS)
+                .copy_from(&u.pose.fixed_view::<2, 2>(0, 0));
+            p.fixed_view_mut::<2, 2>(VEL, VEL)
+                .copy_from(&u.vel_ned.fixed_view::<2, 2>(0, 0));
+            p.fixed_view_mut::<2, 2>(CUR, CUR).copy_from(&u.current_ne);
+            p.fixed_view_mut::<3, 3>(BG, BG).copy_from(&u.gyro_bias);
+        } else if s.last_gps_t_s.is_some() {
+            // The complementary filter has no covariance: its heuristic horizontal accuracy.
+            let h = s.horizontal_sd_m();
+            if h.is_finite() {
+                f.core.p[(POS, POS)] = h * h;
+                f.core.p[(POS + 1, POS + 1)] = h * h;
+            }
+        }
+        f
+    }
+
+    /// The covariance before any measurement, or after the calibration at rest (`aligned`);
+    /// `heading` when the heading is already known.
+    fn prior(&self, aligned: bool, heading: bool) -> Mat {
+        let k = &self.cfg.kalman;
+        let mut p = Mat::zeros();
+        let tilt = if aligned { TILT_PRIOR_SD } else { 0.5 };
+        let yaw = if heading {
+            k.heading_sd_rad
+        } else {
+            HEADING_PRIOR_SD
+        };
+        let bias = if aligned && self.cfg.calibration_s > 0.0 {
+            BIAS_PRIOR_CAL_SD
+        } else {
+            BIAS_PRIOR_SD
+        };
+        let pos = if self.cfg.origin.is_some() {
+            1.0
+        } else {
+            100.0
+        };
+        let d = [
+            (TH, tilt),
+            (TH + 1, tilt),
+            (TH + 2, yaw),
+            (VEL, VEL_PRIOR_SD),
+            (VEL + 1, VEL_PRIOR_SD),
+            (POS, pos),
+            (POS + 1, pos),
+            (CUR, k.current_sd_m_s),
+            (CUR + 1, k.current_sd_m_s),
+            (BG, bias),
+            (BG + 1, bias),
+            (BG + 2, bias),
+            (BP, k.gps_bias_sd_m),
+            (BP + 1, k.gps_bias_sd_m),
+            (SC, k.speed_scale_sd),
+        ];
+        for (i, sd) in d {
+            p[(i, i)] = sd * sd;
+        }
+        p
+    }
+
+    fn reject(&mut self, sensor: Sensor, why: Rejection) {
+        let c = &mut self.core.counters;
+        c.sensors[sensor as usize].rejected += 1;
+        c.reasons[why as usize] += 1;
+    }
+
+    fn live(&self, sensor: Sensor) -> bool {
+        let c = &self.core;
+        let Some(t) = c.t_s else { return false };
+        let age = |h: Option<f64>, limit: f64| h.is_some_and(|ht| t - ht <= limit);
+        match sensor {
+            Sensor::Imu => age(c.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
+            Sensor::Compass => age(c.compass_t_s, COMPASS_LIVE_S),
+            Sensor::WaterSpeed => age(c.speed.map(|h| h.t_s), SPEED_TIMEOUT_S),
+            Sensor::Depth => age(c.depth_t_s, DEPTH_TIMEOUT_S),
+            Sensor::Gps => age(c.last_fix_t_s, GPS_LIVE_S),
+        }
+    }
+
+    /// Moves the time base after the input clock jumped back for good.
+    fn rebase_time(&mut self, t_s: f64) {
+        let c = &mut self.core;
+        let shift = t_s - c.t_s.unwrap_or(t_s);
+        c.t_s = Some(t_s);
+        c.imu = None;
+        c.speed = None;
+        c.compass_t_s = None;
+        c.depth_t_s = None;
+        c.last_fix_t_s = c.last_fix_t_s.map(|t| t + shift);
+        c.gps_rejected_since = None;
+        c.heading_rejected_since = None;
+        c.mag_disturbed_since = None;
+        if let Some(start) = c.align.start_t_s.as_mut() {
+            *start += shift;
+        }
+        c.counters.time_rebases += 1;
+        self.clock.rebased();
+        self.snapshots.clear();
+        self.recent.clear();
+    }
+
+    // ----- propagation -----
+
+    /// Brings the state from its time to `t_s` with the held IMU sample.
+    fn propagate_to(&mut self, t_s: f64) {
+        let Some(t0) = self.core.t_s else {
+            self.core.t_s = Some(t_s);
+            return;
+        };
+        let dt = t_s - t0;
+        if dt <= 0.0 {
+            return;
+        }
+        self.core.t_s = Some(t_s);
+        if self.core.align.due(t_s, self.cfg.calibration_s) {
+            self.finish_alignment();
+        }
+        if !self.core.align.done {
+            return;
+        }
+        let imu_dt = self
+            .core
+            .imu
+            .map_or(0.0, |h| (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt));
+        let c = &mut self.core;
+        if imu_dt > 0.0 {
+            let imu = c.imu.expect("imu_dt > 0 implies a held sample").value;
+            let w = imu.gyro_rad_s - c.x.bias_rad_s;
+            // Specific force turned to NED with the attitude at the start of the step, gravity
+            // added back: the vehicle's acceleration (filter.md's accelerometer input).
+            let f_n = c.x.q * imu.accel_m_s2;
+            let a_ne = Vector2::new(f_n.x, f_n.y);
+            c.x.q *= rotation(&(w * imu_dt));
+            c.x.pos_ne_m += (c.x.vel_ne_m_s + 0.5 * a_ne * imu_dt) * imu_dt;
+            c.x.vel_ne_m_s += a_ne * imu_dt;
+            c.x.pos_ne_m += c.x.vel_ne_m_s * (dt - imu_dt);
+        } else {
+            c.x.pos_ne_m += c.x.vel_ne_m_s * dt;
+        }
+        let k = &self.cfg.kalman;
+        let decay = |tau: f64| (-dt / tau).exp();
+        c.x.gps_bias_ne_m *= decay(k.gps_bias_tau_s);
+        c.x.depth_var_m2 += 0.01 * dt;
+        c.p_pending_s += dt;
+        if c.p_pending_s >= COV_STEP_S {
+            self.propagate_covariance();
+        }
+    }
+
+    /// Applies the time not yet applied to P: P ← Φ P Φᵀ + Q over it, Φ = I + A·Δt with A at the
+    /// current state (the step is short: 20 ms at most between measurements).
+    fn propagate_covariance(&mut self) {
+        let dt = self.core.p_pending_s;
+        if dt <= 0.0 {
+            return;
+        }
+        self.core.p_pending_s = 0.0;
+        let k = self.cfg.kalman;
+        let c = &mut self.core;
+        let r = c.x.q.to_rotation_matrix().into_inner();
+        let imu = c
+            .imu
+            .filter(|h| c.t_s.is_some_and(|t| t - h.t_s <= IMU_HOLD_S * 2.0));
+        let mut phi = Mat::identity();
+        if let Some(h) = imu {
+            // δθ̇ = −R δb; δv̇ = −[f_n]× δθ (north and east rows).
+            phi.fixed_view_mut::<3, 3>(TH, BG).copy_from(&(-r * dt));
+            let f_n = r * h.value.accel_m_s2;
+            let fx = -skew(&f_n) * dt;
+            phi.fixed_view_mut::<2, 3>(VEL, TH)
+                .copy_from(&fx.fixed_view::<2, 3>(0, 0));
+        }
+        phi[(POS, VEL)] = dt;
+        phi[(POS + 1, VEL + 1)] = dt;
+        let cur = (-dt / k.current_tau_s).exp();
+        let gb = (-dt / GYRO_BIAS_TAU_S).exp();
+        let gpsb = (-dt / k.gps_bias_tau_s).exp();
+        for i in 0..2 {
+            phi[(CUR + i, CUR + i)] = cur;
+            phi[(BP + i, BP + i)] = gpsb;
+        }
+        for i in 0..3 {
+            phi[(BG + i, BG + i)] = gb;
+        }
+        let mut q = SVector::<f64, N>::zeros();
+        let vel_rw = if imu.is_some() {
+            VEL_RW_IMU
+        } else {
+            VEL_RW_NO_IMU
+        };
+        for i in 0..3 {
+            q[TH + i] = GYRO_ARW * GYRO_ARW * dt;
+            q[BG + i] = GYRO_BIAS_SD * GYRO_BIAS_SD * (1.0 - gb * gb);
+        }
+        for i in 0..2 {
+            q[VEL + i] = vel_rw * vel_rw * dt;
+            q[POS + i] = POS_RW * POS_RW * dt;
+            q[CUR + i] = k.current_sd_m_s * k.current_sd_m_s * (1.0 - cur * cur);
+            q[BP + i] = k.gps_bias_sd_m * k.gps_bias_sd_m * (1.0 - gpsb * gpsb);
+        }
+        if k.speed_scale_sd > 0.0 {
+            q[SC] = SCALE_RW * SCALE_RW * dt;
+        }
+        c.p = phi * c.p * phi.transpose() + Mat::from_diagonal(&q);
+    }
+
+    // ----- the update -----
+
+    /// Fuses a measurement of M values: innovation ν = z − h(x), its Jacobian H and noise R.
+    /// Gated per axis (ν_i² ≤ gate² · S_ii); `Err(ratio)` when rejected, `Ok(ratio)` when
+    /// fused, the ratio being the largest ν_i² / (gate² · S_ii).
+    fn fuse<const M: usize>(
+        &mut self,
+        nu: SVector<f64, M>,
+        h: SMatrix<f64, M, N>,
+        r: SMatrix<f64, M, M>,
+        gated: bool,
+    ) -> Result<f64, f64> {
+        self.propagate_covariance();
+        let c = &mut self.core;
+        let pht = c.p * h.transpose();
+        let s = h * pht + r;
+        let gate2 = self.cfg.kalman.gate_sigma * self.cfg.kalman.gate_sigma;
+        let ratio = (0..M)
+            .map(|i| nu[i] * nu[i] / (gate2 * s[(i, i)].max(1e-12)))
+            .fold(0.0, f64::max);
+        if gated && ratio > 1.0 {
+            return Err(ratio);
+        }
+        let Some(s_inv) = s.try_inverse() else {
+            return Err(f64::INFINITY);
+        };
+        let kg = pht * s_inv;
+        let dx = kg * nu;
+        // Joseph form: stays symmetric and positive whatever the rounding.
+        let ikh = Mat::identity() - kg * h;
+        c.p = ikh * c.p * ikh.transpose() + kg * r * kg.transpose();
+        c.p = 0.5 * (c.p + c.p.transpose());
+        if self.cfg.kalman.speed_scale_sd <= 0.0 {
+            c.p.row_mut(SC).fill(0.0);
+            c.p.column_mut(SC).fill(0.0);
+        }
+        self.inject(&dx);
+        Ok(ratio)
+    }
+
+    /// Adds an estimated error to the nominal state.
+    fn inject(&mut self, dx: &SVector<f64, N>) {
+        let x = &mut self.core.x;
+        let dth = Vector3::new(dx[TH], dx[TH + 1], dx[TH + 2]);
+        x.q = rotation(&dth) * x.q;
+        x.vel_ne_m_s += Vector2::new(dx[VEL], dx[VEL + 1]);
+        x.pos_ne_m += Vector2::new(dx[POS], dx[POS + 1]);
+        x.cur_ne_m_s += Vector2::new(dx[CUR], dx[CUR + 1]);
+        x.bias_rad_s += Vector3::new(dx[BG], dx[BG + 1], dx[BG + 2]);
+        x.gps_bias_ne_m += Vector2::new(dx[BP], dx[BP + 1]);
+        x.speed_scale = (x.speed_scale + dx[SC]).clamp(SPEED_SCALE_MIN, SPEED_SCALE_MAX);
+        let n = x.cur_ne_m_s.norm();
+        if n > self.cfg.current_max_m_s {
+            x.cur_ne_m_s *= self.cfg.current_max_m_s / n;
+        }
+    }
+
+    /// Yaw (rad, ZYX) of the nominal attitude, and its Jacobian with respect to δθ.
+    fn yaw_and_jacobian(&self) -> Option<(f64, Vector3<f64>)> {
+        let c = self.core.x.q * Vector3::x();
+        let n = c.x * c.x + c.y * c.y;
+        // Nose straight up or down: the heading is undefined.
+        if n < 1e-4 {
+            return None;
+        }
+        let yaw = c.y.atan2(c.x);
+        Some((yaw, Vector3::new(-c.z * c.x / n, -c.z * c.y / n, 1.0)))
+    }
+
+    /// The vehicle's acceleration the accelerometers sense on a turn, body FRD, m/s²: ω × v with
+    /// v the ground velocity in body axes.
+    fn centripetal_body(&self, gyro_rad_s: &Vector3<f64>) -> Vector3<f64> {
+        let x = &self.core.x;
+        let v_b = x.q.inverse() * Vector3::new(x.vel_ne_m_s.x, x.vel_ne_m_s.y, 0.0);
+        (gyro_rad_s - x.bias_rad_s).cross(&v_b)
+    }
+
+    /// The mean specific force since the last one, as a gravity reference for roll and pitch.
+    fn fuse_gravity(&mut self) {
+        let c = &mut self.core;
+        if c.accel_n == 0 {
+            return;
+        }
+        let mut f = c.accel_sum / c.accel_n as f64;
+        c.accel_sum = Vector3::zeros();
+        c.accel_n = 0;
+        if self.cfg.accel_compensation {
+            if let Some(h) = self.core.imu {
+                f -= self.centripetal_body(&h.value.gyro_rad_s);
+            }
+        }
+        let excess = (f.norm() - GRAVITY_M_S2).abs();
+        if excess > self.cfg.accel_gate_m_s2 {
+            return;
+        }
+        let r = self.core.x.q.to_rotation_matrix().into_inner();
+        let g_n = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
+        let f_pred = r.transpose() * -g_n;
+        // The direction only: an accelerometer's scale error is not a tilt.
+        let nu = f * (GRAVITY_M_S2 / f.norm()) - f_pred;
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, TH)
+            .copy_from(&(-r.transpose() * skew(&g_n)));
+        let sd = self.cfg.kalman.accel_sd_m_s2 + excess;
+        let rm = Matrix3::identity() * (sd * sd);
+        let _ = self.fuse(nu, h, rm, false);
+    }
+
+    /// A true heading, rad, with its noise (1σ, rad).
+    fn fuse_heading(&mut self, t_s: f64, heading_rad: f64, sd_rad: f64) -> Result<(), Rejection> {
+        let Some((yaw, jac)) = self.yaw_and_jacobian() else {
+            return Err(Rejection::Absurd);
+        };
+        let nu = wrap_pi(heading_rad - yaw);
+        self.core.compass_innovation_rad = nu;
+        if !self.core.heading_known {
+            // The first heading: the yaw is taken from it (the prior is a whole turn).
+            self.set_yaw(heading_rad, sd_rad);
+            return Ok(());
+        }
+        let h = SMatrix::<f64, 1, N>::from_fn(|_, j| {
+            if (TH..TH + 3).contains(&j) {
+                jac[j - TH]
+            } else {
+                0.0
+            }
+        });
+        let r = SMatrix::<f64, 1, 1>::new(sd_rad * sd_rad);
+        let nu_v = SVector::<f64, 1>::new(nu);
+        match self.fuse(nu_v, h, r, true) {
+            Ok(ratio) => {
+                self.core.ratios.heading = ratio;
+                self.core.heading_rejected_since = None;
+                Ok(())
+            }
+            Err(ratio) => {
+                self.core.ratios.heading = ratio;
+                let since = *self.core.heading_rejected_since.get_or_insert(t_s);
+                if t_s - since >= self.cfg.kalman.reset_after_s {
+                    // Away for too long: the attitude drifted, not the compass.
+                    self.set_yaw(heading_rad, sd_rad);
+                    self.core.heading_rejected_since = None;
+                    self.core.counters.resets += 1;
+                    return Ok(());
+                }
+                Err(Rejection::Outlier)
+            }
+        }
+    }
+
+    /// Turns the attitude about the vertical to `yaw_rad` and resets its yaw covariance.
+    fn set_yaw(&mut self, yaw_rad: f64, sd_rad: f64) {
+        self.propagate_covariance();
+        let (roll, pitch, _) = self.core.x.q.euler_angles();
+        self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw_rad);
+        let p = &mut self.core.p;
+        p.row_mut(TH + 2).fill(0.0);
+        p.column_mut(TH + 2).fill(0.0);
+        p[(TH + 2, TH + 2)] = sd_rad * sd_rad;
+        self.core.heading_known = true;
+    }
+
+    fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
+        let norm = field_body.norm();
+        if norm <= 0.0 {
+            return Err(Rejection::Absurd);
+        }
+        let m_n = self.core.x.q * field_body;
+        let horizontal = m_n.x.hypot(m_n.y);
+        if horizontal < 1e-3 * norm {
+            return Err(Rejection::Absurd);
+        }
+        let dip = m_n.z.atan2(horizontal);
+        // A disturbed field (a magnet, a motor, steel nearby) differs in strength or dip from
+        // the Earth's as learnt; it is not used, until it has lasted long enough to be the new
+        // normal.
+        match self.core.mag_ref {
+            None => self.core.mag_ref = Some((norm, dip)),
+            Some((n0, d0)) => {
+                let disturbed =
+                    (norm / n0 - 1.0).abs() > MAG_NORM_TOL || (dip - d0).abs() > MAG_DIP_TOL_RAD;
+                if disturbed {
+                    let since = *self.core.mag_disturbed_since.get_or_insert(t_s);
+                    if t_s - since < MAG_NEW_NORMAL_S {
+                        return Err(Rejection::Outlier);
+                    }
+                    self.core.mag_ref = Some((norm, dip));
+                }
+                self.core.mag_disturbed_since = None;
+            }
+        }
+        // Magnetic north as the current attitude sees it; with the right heading it lies at
+        // the declination east of true north.
+        let azimuth = m_n.y.atan2(m_n.x);
+        let decl = self.core.decl.rad;
+        let (yaw, _) = self.yaw_and_jacobian().ok_or(Rejection::Absurd)?;
+        let heading = yaw + wrap_pi(decl - azimuth);
+        let sd = self.cfg.kalman.heading_sd_rad;
+        let previous_t_s = self.core.compass_t_s.replace(t_s);
+        self.fuse_heading(t_s, heading, sd)?;
+        if let (Some((n0, d0)), Some(t0)) = (self.core.mag_ref.as_mut(), previous_t_s) {
+            let a = -(-(t_s - t0).clamp(0.0, 1.0) / MAG_REF_TAU_S).exp_m1();
+            *n0 += a * (norm - *n0);
+            *d0 += a * (dip - *d0);
+        }
+        Ok(())
+    }
+
+    fn take_speed(&mut self, t_s: f64, u: f64) -> Result<(), Rejection> {
+        self.core.speed = Some(Held { t_s, value: u });
+        if !self.core.align.done {
+            return Ok(());
+        }
+        let x = self.core.x;
+        let c_b = x.q * Vector3::x();
+        let cos_pitch = c_b.x.hypot(c_b.y);
+        if cos_pitch < 0.1 {
+            return Err(Rejection::Absurd);
+        }
+        let d = Vector2::new(c_b.x, c_b.y) / cos_pitch;
+        let d_perp = Vector2::new(-d.y, d.x);
+        let w = x.vel_ne_m_s - x.cur_ne_m_s;
+        let s = x.speed_scale;
+        let k = s * cos_pitch;
+        let u_pred = d.dot(&w) / k;
+        let nu = SVector::<f64, 2>::new(u - u_pred, -d_perp.dot(&w));
+        self.core.water_speed_innovation_m_s = (u - u_pred) * s;
+        let mut h = SMatrix::<f64, 2, N>::zeros();
+        for i in 0..2 {
+            h[(0, VEL + i)] = d[i] / k;
+            h[(0, CUR + i)] = -d[i] / k;
+            h[(1, VEL + i)] = d_perp[i];
+            h[(1, CUR + i)] = -d_perp[i];
+        }
+        h[(0, TH + 2)] = d_perp.dot(&w) / k;
+        h[(0, SC)] = -u_pred / s;
+        h[(1, TH + 2)] = -d.dot(&w);
+        let kf = &self.cfg.kalman;
+        // A paddle wheel stalls below about 0.25 m/s: a low reading says little.
+        let along = if u < STALL_SPEED_M_S {
+            kf.speed_sd_m_s.max(STALL_SPEED_M_S)
+        } else {
+            kf.speed_sd_m_s
+        };
+        let r = Matrix2::new(along * along, 0.0, 0.0, kf.slip_sd_m_s * kf.slip_sd_m_s);
+        match self.fuse(nu, h, r, true) {
+            Ok(ratio) => {
+                self.core.ratios.speed = ratio;
+                Ok(())
+            }
+            Err(ratio) => {
+                self.core.ratios.speed = ratio;
+                Err(Rejection::Outlier)
+            }
+        }
+    }
+
+    fn take_gps(&mut self, t_s: f64, fix: &GpsFix) -> Result<(), Rejection> {
+        let p = GeoPoint::new(fix.lat_deg, fix.lon_deg, fix.alt_m);
+        let utc = fix
+            .utc_unix_s
+            .or_else(|| self.cfg.utc_at_t0_s.map(|u| u + t_s));
+        let kf = self.cfg.kalman;
+        let sd = kf.gps_sd_m * fix.hdop.unwrap_or(1.0).max(0.5);
+        let frame = match self.core.frame {
+            Some(f) => f,
+            None => {
+                // The first valid fix is the origin.
+                let c = &mut self.core;
+                c.frame = Some(LocalFrame::new(p));
+                c.x.pos_ne_m = Vector2::zeros();
+                c.x.gps_bias_ne_m = Vector2::zeros();
+                for i in 0..2 {
+                    c.p.row_mut(POS + i).fill(0.0);
+                    c.p.column_mut(POS + i).fill(0.0);
+                    c.p[(POS + i, POS + i)] = sd * sd;
+                }
+                c.last_fix_t_s = Some(t_s);
+                c.gps_fixes_used += 1;
+                if let Some(u) = utc {
+                    c.decl.update(&self.cfg, p, u);
+                }
+                return Ok(());
+            }
+        };
+        let ned = frame.to_ned(&p);
+        let z = Vector2::new(ned[0], ned[1]);
+        let x = self.core.x;
+        let nu = z - (x.pos_ne_m + x.gps_bias_ne_m);
+        self.core.gps_innovation_ne_m = nu;
+        if !self.core.align.done {
+            // Still at rest: the fix is the position.
+            self.core.x.pos_ne_m = z - x.gps_bias_ne_m;
+            self.core.last_fix_t_s = Some(t_s);
+            self.core.gps_fixes_used += 1;
+            return Ok(());
+        }
+        let mut h = SMatrix::<f64, 2, N>::zeros();
+        for i in 0..2 {
+            h[(i, POS + i)] = 1.0;
+            h[(i, BP + i)] = 1.0;
+        }
+        let r = Matrix2::identity() * (sd * sd);
+        match self.fuse(nu, h, r, true) {
+            Ok(ratio) => {
+                self.core.ratios.gps = ratio;
+                self.core.gps_rejected_since = None;
+            }
+            Err(ratio) => {
+                self.core.ratios.gps = ratio;
+                let since = *self.core.gps_rejected_since.get_or_insert(t_s);
+                if t_s - since < kf.reset_after_s {
+                    return Err(Rejection::Outlier);
+                }
+                // The fixes have disagreed with the filter for too long: believe them.
+                let c = &mut self.core;
+                c.x.pos_ne_m = z - c.x.gps_bias_ne_m;
+                for i in 0..2 {
+                    c.p.row_mut(POS + i).fill(0.0);
+                    c.p.column_mut(POS + i).fill(0.0);
+                    c.p[(POS + i, POS + i)] = sd * sd + kf.gps_bias_sd_m * kf.gps_bias_sd_m;
+                }
+                c.gps_rejected_since = None;
+                c.counters.resets += 1;
+            }
+        }
+        self.core.last_fix_t_s = Some(t_s);
+        self.core.gps_fixes_used += 1;
+        self.core.decl.on_fix(&self.cfg, p, utc);
+        Ok(())
+    }
+
+    fn take_imu(&mut self, t_s: f64, s: ImuSample) {
+        if !self.core.align.done {
+            self.core.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
+            let (roll, pitch) = self
+                .core
+                .align
+                .tilt_rad()
+                .expect("an IMU sample was just taken");
+            let (_, _, yaw) = self.core.x.q.euler_angles();
+            self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+            self.core.imu = Some(Held { t_s, value: s });
+            if self.cfg.calibration_s <= 0.0 {
+                self.finish_alignment();
+            }
+            return;
+        }
+        self.core.imu = Some(Held { t_s, value: s });
+        self.core.accel_sum += s.accel_m_s2;
+        self.core.accel_n += 1;
+        if self.core.gravity_t_s.is_none_or(|g| t_s - g >= COV_STEP_S) {
+            self.core.gravity_t_s = Some(t_s);
+            self.fuse_gravity();
+        }
+    }
+
+    /// Ends the calibration at rest: biases from the mean rates, tilt from the mean specific
+    /// force, heading from the mean compass reading; the covariance from the priors.
+    fn finish_alignment(&mut self) {
+        let a = self.core.align;
+        let (mut roll, mut pitch, mut yaw) = self.core.x.q.euler_angles();
+        if let (Some(bias), Some(tilt)) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
+            self.core.x.bias_rad_s = bias;
+            (roll, pitch) = tilt;
+        }
+        let heading = a.compass_samples > 0;
+        if heading {
+            yaw = a.heading_rad(self.core.decl.rad);
+        }
+        self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        self.core.align.done = true;
+        self.core.heading_known = heading || self.core.heading_known;
+        let keep_pos = self.core.p.fixed_view::<2, 2>(POS, POS).into_owned();
+        self.core.p = self.prior(true, self.core.heading_known);
+        self.core
+            .p
+            .fixed_view_mut::<2, 2>(POS, POS)
+            .copy_from(&keep_pos);
+        self.core.p_pending_s = 0.0;
+    }
+
+    /// Uses one measurement that passed the checks, at or after the state's time.
+    fn process(&mut self, m: &Measurement) -> Result<(), Rejection> {
+        self.propagate_to(m.t_s);
+        match &m.sample {
+            Sample::Imu(s) => {
+                self.take_imu(m.t_s, *s);
+                Ok(())
+            }
+            Sample::Compass(s) => {
+                let held = resolve_heading(&self.cfg, s);
+                let heading = wrap_2pi(self.core.decl.true_heading_rad(&held));
+                self.core.compass_t_s = Some(m.t_s);
+                if !self.core.align.done {
+                    self.core.align.take_heading(m.t_s, &held);
+                    let (roll, pitch, _) = self.core.x.q.euler_angles();
+                    let yaw = self.core.align.heading_rad(self.core.decl.rad);
+                    self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+                    return Ok(());
+                }
+                if !self.live(Sensor::Imu) {
+                    // No IMU: the compass is the attitude.
+                    let (mut roll, mut pitch, _) = self.core.x.q.euler_angles();
+                    pitch = s.pitch_rad.unwrap_or(pitch);
+                    roll = s.roll_rad.unwrap_or(roll);
+                    self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, heading);
+                    self.set_yaw(heading, self.cfg.kalman.heading_sd_rad);
+                    return Ok(());
+                }
+                self.fuse_heading(m.t_s, heading, self.cfg.kalman.heading_sd_rad)
+            }
+            Sample::Magnetometer(s) => {
+                if !self.core.align.done {
+                    // Levelled with the tilt of the calibration, as a compass reading.
+                    let (roll, pitch, _) = self.core.x.q.euler_angles();
+                    let h = crate::sensors::mag::tilt_compensated_heading_rad(
+                        s.field_body.into(),
+                        roll,
+                        pitch,
+                    )
+                    .ok_or(Rejection::Absurd)?;
+                    let cs = crate::measurement::CompassSample::compass(h);
+                    let held = resolve_heading(&self.cfg, &cs);
+                    self.core.align.take_heading(m.t_s, &held);
+                    let yaw = self.core.align.heading_rad(self.core.decl.rad);
+                    self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+                    self.core.compass_t_s = Some(m.t_s);
+                    return Ok(());
+                }
+                self.take_magnetometer(m.t_s, s.field_body)
+            }
+            Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
+            Sample::Depth(s) => {
+                let x = &mut self.core.x;
+                let var = DEPTH_SD_M * DEPTH_SD_M;
+                let nu = s.depth_m - x.depth_m;
+                let sv = x.depth_var_m2 + var;
+                let gate2 = self.cfg.kalman.gate_sigma * self.cfg.kalman.gate_sigma;
+                self.core.ratios.depth = nu * nu / (gate2 * sv);
+                let k = x.depth_var_m2 / sv;
+                x.depth_m += k * nu;
+                x.depth_var_m2 *= 1.0 - k;
+                self.core.depth_t_s = Some(m.t_s);
+                Ok(())
+            }
+            Sample::Gps(fix) => self.take_gps(m.t_s, fix),
+        }
+    }
+
+    /// Processes `m` and counts it; the state is restored when it would hold a non-finite value.
+    fn process_counted(&mut self, m: &Measurement) -> Result<(), Rejection> {
+        let sensor = m.sample.sensor();
+        let good = (self.core.x, self.core.p);
+        let result = self.process(m);
+        if !self.core.x.is_finite() || self.core.p.iter().any(|v| !v.is_finite()) {
+            // Cannot happen with validated inputs; if it ever does, the state is never NaN.
+            (self.core.x, self.core.p) = good;
+            self.core.counters.state_restores += 1;
+        }
+        match result {
+            Ok(()) => self.core.counters.sensors[sensor as usize].accepted += 1,
+            Err(why) => self.reject(sensor, why),
+        }
+        result
+    }
+
+    /// Keeps what a late fix needs: a snapshot every [`SNAPSHOT_S`] and the measurements
+    /// since the oldest one.
+    fn remember(&mut self, m: &Measurement) {
+        let t = self.core.t_s.unwrap_or(m.t_s);
+        self.snapshot_if_due();
+        while self.snapshots.len() > 1
+            && self.snapshots[1]
+                .t_s
+                .is_some_and(|ts| t - ts > GPS_DELAY_MAX_S)
+        {
+            self.snapshots.pop_front();
+        }
+        let oldest = self.snapshots.front().and_then(|s| s.t_s).unwrap_or(t);
+        while self.recent.front().is_some_and(|r| r.t_s < oldest) {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Fuses a GPS fix older than the state at its own time: back to the newest snapshot at or
+    /// before it, the fix, then every later measurement again.
+    fn fuse_late(&mut self, fix: &Measurement) {
+        let Some(i) = self
+            .snapshots
+            .iter()
+            .rposition(|s| s.t_s.is_some_and(|t| t <= fix.t_s))
+        else {
+            // Older than anything kept: counted as stale.
+            return self.reject(Sensor::Gps, Rejection::Stale);
+        };
+        let counters = self.core.counters;
+        let t_snap = self.snapshots[i].t_s;
+        self.core = self.snapshots[i].clone();
+        self.snapshots.truncate(i + 1);
+        // `recent` is in time order (late fixes are kept at their own time).
+        let first = self
+            .recent
+            .partition_point(|r| t_snap.is_some_and(|t| r.t_s <= t));
+        let fix_at = self.recent.partition_point(|r| r.t_s <= fix.t_s);
+        self.recent.insert(fix_at, fix.clone());
+        let mut outcome = Ok(());
+        for k in first..self.recent.len() {
+            let m = self.recent[k].clone();
+            let r = self.process_counted(&m);
+            if k == fix_at {
+                outcome = r;
+            }
+            self.snapshot_if_due();
+        }
+        // The measurements taken again were counted once already.
+        self.core.counters = counters;
+        match outcome {
+            Ok(()) => self.core.counters.sensors[Sensor::Gps as usize].accepted += 1,
+            Err(why) => self.reject(Sensor::Gps, why),
+        }
+    }
+
+    fn snapshot_if_due(&mut self) {
+        let t = self.core.t_s.unwrap_or(0.0);
+        if self
+            .snapshots
+            .back()
+            .is_none_or(|s| s.t_s.is_none_or(|ts| t - ts >= SNAPSHOT_S))
+        {
+            self.snapshots.push_back(self.core.clone());
+        }
+    }
+
+    /// Euler angles' covariance from δθ's: J = T(φ, θ)·Rᵀ maps a small rotation in NED to
+    /// (roll, pitch, yaw) changes.
+    fn euler_jacobian(&self) -> Matrix3<f64> {
+        let (roll, pitch, _) = self.core.x.q.euler_angles();
+        let (sr, cr) = roll.sin_cos();
+        let (sp, cp) = pitch.sin_cos();
+        let cp = if cp.abs() < 1e-3 {
+            1e-3f64.copysign(cp)
+        } else {
+            cp
+        };
+        let t = Matrix3::new(
+            1.0,
+            sr * sp / cp,
+            cr * sp / cp,
+            0.0,
+            cr,
+            -sr,
+            0.0,
+            sr / cp,
+            cr / cp,
+        );
+        t * self.core.x.q.to_rotation_matrix().into_inner().transpose()
+    }
+
+    fn uncertainty(&self) -> Uncertainty {
+        let p = &self.core.p;
+        // Pose: rows (north, east, down) positions and (roll, pitch, yaw).
+        let mut g = SMatrix::<f64, 6, N>::zeros();
+        g[(0, POS)] = 1.0;
+        g[(1, POS + 1)] = 1.0;
+        g.fixed_view_mut::<3, 3>(3, TH)
+            .copy_from(&self.euler_jacobian());
+        let mut pose: Matrix6<f64> = g * p * g.transpose();
+        pose[(2, 2)] = self.core.x.depth_var_m2;
+        let mut vel = Matrix3::zeros();
+        vel.fixed_view_mut::<2, 2>(0, 0)
+            .copy_from(&p.fixed_view::<2, 2>(VEL, VEL));
+        vel[(2, 2)] = DEPTH_SD_M * DEPTH_SD_M;
+        Uncertainty {
+            pose,
+            vel_ned: vel,
+            current_ne: p.fixed_view::<2, 2>(CUR, CUR).into_owned(),
+            gyro_bias: p.fixed_view::<3, 3>(BG, BG).into_owned(),
+            gps_ratio: self.core.ratios.gps,
+            heading_ratio: self.core.ratios.heading,
+            speed_ratio: self.core.ratios.speed,
+            depth_ratio: self.core.ratios.depth,
+        }
+    }
+}
+
+impl Estimator for KalmanFilter {
+    fn handle(&mut self, m: &Measurement) {
+        let sensor = m.sample.sensor();
+        let admission = self.clock.admit(self.core.t_s, m);
+        match admission {
+            Admission::Reject(why) => return self.reject(sensor, why),
+            Admission::Rebase => self.rebase_time(m.t_s),
+            Admission::Now | Admission::LateGps => {}
+        }
+        if let Err(why) = validate(&self.cfg, &m.sample) {
+            return self.reject(sensor, why);
+        }
+        self.clock.passed();
+        self.clock.used(sensor, m.t_s);
+        if admission == Admission::LateGps {
+            return self.fuse_late(m);
+        }
+        self.remember(m);
+        let _ = self.process_counted(m);
+        self.recent.push_back(m.clone());
+    }
+
+    fn state(&self) -> NavState {
+        let c = &self.core;
+        let x = &c.x;
+        let (roll, pitch, yaw) = x.q.euler_angles();
+        let pos_ned = [x.pos_ne_m.x, x.pos_ne_m.y, x.depth_m];
+        let mut live = [false; 5];
+        for s in Sensor::ALL {
+            live[s as usize] = self.live(s);
+        }
+        NavState {
+            t_s: c.t_s.unwrap_or(0.0),
+            roll_rad: roll,
+            pitch_rad: pitch,
+            yaw_rad: wrap_2pi(yaw),
+            attitude: x.q,
+            estimator: super::FilterKind::Kalman,
+            uncertainty: c.align.done.then(|| self.uncertainty()),
+            rates_rad_s: match c.imu {
+                Some(h) if self.live(Sensor::Imu) => h.value.gyro_rad_s - x.bias_rad_s,
+                _ => Vector3::zeros(),
+            },
+            vel_ne_m_s: x.vel_ne_m_s,
+            pos_ne_m: x.pos_ne_m,
+            depth_m: x.depth_m,
+            origin: c.frame.map(|f| f.origin),
+            position: c.frame.map(|f| f.to_geo(pos_ned)),
+            current_ne_m_s: x.cur_ne_m_s,
+            speed_scale: x.speed_scale,
+            gyro_bias_rad_s: x.bias_rad_s,
+            declination_rad: c.decl.rad,
+            aligned: c.align.done,
+            gps_fixes_used: c.gps_fixes_used,
+            last_gps_t_s: c.last_fix_t_s,
+            live,
+            compass_innovation_rad: c.compass_innovation_rad,
+            water_speed_innovation_m_s: c.water_speed_innovation_m_s,
+            gps_innovation_ne_m: c.gps_innovation_ne_m,
+            counters: c.counters,
+        }
+    }
+
+    fn set_config(&mut self, cfg: FilterConfig) {
+        if self.core.frame.is_none() {
+            self.core.frame = cfg.origin.map(LocalFrame::new);
+        }
+        self.cfg = cfg;
+        self.core.decl.configure(&self.cfg);
+        if self.cfg.kalman.speed_scale_sd <= 0.0 {
+            self.core.x.speed_scale = 1.0;
+        } else if self.core.p[(SC, SC)] == 0.0 {
+            let sd = self.cfg.kalman.speed_scale_sd;
+            self.core.p[(SC, SC)] = sd * sd;
+        }
+    }
+
+    fn begin_calibration(&mut self) {
+        self.core.align = Alignment::default();
+        self.core.accel_sum = Vector3::zeros();
+        self.core.accel_n = 0;
+    }
+}
