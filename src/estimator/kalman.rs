@@ -13,10 +13,15 @@
 //!   to NED) is the control input of the velocity, the position integrates the ground
 //!   velocity (carried forward: defect 1), the current and the GPS error are first-order
 //!   Gauss–Markov with physical time constants (current slow, GPS error faster: defect 2).
-//! * Each measurement is fused when it arrives, at its own rate: the specific force as a
-//!   gravity reference (tilt), a compass heading or a magnetometer (heading only, so a
-//!   disturbed field never tilts the attitude), the water speed with the vehicle's sideways
-//!   water velocity taken as zero, a GPS fix with a real noise (defect 3) in Joseph form.
+//! * Each measurement is fused when it arrives, at its own rate: a compass heading or a
+//!   magnetometer (heading only, so a disturbed field never tilts the attitude), the water
+//!   speed with the vehicle's sideways water velocity taken as zero, a GPS fix with a real noise
+//!   (defect 3), all in Joseph form. Roll and pitch come from the accelerometer through the
+//!   velocity, as in an aided inertial system: a tilt error makes the velocity grow at g·δθ,
+//!   which the water speed, the GPS, or (a unit with neither) the knowledge that it stays about
+//!   one place, correct. The vehicle's own accelerations are in the model, not errors of a
+//!   gravity reference. An IMU sample is taken as the mean over the interval that ends at its
+//!   time stamp.
 //! * Every innovation is gated: beyond SANS_KF_GATE standard deviations the measurement is
 //!   rejected and counted; a GPS fix or a heading that stays away for SANS_KF_RESET_S is a
 //!   persistent offset, and the state is reset to it (`Counters::resets`).
@@ -30,7 +35,6 @@
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
     resolve_heading, validate, Admission, Alignment, Clock, MagneticDeclination, GPS_DELAY_MAX_S,
-    GRAVITY_M_S2,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
@@ -67,6 +71,9 @@ const SNAPSHOT_S: f64 = 0.1;
 /// Gyro angle random walk, rad/√s (0.1 °/s/√Hz: the white noise of the simulator's gyro,
 /// doubled for its scale error on turns).
 const GYRO_ARW: f64 = 0.1 * std::f64::consts::PI / 180.0;
+/// Attitude noise per radian turned (the gyro's scale and axis errors on turns), rad/rad: the
+/// value that does best on the BROAD recordings; the simulated vehicle is insensitive to it.
+const GYRO_SCALE_SD: f64 = 0.0003;
 /// Gyro bias instability, rad/s, and its correlation time, s.
 const GYRO_BIAS_SD: f64 = 0.02 * std::f64::consts::PI / 180.0;
 const GYRO_BIAS_TAU_S: f64 = 300.0;
@@ -164,11 +171,10 @@ struct Core {
     /// Time not yet applied to P, s (the covariance is propagated every [`COV_STEP_S`]).
     p_pending_s: f64,
     imu: Option<Held<ImuSample>>,
-    /// Specific force summed since the last gravity update, and the count.
-    accel_sum: Vector3<f64>,
-    accel_n: u32,
-    /// Time of the last gravity update, s.
-    gravity_t_s: Option<f64>,
+    /// Time of the last stationary-platform pseudo-measurement, s.
+    still_t_s: Option<f64>,
+    /// A water-speed sample has been seen: the unit has a log, and is not a stationary platform.
+    speed_seen: bool,
     speed: Option<Held<f64>>,
     compass_t_s: Option<f64>,
     depth_t_s: Option<f64>,
@@ -177,6 +183,11 @@ struct Core {
     heading_known: bool,
     frame: Option<LocalFrame>,
     decl: MagneticDeclination,
+    /// Magnetometer samples in NED summed since the window began, their strengths, the count.
+    mag_sum: Vector3<f64>,
+    mag_norm_sum: f64,
+    mag_n: u32,
+    mag_window_t_s: Option<f64>,
     /// Reference magnetic field: strength (sensor units) and dip, rad.
     mag_ref: Option<(f64, f64)>,
     /// Since when the field has been out of the reference, s.
@@ -232,9 +243,8 @@ impl KalmanFilter {
             p: Mat::zeros(),
             p_pending_s: 0.0,
             imu: None,
-            accel_sum: Vector3::zeros(),
-            accel_n: 0,
-            gravity_t_s: None,
+            still_t_s: None,
+            speed_seen: false,
             speed: None,
             compass_t_s: None,
             depth_t_s: None,
@@ -242,6 +252,10 @@ impl KalmanFilter {
             heading_known: false,
             frame: cfg.origin.map(LocalFrame::new),
             decl: MagneticDeclination::new(&cfg),
+            mag_sum: Vector3::zeros(),
+            mag_norm_sum: 0.0,
+            mag_n: 0,
+            mag_window_t_s: None,
             mag_ref: None,
             mag_disturbed_since: None,
             gps_rejected_since: None,
@@ -412,10 +426,16 @@ impl KalmanFilter {
         if !self.core.align.done {
             return;
         }
-        let imu_dt = self
-            .core
-            .imu
-            .map_or(0.0, |h| (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt));
+        // An IMU sample is the mean rate and force over the interval that ends at its time (a
+        // MEMS IMU's own filter and decimation), so it moves the state up to its own time; a
+        // later measurement holds it forward.
+        let imu_dt = self.core.imu.map_or(0.0, |h| {
+            if h.t_s >= t_s {
+                dt.min(IMU_HOLD_S)
+            } else {
+                (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt)
+            }
+        });
         let c = &mut self.core;
         if imu_dt > 0.0 {
             let imu = c.imu.expect("imu_dt > 0 implies a held sample").value;
@@ -482,9 +502,12 @@ impl KalmanFilter {
         } else {
             VEL_RW_NO_IMU
         };
+        // A gyro's scale error turns into attitude error in proportion to the rotation.
+        let w = imu.map_or(0.0, |h| (h.value.gyro_rad_s - c.x.bias_rad_s).norm());
+        let q_att = (GYRO_ARW * GYRO_ARW + (GYRO_SCALE_SD * w).powi(2)) * dt;
         for i in 0..3 {
-            q[TH + i] = GYRO_ARW * GYRO_ARW * dt;
-            q[BG + i] = GYRO_BIAS_SD * GYRO_BIAS_SD * (1.0 - gb * gb);
+            q[TH + i] = q_att;
+            q[BG + i] = GYRO_BIAS_SD.powi(2) * (1.0 - gb * gb);
         }
         for i in 0..2 {
             q[VEL + i] = vel_rw * vel_rw * dt;
@@ -567,55 +590,34 @@ impl KalmanFilter {
         Some((yaw, Vector3::new(-c.z * c.x / n, -c.z * c.y / n, 1.0)))
     }
 
-    /// The vehicle's acceleration the accelerometers sense on a turn, body FRD, m/s²: ω × v with
-    /// v the ground velocity in body axes.
-    fn centripetal_body(&self, gyro_rad_s: &Vector3<f64>) -> Vector3<f64> {
-        let x = &self.core.x;
-        let v_b = x.q.inverse() * Vector3::new(x.vel_ne_m_s.x, x.vel_ne_m_s.y, 0.0);
-        (gyro_rad_s - x.bias_rad_s).cross(&v_b)
+    /// A unit with no log and no GPS (on a bench, hand-held, on a mooring) stays about one
+    /// place: its velocity is taken as 0 ± SANS_KF_STILL_SD. Through the accelerometer's path
+    /// into the velocity this is what holds roll and pitch: a tilt error makes the velocity grow
+    /// at g·δθ; unlike the specific force taken as gravity, the vehicle's own accelerations
+    /// average out of it.
+    fn fuse_still(&mut self) {
+        let mut h = SMatrix::<f64, 2, N>::zeros();
+        h[(0, VEL)] = 1.0;
+        h[(1, VEL + 1)] = 1.0;
+        let sd = self.cfg.kalman.still_sd_m_s;
+        let nu = -self.core.x.vel_ne_m_s;
+        let _ = self.fuse(nu, h, Matrix2::identity() * (sd * sd), false);
     }
 
-    /// The mean specific force since the last one, as a gravity reference for roll and pitch.
-    fn fuse_gravity(&mut self) {
-        let c = &mut self.core;
-        if c.accel_n == 0 {
-            return;
-        }
-        let mut f = c.accel_sum / c.accel_n as f64;
-        c.accel_sum = Vector3::zeros();
-        c.accel_n = 0;
-        if self.cfg.accel_compensation {
-            if let Some(h) = self.core.imu {
-                f -= self.centripetal_body(&h.value.gyro_rad_s);
-            }
-        }
-        let excess = (f.norm() - GRAVITY_M_S2).abs();
-        if excess > self.cfg.accel_gate_m_s2 {
-            return;
-        }
-        let r = self.core.x.q.to_rotation_matrix().into_inner();
-        let g_n = Vector3::new(0.0, 0.0, GRAVITY_M_S2);
-        let f_pred = r.transpose() * -g_n;
-        // The direction only: an accelerometer's scale error is not a tilt.
-        let nu = f * (GRAVITY_M_S2 / f.norm()) - f_pred;
-        let mut h = SMatrix::<f64, 3, N>::zeros();
-        h.fixed_view_mut::<3, 3>(0, TH)
-            .copy_from(&(-r.transpose() * skew(&g_n)));
-        let sd = self.cfg.kalman.accel_sd_m_s2 + excess;
-        let rm = Matrix3::identity() * (sd * sd);
-        let _ = self.fuse(nu, h, rm, false);
-    }
-
-    /// A true heading, rad, with its noise (1σ, rad).
-    fn fuse_heading(&mut self, t_s: f64, heading_rad: f64, sd_rad: f64) -> Result<(), Rejection> {
-        let Some((yaw, jac)) = self.yaw_and_jacobian() else {
-            return Err(Rejection::Absurd);
-        };
-        let nu = wrap_pi(heading_rad - yaw);
-        self.core.compass_innovation_rad = nu;
+    /// A heading innovation `nu_rad` (measured − estimated, rad), its Jacobian with respect to
+    /// δθ, and its noise (1σ, rad). Gated; a heading that stays away for SANS_KF_RESET_S resets
+    /// the attitude's rotation about the vertical to it.
+    fn fuse_heading(
+        &mut self,
+        t_s: f64,
+        nu_rad: f64,
+        jac: Vector3<f64>,
+        sd_rad: f64,
+    ) -> Result<(), Rejection> {
+        self.core.compass_innovation_rad = nu_rad;
         if !self.core.heading_known {
             // The first heading: the yaw is taken from it (the prior is a whole turn).
-            self.set_yaw(heading_rad, sd_rad);
+            self.turn_yaw(nu_rad, sd_rad);
             return Ok(());
         }
         let h = SMatrix::<f64, 1, N>::from_fn(|_, j| {
@@ -626,8 +628,7 @@ impl KalmanFilter {
             }
         });
         let r = SMatrix::<f64, 1, 1>::new(sd_rad * sd_rad);
-        let nu_v = SVector::<f64, 1>::new(nu);
-        match self.fuse(nu_v, h, r, true) {
+        match self.fuse(SVector::<f64, 1>::new(nu_rad), h, r, true) {
             Ok(ratio) => {
                 self.core.ratios.heading = ratio;
                 self.core.heading_rejected_since = None;
@@ -638,7 +639,7 @@ impl KalmanFilter {
                 let since = *self.core.heading_rejected_since.get_or_insert(t_s);
                 if t_s - since >= self.cfg.kalman.reset_after_s {
                     // Away for too long: the attitude drifted, not the compass.
-                    self.set_yaw(heading_rad, sd_rad);
+                    self.turn_yaw(nu_rad, sd_rad);
                     self.core.heading_rejected_since = None;
                     self.core.counters.resets += 1;
                     return Ok(());
@@ -648,11 +649,18 @@ impl KalmanFilter {
         }
     }
 
-    /// Turns the attitude about the vertical to `yaw_rad` and resets its yaw covariance.
-    fn set_yaw(&mut self, yaw_rad: f64, sd_rad: f64) {
+    /// A compass heading (true, rad): the yaw of the ZYX Euler angles.
+    fn fuse_compass(&mut self, t_s: f64, heading_rad: f64) -> Result<(), Rejection> {
+        let (yaw, jac) = self.yaw_and_jacobian().ok_or(Rejection::Absurd)?;
+        let sd = self.cfg.kalman.heading_sd_rad;
+        self.fuse_heading(t_s, wrap_pi(heading_rad - yaw), jac, sd)
+    }
+
+    /// Turns the attitude by `angle_rad` about the vertical (NED down) and resets the
+    /// covariance of that rotation to `sd_rad`².
+    fn turn_yaw(&mut self, angle_rad: f64, sd_rad: f64) {
         self.propagate_covariance();
-        let (roll, pitch, _) = self.core.x.q.euler_angles();
-        self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw_rad);
+        self.core.x.q = rotation(&Vector3::new(0.0, 0.0, angle_rad)) * self.core.x.q;
         let p = &mut self.core.p;
         p.row_mut(TH + 2).fill(0.0);
         p.column_mut(TH + 2).fill(0.0);
@@ -660,12 +668,30 @@ impl KalmanFilter {
         self.core.heading_known = true;
     }
 
+    /// A magnetometer sample: turned to NED with the current attitude and averaged over
+    /// [`COV_STEP_S`] (a MEMS magnetometer's noise is a few degrees of heading per sample at
+    /// hundreds of hertz), then fused as a heading.
     fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
         let norm = field_body.norm();
         if norm <= 0.0 {
             return Err(Rejection::Absurd);
         }
-        let m_n = self.core.x.q * field_body;
+        let c = &mut self.core;
+        c.compass_t_s = Some(t_s);
+        c.mag_sum += c.x.q * field_body;
+        c.mag_norm_sum += norm;
+        c.mag_n += 1;
+        let start = *c.mag_window_t_s.get_or_insert(t_s);
+        if t_s - start < COV_STEP_S {
+            return Ok(());
+        }
+        let n = f64::from(c.mag_n);
+        let (m_n, norm) = (c.mag_sum / n, c.mag_norm_sum / n);
+        c.mag_sum = Vector3::zeros();
+        c.mag_norm_sum = 0.0;
+        c.mag_n = 0;
+        c.mag_window_t_s = Some(t_s);
+        let dt = t_s - start;
         let horizontal = m_n.x.hypot(m_n.y);
         if horizontal < 1e-3 * norm {
             return Err(Rejection::Absurd);
@@ -691,15 +717,13 @@ impl KalmanFilter {
         }
         // Magnetic north as the current attitude sees it; with the right heading it lies at
         // the declination east of true north.
-        let azimuth = m_n.y.atan2(m_n.x);
-        let decl = self.core.decl.rad;
-        let (yaw, _) = self.yaw_and_jacobian().ok_or(Rejection::Absurd)?;
-        let heading = yaw + wrap_pi(decl - azimuth);
+        // A rotation about the vertical moves that azimuth one for one; tilt is left to the
+        // accelerometers (a disturbed field must never tilt the attitude).
+        let nu = wrap_pi(self.core.decl.rad - m_n.y.atan2(m_n.x));
         let sd = self.cfg.kalman.heading_sd_rad;
-        let previous_t_s = self.core.compass_t_s.replace(t_s);
-        self.fuse_heading(t_s, heading, sd)?;
-        if let (Some((n0, d0)), Some(t0)) = (self.core.mag_ref.as_mut(), previous_t_s) {
-            let a = -(-(t_s - t0).clamp(0.0, 1.0) / MAG_REF_TAU_S).exp_m1();
+        self.fuse_heading(t_s, nu, Vector3::z(), sd)?;
+        if let Some((n0, d0)) = self.core.mag_ref.as_mut() {
+            let a = -(-dt.clamp(0.0, 1.0) / MAG_REF_TAU_S).exp_m1();
             *n0 += a * (norm - *n0);
             *d0 += a * (dip - *d0);
         }
@@ -708,6 +732,7 @@ impl KalmanFilter {
 
     fn take_speed(&mut self, t_s: f64, u: f64) -> Result<(), Rejection> {
         self.core.speed = Some(Held { t_s, value: u });
+        self.core.speed_seen = true;
         if !self.core.align.done {
             return Ok(());
         }
@@ -847,11 +872,10 @@ impl KalmanFilter {
             return;
         }
         self.core.imu = Some(Held { t_s, value: s });
-        self.core.accel_sum += s.accel_m_s2;
-        self.core.accel_n += 1;
-        if self.core.gravity_t_s.is_none_or(|g| t_s - g >= COV_STEP_S) {
-            self.core.gravity_t_s = Some(t_s);
-            self.fuse_gravity();
+        let aided = self.core.speed_seen || self.live(Sensor::Gps);
+        if !aided && self.core.still_t_s.is_none_or(|g| t_s - g >= COV_STEP_S) {
+            self.core.still_t_s = Some(t_s);
+            self.fuse_still();
         }
     }
 
@@ -882,6 +906,12 @@ impl KalmanFilter {
 
     /// Uses one measurement that passed the checks, at or after the state's time.
     fn process(&mut self, m: &Measurement) -> Result<(), Rejection> {
+        if let (Sample::Imu(s), true) = (&m.sample, self.core.align.done) {
+            self.core.imu = Some(Held {
+                t_s: m.t_s,
+                value: *s,
+            });
+        }
         self.propagate_to(m.t_s);
         match &m.sample {
             Sample::Imu(s) => {
@@ -905,10 +935,10 @@ impl KalmanFilter {
                     pitch = s.pitch_rad.unwrap_or(pitch);
                     roll = s.roll_rad.unwrap_or(roll);
                     self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, heading);
-                    self.set_yaw(heading, self.cfg.kalman.heading_sd_rad);
+                    self.turn_yaw(0.0, self.cfg.kalman.heading_sd_rad);
                     return Ok(());
                 }
-                self.fuse_heading(m.t_s, heading, self.cfg.kalman.heading_sd_rad)
+                self.fuse_compass(m.t_s, heading)
             }
             Sample::Magnetometer(s) => {
                 if !self.core.align.done {
@@ -1163,7 +1193,5 @@ impl Estimator for KalmanFilter {
 
     fn begin_calibration(&mut self) {
         self.core.align = Alignment::default();
-        self.core.accel_sum = Vector3::zeros();
-        self.core.accel_n = 0;
     }
 }

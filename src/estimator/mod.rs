@@ -52,8 +52,8 @@ pub struct KalmanConfig {
     pub slip_sd_m_s: f64,
     /// Compass heading noise, rad.
     pub heading_sd_rad: f64,
-    /// Accelerometer noise as a gravity reference, m/s².
-    pub accel_sd_m_s2: f64,
+    /// Velocity of a unit with no log and no GPS, taken as 0 ± this, m/s.
+    pub still_sd_m_s: f64,
     /// Prior 1σ of the water-speed scale error (0: not estimated).
     pub speed_scale_sd: f64,
 }
@@ -134,7 +134,7 @@ impl FilterConfig {
                 speed_sd_m_s: p.get("SANS_KF_SPD_SD"),
                 slip_sd_m_s: p.get("SANS_KF_SLIP_SD"),
                 heading_sd_rad: p.get("SANS_KF_HDG_SD").to_radians(),
-                accel_sd_m_s2: p.get("SANS_KF_ACC_SD"),
+                still_sd_m_s: p.get("SANS_KF_STILL_SD"),
                 speed_scale_sd: p.get("SANS_KF_SCALE_SD"),
             },
             k1_per_s: p.get("SANS_K1"),
