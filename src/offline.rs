@@ -307,6 +307,7 @@ pub fn prepare(req: &RunRequest) -> Result<Prepared, RunError> {
     if gps_interval_s > 0.0 {
         sim.sensors_mut().set_gps_interval_s(gps_interval_s);
     }
+    sim.set_gps_latency_s(params.get("SIM_GPS_LAT"));
     let mut cfg = FilterConfig::from_params(&params);
     if origin_given {
         cfg.origin = Some(sim.start());

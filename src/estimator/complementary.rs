@@ -384,6 +384,15 @@ impl ComplementaryFilter {
         self.pos_history.push_back((t_s, pos));
     }
 
+    /// Moves the position, and the recent positions a late fix is compared with: without them
+    /// the next late fix would find the error this correction removed, and take it again.
+    fn shift_position(&mut self, d_ne_m: Vector2<f64>) {
+        self.core.pos_ne_m += d_ne_m;
+        for (_, p) in self.pos_history.iter_mut() {
+            *p += d_ne_m;
+        }
+    }
+
     /// The position the state had at `t_s` (linear between the recorded steps), or the current
     /// one for a time at or after the state's.
     fn position_at(&self, t_s: f64) -> Vector2<f64> {
@@ -486,7 +495,7 @@ impl ComplementaryFilter {
                     return Err(Rejection::Jump);
                 }
                 // The fixes agree with each other and not with the past: believe them.
-                self.core.pos_ne_m = z;
+                self.shift_position(z - self.core.pos_ne_m);
                 self.last_fix = Some((t_s, z));
                 self.gps_jumps_in_row = 0;
                 self.gps_fixes_used += 1;
@@ -522,7 +531,7 @@ impl ComplementaryFilter {
                 self.core.vel_water_ne_m_s += e * (self.cfg.k4 / dt);
             }
         }
-        self.core.pos_ne_m += e * self.cfg.kp;
+        self.shift_position(e * self.cfg.kp);
         self.last_fix = Some((t_s, z));
         self.gps_fixes_used += 1;
         self.decl.on_fix(&self.cfg, p, utc);

@@ -20,8 +20,7 @@
 //!   velocity, as in an aided inertial system: a tilt error makes the velocity grow at g·δθ,
 //!   which the water speed, the GPS, or (a unit with neither) the knowledge that it stays about
 //!   one place, correct. The vehicle's own accelerations are in the model, not errors of a
-//!   gravity reference. An IMU sample is taken as the mean over the interval that ends at its
-//!   time stamp.
+//!   gravity reference.
 //! * Every innovation is gated: beyond SANS_KF_GATE standard deviations the measurement is
 //!   rejected and counted; a GPS fix or a heading that stays away for SANS_KF_RESET_S is a
 //!   persistent offset, and the state is reset to it (`Counters::resets`).
@@ -62,9 +61,10 @@ const COMPASS_LIVE_S: f64 = 1.0;
 const SPEED_TIMEOUT_S: f64 = 2.5;
 const DEPTH_TIMEOUT_S: f64 = 2.0;
 const GPS_LIVE_S: f64 = 3.0;
-/// The covariance is propagated, and the accelerometer fused as a gravity reference, at most
-/// this often (s): the mean specific force over 20 ms is a better reference than one sample,
-/// and a 15×15 propagation at every 285 Hz sample would be most of the filter's work.
+/// The covariance is propagated, the magnetometer fused and (a unit with no log or GPS) the
+/// velocity held near zero, at most this often (s): the mean field over 20 ms is a better
+/// heading than one noisy sample, and a 15×15 propagation at every 285 Hz IMU sample would be
+/// most of the filter's work.
 const COV_STEP_S: f64 = 0.02;
 /// A snapshot of the filter every this long (s), to go back to for a late GPS fix.
 const SNAPSHOT_S: f64 = 0.1;
@@ -85,6 +85,14 @@ const VEL_RW_NO_IMU: f64 = 0.3;
 const POS_RW: f64 = 0.01;
 /// Random walk of the water-speed scale, 1/√s.
 const SCALE_RW: f64 = 1e-4;
+/// What a compass's heading keeps of error whatever the averaging (the deviation left after the
+/// table, the magnetic model's declination error), 1σ, rad; and without a deviation table.
+const HEADING_SYSTEMATIC_SD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+const HEADING_UNCALIBRATED_SD: f64 = 2.0 * std::f64::consts::PI / 180.0;
+/// The current before any fix, 1σ per axis, m/s: unknown, up to a knot or so.
+const CURRENT_PRIOR_SD: f64 = 0.5;
+/// 1σ of the vertical velocity, which the filter does not estimate, m/s.
+const VERTICAL_VEL_SD_M_S: f64 = 0.1;
 /// 1σ of the depth sensor, m.
 const DEPTH_SD_M: f64 = 0.05;
 /// Priors after the calibration at rest: tilt, rad; gyro bias, rad/s (the mean at rest is
@@ -351,8 +359,8 @@ impl KalmanFilter {
             (VEL + 1, VEL_PRIOR_SD),
             (POS, pos),
             (POS + 1, pos),
-            (CUR, k.current_sd_m_s),
-            (CUR + 1, k.current_sd_m_s),
+            (CUR, CURRENT_PRIOR_SD.max(k.current_sd_m_s)),
+            (CUR + 1, CURRENT_PRIOR_SD.max(k.current_sd_m_s)),
             (BG, bias),
             (BG + 1, bias),
             (BG + 2, bias),
@@ -424,18 +432,14 @@ impl KalmanFilter {
             self.finish_alignment();
         }
         if !self.core.align.done {
+            // Calibrating: the attitude is held, but a vehicle that moves is still carried.
+            self.core.x.pos_ne_m += self.core.x.vel_ne_m_s * dt;
             return;
         }
-        // An IMU sample is the mean rate and force over the interval that ends at its time (a
-        // MEMS IMU's own filter and decimation), so it moves the state up to its own time; a
-        // later measurement holds it forward.
-        let imu_dt = self.core.imu.map_or(0.0, |h| {
-            if h.t_s >= t_s {
-                dt.min(IMU_HOLD_S)
-            } else {
-                (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt)
-            }
-        });
+        let imu_dt = self
+            .core
+            .imu
+            .map_or(0.0, |h| (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt));
         let c = &mut self.core;
         if imu_dt > 0.0 {
             let imu = c.imu.expect("imu_dt > 0 implies a held sample").value;
@@ -734,6 +738,9 @@ impl KalmanFilter {
         self.core.speed = Some(Held { t_s, value: u });
         self.core.speed_seen = true;
         if !self.core.align.done {
+            // Calibrating: the water speed along the heading is the velocity.
+            let (_, _, yaw) = self.core.x.q.euler_angles();
+            self.core.x.vel_ne_m_s = Vector2::new(yaw.cos(), yaw.sin()) * u;
             return Ok(());
         }
         let x = self.core.x;
@@ -906,12 +913,6 @@ impl KalmanFilter {
 
     /// Uses one measurement that passed the checks, at or after the state's time.
     fn process(&mut self, m: &Measurement) -> Result<(), Rejection> {
-        if let (Sample::Imu(s), true) = (&m.sample, self.core.align.done) {
-            self.core.imu = Some(Held {
-                t_s: m.t_s,
-                value: *s,
-            });
-        }
         self.propagate_to(m.t_s);
         match &m.sample {
             Sample::Imu(s) => {
@@ -1097,10 +1098,25 @@ impl KalmanFilter {
             .copy_from(&self.euler_jacobian());
         let mut pose: Matrix6<f64> = g * p * g.transpose();
         pose[(2, 2)] = self.core.x.depth_var_m2;
+        if self.core.compass_t_s.is_some() {
+            // The filter takes compass errors as white; the deviation a compass keeps and the
+            // magnetic model's declination error are not, and no averaging removes them.
+            let calibrated = self
+                .cfg
+                .deviation
+                .is_some_and(|t| t.entries_rad.iter().any(|d| *d != 0.0));
+            let sd = if calibrated {
+                HEADING_SYSTEMATIC_SD
+            } else {
+                HEADING_UNCALIBRATED_SD
+            };
+            pose[(5, 5)] += sd * sd;
+        }
         let mut vel = Matrix3::zeros();
         vel.fixed_view_mut::<2, 2>(0, 0)
             .copy_from(&p.fixed_view::<2, 2>(VEL, VEL));
-        vel[(2, 2)] = DEPTH_SD_M * DEPTH_SD_M;
+        // Not estimated: a small vehicle's climb rate, from the depth sensor's own rate.
+        vel[(2, 2)] = VERTICAL_VEL_SD_M_S * VERTICAL_VEL_SD_M_S;
         Uncertainty {
             pose,
             vel_ned: vel,

@@ -63,6 +63,10 @@ pub struct Simulation {
     tick: u64,
     compass_every: u64,
     depth_every: u64,
+    /// GPS latency, s: each fix is delivered this long after its time of validity.
+    gps_latency_s: f64,
+    /// Fixes taken and not yet delivered, oldest first.
+    gps_in_flight: std::collections::VecDeque<Measurement>,
 }
 
 /// The magnetic model's typical declination error, which the real world adds to it.
@@ -98,6 +102,8 @@ impl Simulation {
             tick: 0,
             compass_every: every(cfg.compass_rate_hz),
             depth_every: every(cfg.depth_rate_hz),
+            gps_latency_s: 0.0,
+            gps_in_flight: std::collections::VecDeque::new(),
         }
     }
 
@@ -120,6 +126,11 @@ impl Simulation {
     }
     pub fn sensors_mut(&mut self) -> &mut Sensors {
         &mut self.sensors
+    }
+    /// Delivers every GPS fix `latency_s` after the time it was taken (its own time stamp),
+    /// as an acoustic fix or a slow receiver does (SIM_GPS_LAT).
+    pub fn set_gps_latency_s(&mut self, latency_s: f64) {
+        self.gps_latency_s = latency_s.max(0.0);
     }
 
     /// Runs one IMU period: appends every measurement taken at this instant to `out` (in a fixed
@@ -148,10 +159,19 @@ impl Simulation {
             let p = v.pos_ned_m;
             let g = self.frame.to_geo([p.x + err.x, p.y + err.y, p.z]);
             let utc = self.utc_at_t0_s + t_s;
-            push(
+            let fix =
                 self.sensors
-                    .gps_fix(g.lat_deg, g.lon_deg, g.alt_m, kin.vel_ned_m_s.xy(), utc),
-            );
+                    .gps_fix(g.lat_deg, g.lon_deg, g.alt_m, kin.vel_ned_m_s.xy(), utc);
+            self.gps_in_flight
+                .push_back(Measurement { t_s, sample: fix });
+        }
+        // Due fixes go out after this instant's own samples: a late fix arrives after them.
+        while self
+            .gps_in_flight
+            .front()
+            .is_some_and(|m| t_s - m.t_s >= self.gps_latency_s - 1e-9)
+        {
+            out.extend(self.gps_in_flight.pop_front());
         }
         integrate(&mut self.vehicle, &cmd, &kin, self.dt_s);
         self.tick += 1;

@@ -2,7 +2,9 @@
 //! state never NaN, the order of simultaneous measurements irrelevant.
 
 use nalgebra::Vector3;
-use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig, NavState, Rejection};
+use sans::estimator::{
+    ComplementaryFilter, Estimator, FilterConfig, FilterKind, NavFilter, NavState, Rejection,
+};
 use sans::measurement::*;
 
 const G: f64 = 9.80665;
@@ -61,6 +63,16 @@ fn gps(t_s: f64, lat_deg: f64, lon_deg: f64) -> Measurement {
     }
 }
 
+/// Both estimators on the same configuration: the complementary filter, then the Kalman filter.
+fn filters(cfg: FilterConfig) -> [NavFilter; 2] {
+    [FilterKind::Complementary, FilterKind::Kalman].map(|kind| {
+        NavFilter::new(FilterConfig {
+            kind,
+            ..cfg.clone()
+        })
+    })
+}
+
 fn fixed_declination() -> FilterConfig {
     let mut p = sans::params::Params::default();
     p.set("SANS_DECL_AUTO", 0.0).unwrap();
@@ -68,7 +80,7 @@ fn fixed_declination() -> FilterConfig {
 }
 
 /// 40 s at rest: IMU at 100 Hz, compass and speed at 10 Hz, GPS at 1 Hz.
-fn at_rest(f: &mut ComplementaryFilter, heading: impl Fn(u32) -> f64, seconds: u32) {
+fn at_rest(f: &mut impl Estimator, heading: impl Fn(u32) -> f64, seconds: u32) {
     for k in 0..seconds * 100 {
         let t = k as f64 * 0.01;
         f.handle(&imu(t));
@@ -104,87 +116,92 @@ fn assert_finite(s: &NavState) {
 
 #[test]
 fn calibration_at_rest_finds_the_gyro_biases_and_the_heading() {
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    at_rest(&mut f, |_| 123.0, 40);
-    let s = f.state();
-    assert!(s.aligned);
-    assert!((s.gyro_bias_rad_s - Vector3::new(0.001, -0.002, 0.003)).norm() < 1e-6);
-    assert!(
-        (s.yaw_rad.to_degrees() - 123.0).abs() < 0.01,
-        "{}",
-        s.yaw_rad.to_degrees()
-    );
-    assert!(s.roll_rad.abs() < 1e-6 && s.pitch_rad.abs() < 1e-6);
-    assert!(s.origin.is_some() && s.pos_ne_m.norm() < 1e-6);
+    for mut f in filters(fixed_declination()) {
+        at_rest(&mut f, |_| 123.0, 40);
+        let s = f.state();
+        assert!(s.aligned);
+        assert!((s.gyro_bias_rad_s - Vector3::new(0.001, -0.002, 0.003)).norm() < 1e-6);
+        assert!(
+            (s.yaw_rad.to_degrees() - 123.0).abs() < 0.01,
+            "{}",
+            s.yaw_rad.to_degrees()
+        );
+        assert!(s.roll_rad.abs() < 1e-6 && s.pitch_rad.abs() < 1e-6);
+        assert!(s.origin.is_some() && s.pos_ne_m.norm() < 1e-6);
+    }
 }
 
 #[test]
 fn heading_wraps_across_north() {
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    // Readings alternate between 359° and 1°: the truth is north, not south.
-    at_rest(&mut f, |k| if (k / 10) % 2 == 0 { 359.0 } else { 1.0 }, 60);
-    let yaw = f.state().yaw_rad.to_degrees();
-    let off = yaw.min(360.0 - yaw);
-    assert!(off < 1.5 && (0.0..360.0).contains(&yaw), "yaw {yaw}");
+    for mut f in filters(fixed_declination()) {
+        // Readings alternate between 359° and 1°: the truth is north, not south.
+        at_rest(&mut f, |k| if (k / 10) % 2 == 0 { 359.0 } else { 1.0 }, 60);
+        let yaw = f.state().yaw_rad.to_degrees();
+        let off = yaw.min(360.0 - yaw);
+        assert!(off < 1.5 && (0.0..360.0).contains(&yaw), "yaw {yaw}");
+    }
 }
 
 #[test]
 fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    at_rest(&mut f, |_| 90.0, 40);
-    let before = f.state();
-    let t = 40.0;
-    let nan_gyro = Measurement {
-        t_s: t,
-        sample: Sample::Imu(ImuSample {
-            gyro_rad_s: Vector3::new(f64::NAN, 0.0, 0.0),
-            accel_m_s2: Vector3::new(0.0, 0.0, -G),
-        }),
-    };
-    let huge_accel = Measurement {
-        t_s: t,
-        sample: Sample::Imu(ImuSample {
-            gyro_rad_s: Vector3::zeros(),
-            accel_m_s2: Vector3::new(1000.0, 0.0, -G),
-        }),
-    };
-    for m in [
-        imu(f64::NAN),
-        nan_gyro,
-        huge_accel,
-        imu(10.0), // out of order
-        compass(t, 720.0),
-        compass(t, f64::INFINITY),
-        speed(t, -1.0),
-        speed(t, f64::NAN),
-        depth(t, f64::NAN),
-        depth(t, -500.0),
-        gps(t, 200.0, 0.0),
-        gps(t, f64::NAN, 0.0),
-        gps(37.9, 36.6, -121.9), // older than the state by more than a GPS latency
-    ] {
-        f.handle(&m);
+    for mut f in filters(fixed_declination()) {
+        at_rest(&mut f, |_| 90.0, 40);
+        let before = f.state();
+        let t = 40.0;
+        let nan_gyro = Measurement {
+            t_s: t,
+            sample: Sample::Imu(ImuSample {
+                gyro_rad_s: Vector3::new(f64::NAN, 0.0, 0.0),
+                accel_m_s2: Vector3::new(0.0, 0.0, -G),
+            }),
+        };
+        let huge_accel = Measurement {
+            t_s: t,
+            sample: Sample::Imu(ImuSample {
+                gyro_rad_s: Vector3::zeros(),
+                accel_m_s2: Vector3::new(1000.0, 0.0, -G),
+            }),
+        };
+        for m in [
+            imu(f64::NAN),
+            nan_gyro,
+            huge_accel,
+            imu(10.0), // out of order
+            compass(t, 720.0),
+            compass(t, f64::INFINITY),
+            speed(t, -1.0),
+            speed(t, f64::NAN),
+            depth(t, f64::NAN),
+            depth(t, -500.0),
+            gps(t, 200.0, 0.0),
+            gps(t, f64::NAN, 0.0),
+            gps(37.9, 36.6, -121.9), // older than the state by more than a GPS latency
+        ] {
+            f.handle(&m);
+        }
+        let s = f.state();
+        assert_finite(&s);
+        let rejected =
+            |sensor: Sensor| s.counters.of(sensor).rejected - before.counters.of(sensor).rejected;
+        assert_eq!(rejected(Sensor::Imu), 4);
+        assert_eq!(rejected(Sensor::Compass), 2);
+        assert_eq!(rejected(Sensor::WaterSpeed), 2);
+        assert_eq!(rejected(Sensor::Depth), 2);
+        assert_eq!(rejected(Sensor::Gps), 3);
+        let why =
+            |r: Rejection| s.counters.reasons[r as usize] - before.counters.reasons[r as usize];
+        assert_eq!(why(Rejection::NotFinite), 6);
+        assert_eq!(why(Rejection::Stale), 2);
+        assert_eq!(why(Rejection::Absurd), 5);
+        // Nothing moved.
+        assert!((s.pos_ne_m - before.pos_ne_m).norm() < 1e-3);
+        assert!((s.yaw_rad - before.yaw_rad).abs() < 1e-3);
     }
-    let s = f.state();
-    assert_finite(&s);
-    let rejected =
-        |sensor: Sensor| s.counters.of(sensor).rejected - before.counters.of(sensor).rejected;
-    assert_eq!(rejected(Sensor::Imu), 4);
-    assert_eq!(rejected(Sensor::Compass), 2);
-    assert_eq!(rejected(Sensor::WaterSpeed), 2);
-    assert_eq!(rejected(Sensor::Depth), 2);
-    assert_eq!(rejected(Sensor::Gps), 3);
-    let why = |r: Rejection| s.counters.reasons[r as usize] - before.counters.reasons[r as usize];
-    assert_eq!(why(Rejection::NotFinite), 6);
-    assert_eq!(why(Rejection::Stale), 2);
-    assert_eq!(why(Rejection::Absurd), 5);
-    // Nothing moved.
-    assert!((s.pos_ne_m - before.pos_ne_m).norm() < 1e-3);
-    assert!((s.yaw_rad - before.yaw_rad).abs() < 1e-3);
 }
 
 #[test]
-fn a_500_m_gps_jump_a_second_later_is_rejected_and_a_persistent_one_accepted_after_five() {
+fn complementary_a_500_m_gps_jump_a_second_later_is_rejected_and_a_persistent_one_accepted_after_five(
+) {
     let mut f = ComplementaryFilter::new(fixed_declination());
     at_rest(&mut f, |_| 0.0, 40);
     let jumped_lat = 36.6 + 500.0 / 111_000.0;
@@ -215,8 +232,11 @@ fn a_500_m_gps_jump_a_second_later_is_rejected_and_a_persistent_one_accepted_aft
 
 #[test]
 fn the_order_of_simultaneous_measurements_does_not_matter() {
-    let run = |reverse: bool| {
-        let mut f = ComplementaryFilter::new(fixed_declination());
+    let run = |kind: FilterKind, reverse: bool| {
+        let mut f = NavFilter::new(FilterConfig {
+            kind,
+            ..fixed_declination()
+        });
         for k in 0..4000u32 {
             let t = k as f64 * 0.01;
             let mut batch = vec![imu(t)];
@@ -234,56 +254,71 @@ fn the_order_of_simultaneous_measurements_does_not_matter() {
         }
         f.state()
     };
-    assert_eq!(run(false), run(true));
+    // The complementary filter's steps commute exactly; the Kalman filter's updates are
+    // linearised about the state each finds, so their order moves it by rounding-sized amounts.
+    assert_eq!(
+        run(FilterKind::Complementary, false),
+        run(FilterKind::Complementary, true)
+    );
+    let (a, b) = (
+        run(FilterKind::Kalman, false),
+        run(FilterKind::Kalman, true),
+    );
+    assert!((a.pos_ne_m - b.pos_ne_m).norm() < 1e-3, "{a:?} {b:?}");
+    assert!(a.attitude.angle_to(&b.attitude) < 1e-5);
+    assert!((a.vel_ne_m_s - b.vel_ne_m_s).norm() < 1e-4);
+    assert_eq!(a.counters, b.counters);
 }
 
 #[test]
 fn a_clock_that_jumps_back_for_good_is_followed_after_fifty_samples() {
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    at_rest(&mut f, |_| 45.0, 40);
-    let mut taken_before = 0;
-    for k in 0..200u32 {
-        let t = 5.0 + k as f64 * 0.01;
-        f.handle(&imu(t));
-        if k == 48 {
-            taken_before = f.state().counters.of(Sensor::Imu).rejected;
+    for mut f in filters(fixed_declination()) {
+        at_rest(&mut f, |_| 45.0, 40);
+        let mut taken_before = 0;
+        for k in 0..200u32 {
+            let t = 5.0 + k as f64 * 0.01;
+            f.handle(&imu(t));
+            if k == 48 {
+                taken_before = f.state().counters.of(Sensor::Imu).rejected;
+            }
         }
+        let s = f.state();
+        assert_eq!(taken_before, 49);
+        assert_eq!(s.counters.time_rebases, 1);
+        assert!((s.t_s - (5.0 + 199.0 * 0.01)).abs() < 1e-9);
+        assert_finite(&s);
     }
-    let s = f.state();
-    assert_eq!(taken_before, 49);
-    assert_eq!(s.counters.time_rebases, 1);
-    assert!((s.t_s - (5.0 + 199.0 * 0.01)).abs() < 1e-9);
-    assert_finite(&s);
 }
 
 #[test]
 fn with_no_imu_at_all_attitude_is_the_compass_straight_away() {
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    for k in 0..400u32 {
-        let t = k as f64 * 0.1;
-        f.handle(&Measurement {
-            t_s: t,
-            sample: Sample::Compass(CompassSample {
-                heading_rad: (200.0 + k as f64 * 0.1).to_radians(),
-                north: HeadingNorth::Compass,
-                variation_rad: None,
-                pitch_rad: Some(0.05),
-                roll_rad: Some(-0.1),
-            }),
-        });
+    for mut f in filters(fixed_declination()) {
+        for k in 0..400u32 {
+            let t = k as f64 * 0.1;
+            f.handle(&Measurement {
+                t_s: t,
+                sample: Sample::Compass(CompassSample {
+                    heading_rad: (200.0 + k as f64 * 0.1).to_radians(),
+                    north: HeadingNorth::Compass,
+                    variation_rad: None,
+                    pitch_rad: Some(0.05),
+                    roll_rad: Some(-0.1),
+                }),
+            });
+        }
+        let s = f.state();
+        assert!(s.aligned);
+        assert!(
+            (s.yaw_rad.to_degrees() - (200.0 + 39.9)).abs() < 1e-6,
+            "{}",
+            s.yaw_rad.to_degrees()
+        );
+        assert!((s.pitch_rad - 0.05).abs() < 1e-9 && (s.roll_rad + 0.1).abs() < 1e-9);
     }
-    let s = f.state();
-    assert!(s.aligned);
-    assert!(
-        (s.yaw_rad.to_degrees() - (200.0 + 39.9)).abs() < 1e-6,
-        "{}",
-        s.yaw_rad.to_degrees()
-    );
-    assert!((s.pitch_rad - 0.05).abs() < 1e-9 && (s.roll_rad + 0.1).abs() < 1e-9);
 }
 
 /// Moving east at 1 m/s from rest, IMU-free: compass 90° and water speed 1 m/s at 10 Hz.
-fn moving_east(f: &mut ComplementaryFilter, from_s: f64, to_s: f64) {
+fn moving_east(f: &mut impl Estimator, from_s: f64, to_s: f64) {
     let mut t = from_s;
     while t < to_s {
         f.handle(&compass(t, 90.0));
@@ -296,8 +331,11 @@ fn moving_east(f: &mut ComplementaryFilter, from_s: f64, to_s: f64) {
 fn a_late_gps_fix_is_fused_against_the_position_at_its_own_time() {
     let lon_per_m = 1.0 / (111_320.0 * 36.6f64.to_radians().cos());
     // The fix is taken at 25 s, where the vehicle is 25 m east, and arrives 0.5 s later.
-    let innovation = |stamped_s: f64| {
-        let mut f = ComplementaryFilter::new(fixed_declination());
+    let innovation = |kind: FilterKind, stamped_s: f64| {
+        let mut f = NavFilter::new(FilterConfig {
+            kind,
+            ..fixed_declination()
+        });
         f.handle(&gps(0.0, 36.6, -121.9));
         moving_east(&mut f, 0.0, 25.5);
         f.handle(&gps(stamped_s, 36.6, -121.9 + 25.0 * lon_per_m));
@@ -305,15 +343,17 @@ fn a_late_gps_fix_is_fused_against_the_position_at_its_own_time() {
         assert_eq!(s.counters.of(Sensor::Gps).accepted, 2);
         s.gps_innovation_ne_m
     };
-    // Stamped with its time of validity (arrival less the latency): it agrees to 5 cm.
-    let e = innovation(25.0);
-    assert!(e.norm() < 0.05, "late fix innovation {e}");
-    // Stamped on arrival, it looks 0.5 m behind.
-    let e = innovation(25.55);
-    assert!(
-        (e.y + 0.5).abs() < 0.1 && e.x.abs() < 0.05,
-        "arrival-time innovation {e}"
-    );
+    for kind in [FilterKind::Complementary, FilterKind::Kalman] {
+        // Stamped with its time of validity (arrival less the latency): it agrees to 5 cm.
+        let e = innovation(kind, 25.0);
+        assert!(e.norm() < 0.05, "{kind:?}: late fix innovation {e}");
+        // Stamped on arrival, it looks 0.5 m behind.
+        let e = innovation(kind, 25.55);
+        assert!(
+            (e.y + 0.5).abs() < 0.1 && e.x.abs() < 0.05,
+            "{kind:?}: arrival-time innovation {e}"
+        );
+    }
 }
 
 #[test]
@@ -321,8 +361,11 @@ fn headings_from_true_north_or_with_their_own_variation_skip_the_declination() {
     let mut p = sans::params::Params::default();
     p.set("SANS_DECL_AUTO", 0.0).unwrap();
     p.set("SANS_DECL_DEG", 15.0).unwrap();
-    let heading_after = |north: HeadingNorth, variation_deg: Option<f64>| {
-        let mut f = ComplementaryFilter::new(FilterConfig::from_params(&p));
+    let heading_after = |kind: FilterKind, north: HeadingNorth, variation_deg: Option<f64>| {
+        let mut f = NavFilter::new(FilterConfig {
+            kind,
+            ..FilterConfig::from_params(&p)
+        });
         for k in 0..300u32 {
             f.handle(&Measurement {
                 t_s: k as f64 * 0.1,
@@ -338,13 +381,15 @@ fn headings_from_true_north_or_with_their_own_variation_skip_the_declination() {
         f.state().yaw_rad.to_degrees()
     };
     let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
-    assert!(close(heading_after(HeadingNorth::Compass, None), 115.0));
-    assert!(close(heading_after(HeadingNorth::Magnetic, None), 115.0));
-    assert!(close(
-        heading_after(HeadingNorth::Magnetic, Some(-3.0)),
-        97.0
-    ));
-    assert!(close(heading_after(HeadingNorth::True, None), 100.0));
+    for k in [FilterKind::Complementary, FilterKind::Kalman] {
+        assert!(close(heading_after(k, HeadingNorth::Compass, None), 115.0));
+        assert!(close(heading_after(k, HeadingNorth::Magnetic, None), 115.0));
+        assert!(close(
+            heading_after(k, HeadingNorth::Magnetic, Some(-3.0)),
+            97.0
+        ));
+        assert!(close(heading_after(k, HeadingNorth::True, None), 100.0));
+    }
 }
 
 #[test]
@@ -352,30 +397,31 @@ fn a_raw_magnetometer_is_levelled_with_the_estimated_attitude() {
     // Level, 20 µT north and 45 µT down seen from a heading of 250° (magnetic).
     let yaw = 250f64.to_radians();
     let field = Vector3::new(20.0 * yaw.cos(), -20.0 * yaw.sin(), 45.0);
-    let mut f = ComplementaryFilter::new(fixed_declination());
-    for k in 0..3000u32 {
-        let t = k as f64 * 0.01;
-        f.handle(&imu(t));
-        if k % 10 == 0 {
-            f.handle(&Measurement {
-                t_s: t + 0.001,
-                sample: Sample::Magnetometer(MagnetometerSample { field_body: field }),
-            });
+    for mut f in filters(fixed_declination()) {
+        for k in 0..3000u32 {
+            let t = k as f64 * 0.01;
+            f.handle(&imu(t));
+            if k % 10 == 0 {
+                f.handle(&Measurement {
+                    t_s: t + 0.001,
+                    sample: Sample::Magnetometer(MagnetometerSample { field_body: field }),
+                });
+            }
         }
+        let s = f.state();
+        assert!(
+            (s.yaw_rad.to_degrees() - 250.0).abs() < 0.1,
+            "{}",
+            s.yaw_rad.to_degrees()
+        );
+        assert!(s.live[Sensor::Compass as usize]);
+        // A field with no horizontal part gives no heading, and is counted.
+        f.handle(&Measurement {
+            t_s: 31.0,
+            sample: Sample::Magnetometer(MagnetometerSample {
+                field_body: Vector3::new(0.0, 0.0, 45.0),
+            }),
+        });
+        assert_eq!(f.state().counters.of(Sensor::Compass).rejected, 1);
     }
-    let s = f.state();
-    assert!(
-        (s.yaw_rad.to_degrees() - 250.0).abs() < 0.1,
-        "{}",
-        s.yaw_rad.to_degrees()
-    );
-    assert!(s.live[Sensor::Compass as usize]);
-    // A field with no horizontal part gives no heading, and is counted.
-    f.handle(&Measurement {
-        t_s: 31.0,
-        sample: Sample::Magnetometer(MagnetometerSample {
-            field_body: Vector3::new(0.0, 0.0, 45.0),
-        }),
-    });
-    assert_eq!(f.state().counters.of(Sensor::Compass).rejected, 1);
 }
