@@ -16,7 +16,7 @@
     </enum>
     <enum name="SANS_CURRENT_FLAGS" bitmask="true">
       <description>State of the water-current estimate.</description>
-      <entry value="1" name="SANS_CURRENT_CONVERGED"><description>The estimate has settled: enough GPS fixes have been fused since the start or the last reset.</description></entry>
+      <entry value="1" name="SANS_CURRENT_CONVERGED"><description>The estimate has settled: with the complementary filter, 120 GPS fixes fused since the start or the last reset; with the Kalman filter, both 1-sigma below 0.05 m/s.</description></entry>
       <entry value="2" name="SANS_CURRENT_HELD"><description>No GPS: the estimate is held at its last value.</description></entry>
     </enum>
   </enums>
@@ -39,7 +39,7 @@
       <field type="float" name="current_e" units="m/s">Current toward east.</field>
       <field type="float" name="current_n_sigma" units="m/s">1-sigma uncertainty of current_n; NaN if the estimator gives none.</field>
       <field type="float" name="current_e_sigma" units="m/s">1-sigma uncertainty of current_e; NaN if the estimator gives none.</field>
-      <field type="uint8_t" name="quality" units="%">Confidence in the estimate, 0 (none) to 100.</field>
+      <field type="uint8_t" name="quality" units="%">Confidence in the estimate, 0 (none) to 100 (converged): the complementary filter's share of 120 fixes; the Kalman filter's 0.05 m/s over the larger 1-sigma.</field>
       <field type="uint8_t" name="flags" enum="SANS_CURRENT_FLAGS" display="bitmask">State of the estimate.</field>
     </message>
     <message id="45001" name="SANS_FILTER_STATUS">

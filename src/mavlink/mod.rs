@@ -6,5 +6,6 @@ pub use sans_dialect as dialect;
 
 pub mod autopilot;
 pub mod component;
+pub mod covariance;
 pub mod frame;
 pub mod telemetry;
