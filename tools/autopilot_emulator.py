@@ -63,6 +63,8 @@ class Checker:
         self.raw_fixes = []  # the unit's GPS_RAW_INT (raw) lat/lon, 1e7
         self.position_checks = 0
         self.max_position_diff_m = 0.0
+        self.estimator_types = set()  # ODOMETRY's estimator_type values seen
+        self.pos_errs_m = []  # ODOMETRY's posErr as ArduPilot computes it, when known
 
     def fail(self, mirrors, what):
         text = f"{what} [{self.autopilot}: {mirrors}]"
@@ -124,6 +126,13 @@ class Checker:
             pos_err = math.sqrt(c[0] + c[6] + c[11])
             if not (0 < pos_err < 1000):
                 self.fail("AP_VisualOdom posErr", f"posErr {pos_err}")
+            self.pos_errs_m.append(pos_err)
+        v = m.velocity_covariance
+        if self.autopilot == "px4" and not math.isnan(v[0]):
+            # EKF2_EV_NOISE_MD = 0 takes the velocity variance from the message's diagonal.
+            vdiag = [v[i] for i in (0, 6, 11)]
+            if not all(math.isfinite(x) for x in v) or min(vdiag) <= 0:
+                self.fail("EKF2 external vision: velocity variance from velocity_covariance", f"velocity_covariance {v}")
         if not (-1 <= m.quality <= 100):
             self.fail("quality -1 failed, 0 unknown, 1..100", f"quality {m.quality}")
         if self.autopilot == "px4" and m.quality == 0:
@@ -133,8 +142,17 @@ class Checker:
             if step > 8:
                 self.fail("reset_counter only counts up (the EKF resets on each change)", f"reset_counter {self.last_reset} -> {m.reset_counter}")
         self.last_reset = m.reset_counter
-        if m.estimator_type not in (M.MAV_ESTIMATOR_TYPE_GPS_INS, M.MAV_ESTIMATOR_TYPE_VIO, M.MAV_ESTIMATOR_TYPE_NAIVE):
-            self.fail("estimator_type", f"{m.estimator_type}")
+        self.estimator_types.add(m.estimator_type)
+        if self.autopilot == "px4":
+            # handle_message_odometry (v1.14 on) publishes to EKF2's visual odometry only for
+            # these; MOCAP goes to a topic EKF2 does not read; GPS, GPS_INS, LIDAR and
+            # AUTOPILOT are dropped as unsupported.
+            ev = (M.MAV_ESTIMATOR_TYPE_UNKNOWN, M.MAV_ESTIMATOR_TYPE_NAIVE, M.MAV_ESTIMATOR_TYPE_VISION, M.MAV_ESTIMATOR_TYPE_VIO)
+            if m.estimator_type not in ev:
+                self.fail("mavlink_receiver: ODOMETRY estimator_type unsupported, dropped", f"{m.estimator_type}")
+        elif m.estimator_type > M.MAV_ESTIMATOR_TYPE_AUTOPILOT:
+            # GCS_MAVLINK::handle_odometry does not read it; it must still be a MAV_ESTIMATOR_TYPE.
+            self.fail("estimator_type is a MAV_ESTIMATOR_TYPE", f"{m.estimator_type}")
         self.check_time("ODOMETRY", m.time_usec)
         # The position is the unit's own, relative to our origin.
         if self.origin is not None and self.last_global is not None:
@@ -331,6 +349,8 @@ def main():
         "origin_sets": ck.origin_sets,
         "position_checks": ck.position_checks,
         "max_position_diff_m": round(ck.max_position_diff_m, 3),
+        "estimator_types": sorted(ck.estimator_types),
+        "pos_err_m": [round(min(ck.pos_errs_m), 3), round(max(ck.pos_errs_m), 3)] if ck.pos_errs_m else None,
         "px4_timesync_offset_ms": round(px4_offsets[-1], 3) if px4_offsets else None,
         "failures": ck.failures,
     }

@@ -19,14 +19,15 @@
 //! its own exchange finds an offset of zero. ODOMETRY waits for both handshakes, so its time
 //! base never changes under it.
 
+use super::covariance::{unknown, upper_triangle};
 use super::dialect::sans::*;
-use super::telemetry::gps_fix_type;
+use super::telemetry::{estimator_type, gps_fix_type};
 use crate::estimator::angles::wrap_pi;
 use crate::estimator::geo::{GeoPoint, LocalFrame};
-use crate::estimator::NavState;
+use crate::estimator::{FilterKind, NavState, Uncertainty};
 use crate::measurement::{FixType, GpsFix, Sensor};
 use crate::params::Params;
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector3};
 
 /// Which frames ODOMETRY is sent in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -113,6 +114,8 @@ pub struct Feed {
     /// The `ts1` of our last TIMESYNC request, ns.
     timesync_pending_ns: Option<i64>,
     pub reset_counter: u8,
+    /// The filter's own reset count (`Counters::resets`) at the last ODOMETRY.
+    last_filter_resets: Option<u64>,
     next_request_us: u64,
     next_odometry_us: u64,
     next_delta_us: u64,
@@ -135,6 +138,7 @@ impl Default for Feed {
             timesync_requests: 0,
             timesync_pending_ns: None,
             reset_counter: 0,
+            last_filter_resets: None,
             next_request_us: 0,
             next_odometry_us: 0,
             next_delta_us: 0,
@@ -282,11 +286,19 @@ impl Feed {
         if cfg.odometry != Flavour::Off && cfg.odometry_hz > 0.0 && now_us >= self.next_odometry_us
         {
             self.next_odometry_us = next_due(self.next_odometry_us, now_us, cfg.odometry_hz);
-            if let Some((t_s, p)) = self.last_odometry {
+            let jumped = self.last_odometry.is_some_and(|(t_s, p)| {
                 let dt = (nav.t_s - t_s).max(0.0);
-                if ((pos - p) - vel_ned * dt).xy().norm() > JUMP_M {
-                    self.reset_counter = self.reset_counter.wrapping_add(1);
-                }
+                ((pos - p) - vel_ned * dt).xy().norm() > JUMP_M
+            });
+            // The Kalman filter says when it reset its position or heading to measurements it
+            // had rejected for too long; a heading reset moves no position. A count that goes
+            // down is a new filter (a restart), whose jump, if any, the test above sees.
+            let resets = nav.counters.resets;
+            let filter_reset = self.last_filter_resets.is_some_and(|r| resets > r);
+            self.last_filter_resets = Some(resets);
+            // One step for one reset, seen both ways or one.
+            if jumped || filter_reset {
+                self.reset_counter = self.reset_counter.wrapping_add(1);
             }
             self.last_odometry = Some((nav.t_s, pos));
             let q = UnitQuaternion::from_rotation_matrix(&r);
@@ -309,9 +321,9 @@ impl Feed {
                 pitchspeed: nav.rates_rad_s.y as f32,
                 yawspeed: nav.rates_rad_s.z as f32,
                 pose_covariance: pose_covariance(nav),
-                velocity_covariance: velocity_covariance(nav),
+                velocity_covariance: velocity_covariance(nav, &r),
                 reset_counter: self.reset_counter,
-                estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_GPS_INS,
+                estimator_type: odometry_estimator_type(cfg.odometry, nav.estimator),
                 quality,
             }));
         }
@@ -456,45 +468,118 @@ fn quality(nav: &NavState) -> i8 {
     }
 }
 
-/// Diagonal of the 6×6 upper-right triangle (21 values): indices 0, 6, 11, 15, 18, 20.
-fn diagonal(d: [f64; 6]) -> [f32; 21] {
-    let mut c = [0.0f32; 21];
-    for (k, i) in [0usize, 6, 11, 15, 18, 20].into_iter().enumerate() {
-        c[i] = d[k] as f32;
+/// ODOMETRY's `estimator_type`. ArduPilot does not read it: the filter's own type
+/// ([`estimator_type`]). PX4's mavlink_receiver (v1.14 on) passes ODOMETRY to EKF2 only with
+/// UNKNOWN, NAIVE, VISION or VIO, and drops GPS, GPS_INS, LIDAR and AUTOPILOT as unsupported:
+/// the complementary filter goes as NAIVE, which it is; the Kalman filter, GPS_INS, as
+/// UNKNOWN, the one accepted value that is not false of it.
+fn odometry_estimator_type(flavour: Flavour, kind: FilterKind) -> MavEstimatorType {
+    match (flavour, kind) {
+        (Flavour::Px4, FilterKind::Kalman) => MavEstimatorType::MAV_ESTIMATOR_TYPE_UNKNOWN,
+        _ => estimator_type(kind),
     }
-    c
 }
 
-/// The complementary filter has no covariance: its heuristic accuracy (as in
-/// ESTIMATOR_STATUS), 0.1 m in depth, 1° in roll and pitch, 2° in heading. NaN in the first
-/// element (unknown, as ODOMETRY defines) before any fix.
+/// One gyro sample's noise, rad/s, 1σ: what the body rates carry besides the bias error.
+const RATE_NOISE_RAD_S: f64 = 0.01;
+
+/// ODOMETRY's pose covariance, (x, y, z, roll, pitch, yaw), upper triangle.
+///
+/// Both flavours send the position as north, east and depth (ArduPilot's `LOCAL_FRD` being the
+/// north-aligned frame its EKF fuses as it arrives, PX4's `LOCAL_NED`) and the attitude as the
+/// quaternion of the same roll, pitch and yaw, body FRD to NED: the frames of the Kalman
+/// filter's pose covariance itself, so J = I and it goes out as it is. (The autopilot's origin
+/// is not the filter's, but a shift of origin moves no covariance.)
+///
+/// The complementary filter has none: its heuristic accuracy (as in ESTIMATOR_STATUS), 0.1 m
+/// in depth, 1° in roll and pitch, 2° in heading; NaN in the first element (unknown, as
+/// ODOMETRY defines it) before any fix.
 fn pose_covariance(nav: &NavState) -> [f32; 21] {
+    if let Some(u) = &nav.uncertainty {
+        return upper_triangle(&u.pose);
+    }
     let h = nav.horizontal_sd_m();
     if !h.is_finite() {
-        let mut c = [0.0f32; 21];
-        c[0] = f32::NAN;
-        return c;
+        return unknown();
     }
     let (tilt, yaw) = (1f64.to_radians(), 2f64.to_radians());
-    diagonal([h * h, h * h, 0.01, tilt * tilt, tilt * tilt, yaw * yaw])
+    upper_triangle(&Matrix6::from_diagonal(&nalgebra::Vector6::new(
+        h * h,
+        h * h,
+        0.01,
+        tilt * tilt,
+        tilt * tilt,
+        yaw * yaw,
+    )))
 }
 
-fn velocity_covariance(nav: &NavState) -> [f32; 21] {
-    // The water speed's noise with a log; inertial alone it drifts.
-    let v: f64 = if nav.live[Sensor::WaterSpeed as usize] {
-        0.1
-    } else {
-        0.5
-    };
-    let rate = 0.01f64;
-    diagonal([
-        v * v,
-        v * v,
-        0.05 * 0.05,
-        rate * rate,
-        rate * rate,
-        rate * rate,
-    ])
+/// ODOMETRY's velocity covariance, (vx, vy, vz, rollspeed, pitchspeed, yawspeed) in
+/// `child_frame_id` = BODY_FRD, upper triangle; `r` turns body FRD into NED.
+///
+/// The velocity goes out in the body frame, v_b = Rᵀ v_ned, so Σ_b = J Σ Jᵀ over the NED
+/// velocity and the attitude: J_v = Rᵀ (at 90° of yaw the body x is east, and vx's variance
+/// is the east one); an error δe of (roll, pitch, yaw) turns the body by δθ_b = T⁻¹ δe
+/// (T⁻¹: Euler rates to body rates) and the velocity by [v_b]× δθ_b, so J_e = [v_b]× T⁻¹ (a
+/// yaw error of σ at a speed u is u·σ of sideways velocity). The state has no
+/// velocity–attitude cross-covariance: the two are taken as uncorrelated. The rates are the
+/// gyro less its bias: the bias's covariance plus one sample's noise.
+///
+/// The complementary filter has none: 0.1 m/s horizontally with a water-speed sensor, 0.5
+/// without, 0.05 m/s vertically, 0.01 rad/s on the rates.
+fn velocity_covariance(nav: &NavState, r: &Rotation3<f64>) -> [f32; 21] {
+    let mut c = Matrix6::zeros();
+    match &nav.uncertainty {
+        Some(u) => {
+            let vel_ned = Vector3::new(nav.vel_ne_m_s.x, nav.vel_ne_m_s.y, 0.0);
+            c.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&body_velocity_covariance(u, r, &vel_ned));
+            c.fixed_view_mut::<3, 3>(3, 3).copy_from(
+                &(u.gyro_bias + Matrix3::identity() * (RATE_NOISE_RAD_S * RATE_NOISE_RAD_S)),
+            );
+        }
+        None => {
+            // The water speed's noise with a log; inertial alone it drifts.
+            let v: f64 = if nav.live[Sensor::WaterSpeed as usize] {
+                0.1
+            } else {
+                0.5
+            };
+            c.set_diagonal(&nalgebra::Vector6::new(
+                v * v,
+                v * v,
+                0.05 * 0.05,
+                RATE_NOISE_RAD_S * RATE_NOISE_RAD_S,
+                RATE_NOISE_RAD_S * RATE_NOISE_RAD_S,
+                RATE_NOISE_RAD_S * RATE_NOISE_RAD_S,
+            ));
+        }
+    }
+    upper_triangle(&c)
+}
+
+/// Covariance of the body-FRD velocity Rᵀ · `vel_ned` (m/s; `r` body FRD → NED), m²/s²: see
+/// [`velocity_covariance`].
+fn body_velocity_covariance(
+    u: &Uncertainty,
+    r: &Rotation3<f64>,
+    vel_ned: &Vector3<f64>,
+) -> Matrix3<f64> {
+    let rt = r.inverse().into_inner();
+    let v_b = rt * vel_ned;
+    let (roll, pitch, _) = r.euler_angles();
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    // Euler-angle rates (roll, pitch, yaw) to body rates: defined at every attitude, even where
+    // its inverse is not (±90° of pitch).
+    #[rustfmt::skip]
+    let t_inv = Matrix3::new(
+        1.0, 0.0, -sp,
+        0.0, cr, sr * cp,
+        0.0, -sr, cr * cp,
+    );
+    let j_e = v_b.cross_matrix() * t_inv;
+    let euler = u.pose.fixed_view::<3, 3>(3, 3).into_owned();
+    rt * u.vel_ned * rt.transpose() + j_e * euler * j_e.transpose()
 }
 
 /// A raw fix as GPS_INPUT (GPS1_TYPE = 14 on ArduPilot).
@@ -785,6 +870,231 @@ mod tests {
         feed.handle(&MavMessage::TIMESYNC(reply), 1_004_000, &mut texts);
         assert_eq!(feed.clock_offset_us, Some(500_000_000));
         assert_eq!(feed.autopilot_time_us(2_000_000), 502_000_000);
+    }
+
+    /// An uncertainty with these pose and NED-velocity covariances, nothing else.
+    fn uncertainty(pose: Matrix6<f64>, vel_ned: Matrix3<f64>) -> Uncertainty {
+        Uncertainty {
+            pose,
+            vel_ned,
+            current_ne: nalgebra::Matrix2::zeros(),
+            gyro_bias: Matrix3::zeros(),
+            gps_ratio: 0.0,
+            heading_ratio: 0.0,
+            speed_ratio: 0.0,
+            depth_ratio: 0.0,
+        }
+    }
+
+    /// The Kalman filter's state at rest, level, heading `yaw_deg`.
+    fn kalman_at(yaw_deg: f64, u: Uncertainty) -> NavState {
+        let mut s = nav_at(10.0, 0.0);
+        s.estimator = FilterKind::Kalman;
+        s.yaw_rad = yaw_deg.to_radians();
+        s.vel_ne_m_s = nalgebra::Vector2::zeros();
+        s.uncertainty = Some(u);
+        s
+    }
+
+    fn rot(s: &NavState) -> Rotation3<f64> {
+        Rotation3::from_euler_angles(s.roll_rad, s.pitch_rad, s.yaw_rad)
+    }
+
+    fn assert_close(got: &[f32], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len());
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (*g as f64 - w).abs() <= 1e-6 * w.abs().max(1e-3),
+                "{what}[{i}] = {g}, want {w}\n{got:?}"
+            );
+        }
+    }
+
+    /// Feeds `nav` to a feed whose autopilot has our origin and a settled clock; the first
+    /// ODOMETRY.
+    fn first_odometry(flavour: Flavour, nav: &NavState) -> ODOMETRY_DATA {
+        let mut feed = Feed {
+            origin: Origin::Known(nav.origin.unwrap()),
+            clock_offset_us: Some(0),
+            ..Feed::default()
+        };
+        let cfg = FeedConfig {
+            odometry: flavour,
+            ..cfg()
+        };
+        feed.tick(&cfg, 7, 10_000_000, 10_000_000, nav, &mut Vec::new())
+            .into_iter()
+            .find_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o),
+                _ => None,
+            })
+            .expect("an ODOMETRY")
+    }
+
+    #[test]
+    fn the_kalman_pose_covariance_goes_out_as_its_upper_triangle_in_both_flavours() {
+        // 2 m north, 3 m east with 1.5 m² between them, 0.1 m in depth, 0.57°, 1.15°, 1.72°
+        // in roll, pitch, yaw, roll and yaw correlated.
+        let mut pose =
+            Matrix6::from_diagonal(&nalgebra::Vector6::new(4.0, 9.0, 0.01, 1e-4, 4e-4, 9e-4));
+        pose[(0, 1)] = 1.5;
+        pose[(1, 0)] = 1.5;
+        pose[(3, 5)] = 2e-5;
+        pose[(5, 3)] = 2e-5;
+        // Heading east: the pose is NED in both flavours, so the yaw turns nothing.
+        let nav = kalman_at(90.0, uncertainty(pose, Matrix3::identity() * 0.01));
+        #[rustfmt::skip]
+        let want = [
+            4.0, 1.5, 0.0, 0.0, 0.0, 0.0,
+            9.0, 0.0, 0.0, 0.0, 0.0,
+            0.01, 0.0, 0.0, 0.0,
+            1e-4, 0.0, 2e-5,
+            4e-4, 0.0,
+            9e-4,
+        ];
+        for flavour in [Flavour::ArduPilot, Flavour::Px4] {
+            let o = first_odometry(flavour, &nav);
+            assert_close(&o.pose_covariance, &want, "pose_covariance");
+            // ArduPilot's posErr = √(c0 + c6 + c11) and angErr = √(c15 + c18 + c20).
+            let c = &o.pose_covariance;
+            assert!(((c[0] + c[6] + c[11]).sqrt() - 3.6070).abs() < 1e-4);
+            assert!(((c[15] + c[18] + c[20]).sqrt() - 0.037417).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_body_velocity_covariance_turns_with_the_heading() {
+        // North 0.1 m/s, east 0.2 m/s, down 0.05 m/s (1σ).
+        let vel = Matrix3::from_diagonal(&Vector3::new(0.01, 0.04, 0.0025));
+        let u = uncertainty(Matrix6::zeros(), vel);
+        // Heading north: body x is north. East: body x is east, body y south, so the north
+        // and east variances swap. North-east: each axis takes half of both, and they
+        // correlate by (0.04 − 0.01) / 2.
+        for (yaw, xx, yy, xy) in [
+            (0.0, 0.01, 0.04, 0.0),
+            (90.0, 0.04, 0.01, 0.0),
+            (45.0, 0.025, 0.025, 0.015),
+        ] {
+            let nav = kalman_at(yaw, u);
+            let c = velocity_covariance(&nav, &rot(&nav));
+            #[rustfmt::skip]
+            let want = [
+                xx, xy, 0.0, 0.0, 0.0, 0.0,
+                yy, 0.0, 0.0, 0.0, 0.0,
+                0.0025, 0.0, 0.0, 0.0,
+                1e-4, 0.0, 0.0,
+                1e-4, 0.0,
+                1e-4,
+            ];
+            assert_close(&c, &want, &format!("velocity_covariance at {yaw}°"));
+            // The message's own: the same in both flavours.
+            let o = first_odometry(Flavour::Px4, &nav);
+            assert_eq!(o.velocity_covariance, c);
+        }
+    }
+
+    #[test]
+    fn an_attitude_error_at_speed_is_a_body_velocity_error() {
+        // 2 m/s north, level: a 2° yaw error is 2 · 0.0349 = 0.070 m/s sideways, a 1° pitch
+        // error 0.035 m/s vertical; roll turns the velocity about itself, nothing.
+        let (yaw_sd, pitch_sd, roll_sd) = (2f64.to_radians(), 1f64.to_radians(), 5f64.to_radians());
+        let pose = Matrix6::from_diagonal(&nalgebra::Vector6::new(
+            1.0,
+            1.0,
+            0.01,
+            roll_sd * roll_sd,
+            pitch_sd * pitch_sd,
+            yaw_sd * yaw_sd,
+        ));
+        let vel = Matrix3::from_diagonal(&Vector3::new(0.01, 0.01, 0.0025));
+        let mut u = uncertainty(pose, vel);
+        u.gyro_bias = Matrix3::from_diagonal(&Vector3::new(1e-6, 2e-6, 3e-6));
+        let mut nav = kalman_at(0.0, u);
+        nav.vel_ne_m_s = nalgebra::Vector2::new(2.0, 0.0);
+        let c = velocity_covariance(&nav, &rot(&nav));
+        let side = 0.01 + 4.0 * yaw_sd * yaw_sd; // 0.014873
+        let vert = 0.0025 + 4.0 * pitch_sd * pitch_sd; // 0.0037185
+        #[rustfmt::skip]
+        let want = [
+            0.01, 0.0, 0.0, 0.0, 0.0, 0.0,
+            side, 0.0, 0.0, 0.0, 0.0,
+            vert, 0.0, 0.0, 0.0,
+            // The rates: one sample's 0.01 rad/s, and the bias's covariance.
+            1.01e-4, 0.0, 0.0,
+            1.02e-4, 0.0,
+            1.03e-4,
+        ];
+        assert_close(&c, &want, "velocity_covariance");
+        assert!((side - 0.014873).abs() < 1e-6 && (vert - 0.0037185).abs() < 1e-7);
+    }
+
+    #[test]
+    fn estimator_type_is_the_filters_and_what_px4_takes() {
+        let mut nav = nav_at(10.0, 0.0);
+        // The complementary filter: NAIVE ("without any real covariance feedback") for both.
+        for flavour in [Flavour::ArduPilot, Flavour::Px4] {
+            let o = first_odometry(flavour, &nav);
+            assert_eq!(o.estimator_type, MavEstimatorType::MAV_ESTIMATOR_TYPE_NAIVE);
+        }
+        nav.estimator = FilterKind::Kalman;
+        nav.uncertainty = Some(uncertainty(Matrix6::identity(), Matrix3::identity() * 0.01));
+        let ap = first_odometry(Flavour::ArduPilot, &nav);
+        assert_eq!(
+            ap.estimator_type,
+            MavEstimatorType::MAV_ESTIMATOR_TYPE_GPS_INS
+        );
+        // PX4 drops GPS_INS; UNKNOWN reaches EKF2.
+        let px4 = first_odometry(Flavour::Px4, &nav);
+        assert_eq!(
+            px4.estimator_type,
+            MavEstimatorType::MAV_ESTIMATOR_TYPE_UNKNOWN
+        );
+        // The heuristic covariance of the complementary filter, unchanged: 2 m after a fix.
+        let comp = first_odometry(Flavour::ArduPilot, &nav_at(10.0, 0.0));
+        assert_eq!(comp.pose_covariance[0], 4.0);
+        assert_eq!(comp.velocity_covariance[0], 0.25);
+    }
+
+    #[test]
+    fn a_filter_reset_steps_the_reset_counter_once() {
+        let origin = nav_at(0.0, 0.0).origin.unwrap();
+        let mut feed = Feed {
+            origin: Origin::Known(origin),
+            clock_offset_us: Some(0),
+            ..Feed::default()
+        };
+        let mut counters = Vec::new();
+        // 1 m/s north at 10 Hz for 3 s. At 1.0 s the filter resets its heading (no position
+        // moves); at 2.0 s its position, 10 m, seen as a jump too; at 2.5 s it is restarted
+        // (its count back to 0): no step for that.
+        for k in 0..30 {
+            let t = k as f64 * 0.1;
+            let mut nav = nav_at(t, t + if t >= 2.0 { 10.0 } else { 0.0 });
+            nav.counters.resets = match t {
+                _ if t >= 2.45 => 0,
+                _ if t >= 1.95 => 2,
+                _ if t >= 0.95 => 1,
+                _ => 0,
+            };
+            let us = (t * 1e6) as u64 + 1;
+            for m in feed.tick(&cfg(), 7, us, us, &nav, &mut Vec::new()) {
+                if let MavMessage::ODOMETRY(o) = m {
+                    counters.push((t, o.reset_counter));
+                }
+            }
+        }
+        assert_eq!(counters.len(), 30, "{counters:?}");
+        let at = |t: f64| {
+            counters
+                .iter()
+                .find(|(s, _)| (s - t).abs() < 1e-6)
+                .unwrap()
+                .1
+        };
+        assert_eq!(
+            (at(0.9), at(1.0), at(1.9), at(2.0), at(2.9)),
+            (0, 1, 1, 2, 2)
+        );
     }
 
     #[test]

@@ -76,9 +76,10 @@ def test_ardusub_ardupilot_rover_and_px4_take_the_unit_as_their_navigation(tmp_p
             ["--autopilot", "ardupilot", "--origin", "36.605,-121.895", "--expect", "ODOMETRY,GPS_INPUT"],
         ),
         # PX4 with an origin: ODOMETRY at 30 Hz in its frames, the surface fix as
-        # GLOBAL_POSITION_SENSOR, its own TIMESYNC offset to the unit at zero.
+        # GLOBAL_POSITION_SENSOR, its own TIMESYNC offset to the unit at zero. On the Kalman
+        # filter, so that EKF2 gets its covariance (and an estimator_type it takes).
         "px4": start(
-            tmp_path, "px4", config(tmp_path, "px4", ""),
+            tmp_path, "px4", config(tmp_path, "px4", "SANS_FILTER = 1\n"),
             ["--autopilot", "px4", "--origin", "36.605,-121.895", "--expect", "ODOMETRY,GLOBAL_POSITION_SENSOR"],
         ),
     }
@@ -97,6 +98,10 @@ def test_ardusub_ardupilot_rover_and_px4_take_the_unit_as_their_navigation(tmp_p
     assert sub["counts"]["VISION_POSITION_DELTA"] >= 100, sub
     assert sub["counts"]["MAV_CMD_EXTERNAL_POSITION_ESTIMATE"] == 1, sub
     assert sub["position_checks"] >= 200 and sub["max_position_diff_m"] < float(TOLERANCE_M), sub
+    # The complementary filter: NAIVE, and its heuristic accuracy, 2 m at a fix growing 3 cm/s
+    # in the dive (posErr = √(2 h²) from 2.8 m).
+    assert sub["estimator_types"] == [1], sub
+    assert 2.8 <= sub["pos_err_m"][0] and sub["pos_err_m"][1] < 10, sub
 
     rover = results["rover"][1]
     assert rover["origin_sets"] == 0
@@ -108,3 +113,6 @@ def test_ardusub_ardupilot_rover_and_px4_take_the_unit_as_their_navigation(tmp_p
     assert 28.5 <= px4["odometry_rate_hz"] <= 31.5, px4
     assert px4["counts"]["GLOBAL_POSITION_SENSOR"] == 1, px4
     assert abs(px4["px4_timesync_offset_ms"]) < 5, px4
+    # The Kalman filter to PX4: UNKNOWN (GPS_INS would be dropped), its own covariance.
+    assert px4["estimator_types"] == [0], px4
+    assert 0 < px4["pos_err_m"][0] and px4["pos_err_m"][1] < 100, px4
