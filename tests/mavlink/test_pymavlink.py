@@ -77,6 +77,8 @@ def test_telemetry_at_the_configured_rates_with_the_custom_messages_decoded(unit
     rate = {k: v / 4.0 for k, v in counts.items()}
     assert 8.0 <= rate.get("ATTITUDE", 0) <= 12.0, rate
     assert 4.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 6.0, rate
+    assert 4.0 <= rate.get("GLOBAL_POSITION_INT_COV", 0) <= 6.0, rate
+    assert 4.0 <= rate.get("LOCAL_POSITION_NED_COV", 0) <= 6.0, rate
     assert 0.5 <= rate.get("SANS_CURRENT", 0) <= 1.5, rate
     assert 0.5 <= rate.get("SANS_FILTER_STATUS", 0) <= 1.5, rate
     assert 0.5 <= rate.get("HEARTBEAT", 0) <= 1.5, rate
@@ -325,3 +327,144 @@ def test_a_rate_parameter_changes_its_stream(unit_factory):
     assert 3 <= counts.get("GLOBAL_POSITION_INT", 0) <= 5, counts
     assert counts.get("SANS_CURRENT", 0) == 0 and counts.get("NAMED_VALUE_FLOAT", 0) == 0, counts
     assert counts.get("ATTITUDE", 0) >= 30, counts
+
+
+R_EARTH_M = 6378137.0
+
+
+def wait_aligned_with_gps(c, timeout=10.0):
+    """Until SANS_FILTER_STATUS says the calibration at rest is over and a fix was just fused."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        m = c.recv_match(type="SANS_FILTER_STATUS", blocking=True, timeout=0.5)
+        if m is not None and m.aligned == 1 and m.sensors_live & 16:
+            return m
+    raise AssertionError("the filter did not align with GPS")
+
+
+@pytest.mark.parametrize("kind", [0, 1], ids=["complementary", "kalman"])
+def test_covariance_messages_carry_the_kalman_uncertainty_or_say_unknown(unit_factory, tmp_path, kind):
+    L = mavutil.mavlink
+    cfg = tmp_path / "filter.toml"
+    cfg.write_text(f"[params]\nSANS_FILTER = {kind}\nSANS_SR_STAT = 5\n")
+    # The AUV at the surface with 1 Hz fixes: aligned after 20 s of simulation (2 s here).
+    c = unit_factory("--config", str(cfg), "--speedup", "10").connect()
+    st = wait_aligned_with_gps(c)
+    assert st.estimator == kind
+    last, counts = {}, {}
+    t0 = time.time()
+    while time.time() - t0 < 2.0:
+        m = c.recv_match(type=["GLOBAL_POSITION_INT_COV", "LOCAL_POSITION_NED_COV", "ESTIMATOR_STATUS", "SANS_CURRENT"],
+                         blocking=True, timeout=0.5)
+        if m is not None:
+            last[m.get_type()] = m
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    # At SANS_SR_POS, 5 Hz of the unit's clock.
+    assert 8 <= counts.get("GLOBAL_POSITION_INT_COV", 0) <= 12, counts
+    assert 8 <= counts.get("LOCAL_POSITION_NED_COV", 0) <= 12, counts
+    g, lp, e, cur = (last[t] for t in ["GLOBAL_POSITION_INT_COV", "LOCAL_POSITION_NED_COV", "ESTIMATOR_STATUS", "SANS_CURRENT"])
+    ratios = [e.vel_ratio, e.pos_horiz_ratio, e.pos_vert_ratio, e.mag_ratio, e.hagl_ratio, e.tas_ratio]
+    print(f"\nSANS_FILTER={kind}: GLOBAL_POSITION_INT_COV diag {[round(g.covariance[i], 4) for i in (0, 7, 14, 21, 28, 35)]} "
+          f"LOCAL_POSITION_NED_COV diag {[round(lp.covariance[i], 4) for i in (0, 9, 17, 24, 30, 35)]} "
+          f"ESTIMATOR_STATUS accuracy {e.pos_horiz_accuracy:.3f} / {e.pos_vert_accuracy:.3f} m ratios {[round(r, 3) for r in ratios]} "
+          f"SANS_CURRENT sigma {cur.current_n_sigma:.4f} {cur.current_e_sigma:.4f} quality {cur.quality}")
+    # No NaN in ESTIMATOR_STATUS with either filter once there has been a fix.
+    assert all(math.isfinite(v) for v in ratios + [e.pos_horiz_accuracy, e.pos_vert_accuracy]), e
+    assert all(r >= 0 for r in ratios), e
+    if kind == 1:
+        assert g.estimator_type == lp.estimator_type == L.MAV_ESTIMATOR_TYPE_GPS_INS
+        # 6x6 row-major of (lat, lon, alt, vx, vy, vz): finite, symmetric, positive variances.
+        assert all(math.isfinite(v) for v in g.covariance), g.covariance
+        assert all(g.covariance[i] > 0 for i in (0, 7, 14, 21, 28, 35)), g.covariance
+        assert g.covariance[1] == g.covariance[6] and g.covariance[2] == g.covariance[12]
+        # 9x9 upper triangle: x, y, z, vx, vy, vz variances at 0, 9, 17, 24, 30, 35.
+        assert all(math.isfinite(lp.covariance[i]) and lp.covariance[i] > 0 for i in (0, 9, 17, 24, 30, 35)), lp.covariance
+        # The same filter's north variance in both (m²), each within a factor 2 of the other
+        # (they are up to 2 s of simulation apart, a fix between them).
+        assert 0.5 < g.covariance[0] / lp.covariance[0] < 2.0
+        # At the surface with fixes: metres, not tens of them; the depth sensor's decimetres.
+        assert 0 < e.pos_horiz_accuracy < 10 and 0 < e.pos_vert_accuracy < 1, e
+        # GPS, compass and water speed were tested against the filter.
+        assert e.pos_horiz_ratio > 0 and e.mag_ratio > 0 and e.tas_ratio > 0 and e.vel_ratio == e.tas_ratio, e
+        assert 0 < cur.current_n_sigma < 1 and 0 < cur.current_e_sigma < 1, cur
+    else:
+        # No covariance: unknown as each message defines it, NaN in the first element.
+        assert g.estimator_type == lp.estimator_type == L.MAV_ESTIMATOR_TYPE_NAIVE
+        assert math.isnan(g.covariance[0]) and math.isnan(lp.covariance[0])
+        assert ratios == [0.0] * 6, e
+        # The heuristic: 2 m at a fix, 3 cm more per second without one (a fix a second here).
+        assert 2.0 <= e.pos_horiz_accuracy < 2.1 and abs(e.pos_vert_accuracy - 0.1) < 1e-6, e
+        assert math.isnan(cur.current_n_sigma) and math.isnan(cur.current_e_sigma)
+
+
+def carried_residual_m(a, b, speedup):
+    """How far GLOBAL_POSITION_INT `b` is from `a` carried forward by their mean velocity over
+    the simulated time between them, m."""
+    dt_s = (b.time_boot_ms - a.time_boot_ms) * 1e-3 * speedup
+    dn = math.radians((b.lat - a.lat) * 1e-7) * R_EARTH_M
+    de = math.radians((b.lon - a.lon) * 1e-7) * R_EARTH_M * math.cos(math.radians(a.lat * 1e-7))
+    vn, ve = (a.vx + b.vx) / 200.0, (a.vy + b.vy) / 200.0
+    return math.hypot(dn - vn * dt_s, de - ve * dt_s)
+
+
+def test_switching_the_filter_while_running_keeps_the_position(unit_factory, tmp_path):
+    """SANS_FILTER 0 -> 1 at the surface, 1 -> 0 in the dive, by PARAM_SET."""
+    L = mavutil.mavlink
+    speedup = 10
+    cfg = tmp_path / "fast.toml"
+    # GLOBAL_POSITION_INT at 50 Hz of wall time: 0.2 s of simulation between two, 0.3 m at
+    # 1.5 m/s, so that a step of the position at the switch stands out from the motion.
+    cfg.write_text("[params]\nSANS_SR_POS = 50\nSANS_SR_STAT = 50\n")
+    c = unit_factory("--config", str(cfg), "--speedup", str(speedup)).connect()
+    # At the surface, after the alignment (sim 20 s), 0.2 to 0.5 s of simulation after a fix:
+    # a fix steps the position by up to 1.8 m (measured), and the next one, 1 s later, must not
+    # fall between the two messages compared. In the first dive (sim 92 s to 229 s), at sim
+    # 110 s: nothing steps it.
+    switches = [
+        (4.0, 1.0, lambda st: 0.2 <= st.time_since_gps <= 0.5),
+        (11.0, 0.0, lambda st: st.time_since_gps > 10.0),
+    ]
+    log = []  # every message of interest, in arrival order
+    sent = []  # index in log when each PARAM_SET went
+    t0 = time.time()
+    types = ["GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT_COV", "SANS_FILTER_STATUS", "PARAM_VALUE"]
+    while time.time() - t0 < 13.0:
+        m = c.recv_match(type=types, blocking=True, timeout=0.2)
+        if m is None:
+            continue
+        log.append(m)
+        if len(sent) < len(switches) and m.get_type() == "SANS_FILTER_STATUS":
+            after_s, value, ready = switches[len(sent)]
+            if time.time() - t0 >= after_s and ready(m):
+                c.mav.param_set_send(c.target_system, c.target_component, b"SANS_FILTER", value, REAL32)
+                sent.append(len(log))
+    assert len(sent) == 2, f"{len(sent)} switches made"
+    gpi = [i for i, m in enumerate(log) if m.get_type() == "GLOBAL_POSITION_INT"]
+
+    def kind_of(i):
+        # Each GLOBAL_POSITION_INT is followed by its tick's GLOBAL_POSITION_INT_COV, whose
+        # estimator_type says which filter made it.
+        return next(log[j].estimator_type for j in range(i, len(log)) if log[j].get_type() == "GLOBAL_POSITION_INT_COV")
+
+    want = {1.0: L.MAV_ESTIMATOR_TYPE_GPS_INS, 0.0: L.MAV_ESTIMATOR_TYPE_NAIVE}
+    residuals, straddling = [], set()
+    for (_, value, _), at in zip(switches, sent):
+        echo = next(i for i in range(at, len(log)) if log[i].get_type() == "PARAM_VALUE" and log[i].param_id == "SANS_FILTER")
+        assert log[echo].param_value == value and log[echo].param_type == REAL32
+        status = [log[i] for i in range(echo, len(log)) if log[i].get_type() == "SANS_FILTER_STATUS"]
+        assert status and status[0].estimator == int(value), "SANS_FILTER_STATUS.estimator does not follow"
+        # The accepted set is answered before the next tick, so these two straddle the switch.
+        before = max(i for i in gpi if i < echo)
+        after = min(i for i in gpi if i > echo)
+        straddling.add(before)
+        assert (kind_of(before), kind_of(after)) == (want[1.0 - value], want[value])
+        a, b = log[before], log[after]
+        assert 0 < b.time_boot_ms - a.time_boot_ms <= 100, "no GLOBAL_POSITION_INT either side of the switch"
+        residuals.append(carried_residual_m(a, b, speedup))
+    # Every other pair of GLOBAL_POSITION_INT in a row, for scale (the steps at the fixes).
+    others = sorted(carried_residual_m(log[i], log[j], speedup) for i, j in zip(gpi, gpi[1:])
+                    if i not in straddling and 0 < log[j].time_boot_ms - log[i].time_boot_ms <= 100)
+    print(f"\nswitch 0->1 at the surface: {residuals[0]:.3f} m, 1->0 in the dive: {residuals[1]:.3f} m beyond the motion; "
+          f"other pairs: median {others[len(others) // 2]:.3f} m, max {others[-1]:.3f} m of {len(others)}")
+    assert len(others) > 300
+    assert residuals[0] < 1.0 and residuals[1] < 1.0, residuals
