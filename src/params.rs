@@ -148,7 +148,7 @@ const BASE: &[ParamDef] = &[
     p("SANS_SR_ATT", 10.0, 0.0, 50.0, Real, "Hz",
       "MAVLink rate of ATTITUDE and ATTITUDE_QUATERNION (0 = off)"),
     p("SANS_SR_POS", 5.0, 0.0, 50.0, Real, "Hz",
-      "MAVLink rate of GLOBAL_POSITION_INT and LOCAL_POSITION_NED (0 = off)"),
+      "MAVLink rate of GLOBAL_POSITION_INT, LOCAL_POSITION_NED and their _COV (0 = off)"),
     p("SANS_SR_CUR", 1.0, 0.0, 50.0, Real, "Hz",
       "MAVLink rate of SANS_CURRENT and its NAMED_VALUE_FLOAT mirrors CUR_N, CUR_E (0 = off)"),
     p("SANS_SR_STAT", 1.0, 0.0, 50.0, Real, "Hz",
