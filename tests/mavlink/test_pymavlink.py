@@ -13,8 +13,13 @@ import pytest
 from conftest import BIN, fetch_all_params, mavutil, wait_param
 
 REAL32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
-# Every parameter of the registry, as `sans params` lists them (a header line, then one each).
-N_PARAMS = subprocess.run([str(BIN), "params"], capture_output=True, text=True, check=True).stdout.count("\n") - 1
+# Every parameter of the registry in its order, as `sans params` lists them (a header line, then
+# one each).
+PARAM_NAMES = [
+    line.split()[0]
+    for line in subprocess.run([str(BIN), "params"], capture_output=True, text=True, check=True).stdout.splitlines()[1:]
+]
+N_PARAMS = len(PARAM_NAMES)
 
 
 def test_every_parameter_downloads_with_real_indices_and_a_fixed_count(unit_factory):
@@ -23,10 +28,12 @@ def test_every_parameter_downloads_with_real_indices_and_a_fixed_count(unit_fact
     assert count == N_PARAMS
     assert sorted(got) == list(range(N_PARAMS))
     names = [v[0] for _, v in sorted(got.items())]
-    assert names[:4] == ["SANS_K1", "SANS_K2", "SANS_K3", "SANS_K4"]
+    # The indices are the registry's order, the gains among the first.
+    assert names == PARAM_NAMES
+    assert names.index("SANS_K4") < 5
     assert len(set(names)) == N_PARAMS
     assert all(v[2] == REAL32 for v in got.values())
-    assert abs(got[0][1] - 0.1) < 1e-6
+    assert abs(got[names.index("SANS_K1")][1] - 0.1) < 1e-6
     # A lossy link: the missing ones come back when asked for by index.
     lose = set(range(0, N_PARAMS, 4))
     count, again = fetch_all_params(c, lose=lose)
@@ -58,7 +65,7 @@ def test_set_k4_reads_back_and_changes_the_filter(unit_factory):
     assert m is not None and abs(m.param_value - 0.3) < 1e-6
     c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K4", -1)
     m = wait_param(c, "SANS_K4")
-    assert abs(m.param_value - 0.3) < 1e-6 and m.param_index == 3
+    assert abs(m.param_value - 0.3) < 1e-6 and m.param_index == PARAM_NAMES.index("SANS_K4")
     moving = currents(3.0)
     assert len(set(moving)) > 1, "K4 = 0.3 and the current does not move"
 
