@@ -1,12 +1,15 @@
 //! Replaying what real sensors said: a recording of `sans run` (bit for bit), an NMEA 0183 log,
 //! a MAVLink telemetry log (.tlog). Each reader turns its file into [`Event`]s on one clock; the
 //! [`Runner`] (PURE) puts them through the filter and makes the output rows, the logged fixes'
-//! errors and the plain dead reckoning they are compared with.
+//! errors and the plain dead reckoning they are compared with. A BROAD IMU recording
+//! ([`broad`], `--format broad`) has no GPS and is scored by its orientation alone: it goes
+//! straight through the filter to one attitude per sample.
 //!
 //! ```text
 //! record / .nmea / .tlog --Event--> Runner (InputDecoder -> filter -> rows, fix errors)
 //! ```
 
+pub mod broad;
 pub mod nmea_log;
 pub mod record;
 pub mod tlog;
