@@ -1,6 +1,6 @@
 //! The command line (clap definitions only).
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 
 /// What `sans sim` and `sans replay` change of a run.
 #[derive(Debug, Args)]
@@ -15,6 +15,15 @@ pub struct Overrides {
     /// from a log's first fix (repeatable).
     #[arg(long = "gps-outage", value_name = "START_S:END_S")]
     pub gps_outages: Vec<String>,
+}
+
+/// What kind of file `sans replay` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// A recording, an NMEA 0183 log or a .tlog, told apart by content.
+    Auto,
+    /// A BROAD IMU recording (CSV).
+    Broad,
 }
 
 #[derive(Debug, Parser)]
@@ -93,10 +102,20 @@ pub enum Command {
         out: Option<std::path::PathBuf>,
     },
     /// Replay a log through the filter as fast as the machine allows: a recording of
-    /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog).
+    /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog); or, with
+    /// `--format broad`, a BROAD IMU recording (CSV) to its orientation estimates.
     Replay {
-        /// The log (its kind is told from its content).
+        /// The log (its kind is told from its content, unless --format says it).
         log: std::path::PathBuf,
+        /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
+        /// layout of ../shared/data/broad/ (columns by header name: t_s, gyr_*_rad_s,
+        /// acc_*_m_s2, mag_*_ut, optionally opt_q* and movement), IMU axes z up, turned into
+        /// body FRD by 180° about x; parameters start from a magnetic-north frame
+        /// (SANS_DECL_AUTO=0, SANS_DECL_DEG=0, SANS_DEV_EN=0) under --config and --set; --out
+        /// writes t_s,qw,qx,qy,qz per sample, sensor to ENU, for broad_error.py; with truth the
+        /// BROAD RMSEs are printed.
+        #[arg(long, value_enum, default_value_t = LogFormat::Auto)]
+        format: LogFormat,
         #[command(flatten)]
         overrides: Overrides,
         /// The output CSV ("-" for standard output).

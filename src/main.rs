@@ -158,6 +158,15 @@ fn dispatch(command: Command) -> Result<(), Failure> {
         }
         Command::Replay {
             log,
+            format: cli::LogFormat::Broad,
+            overrides,
+            out,
+            dr_windows,
+            ..
+        } => replay_broad(log, &overrides, out, dr_windows),
+        Command::Replay {
+            log,
+            format: cli::LogFormat::Auto,
             overrides,
             out,
             dr_windows,
@@ -356,6 +365,66 @@ fn replay(
             mean(|w| w.filter_err_m),
             mean(|w| w.plain_err_m),
         );
+    }
+    Ok(())
+}
+
+/// `sans replay --format broad`: a BROAD recording through the filter, its q_ES per sample to
+/// `--out`, and BROAD's RMSEs when the file has the truth.
+fn replay_broad(
+    log_path: std::path::PathBuf,
+    overrides: &cli::Overrides,
+    out: Option<String>,
+    dr_windows: Option<f64>,
+) -> Result<(), Failure> {
+    use sans::replay::broad;
+    let Read {
+        sets: user,
+        outages,
+        ..
+    } = read_overrides(overrides)?;
+    // A BROAD recording has no GPS to withhold.
+    if !outages.is_empty() || dr_windows.is_some() {
+        return Err(bad_args(
+            "--gps-outage and --dr-windows need GPS; a BROAD recording has none".into(),
+        ));
+    }
+    let mut params = sans::params::Params::default();
+    for (n, v) in broad::DEFAULT_PARAMS {
+        params.set(n, v).map_err(RunError::from)?;
+    }
+    for (n, v) in &user {
+        params.set(n, *v).map_err(RunError::from)?;
+    }
+    let mut sink = out.as_deref().map(open_out).transpose()?;
+    let trial = broad::read(&log_path).map_err(|e| bad_args(e.to_string()))?;
+    let q_es = broad::replay(&trial, &params);
+    if let Some(sink) = sink.as_mut() {
+        broad::write_estimates(&trial.t_s, &q_es, sink).map_err(|e| Failure {
+            code: 1,
+            message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
+        })?;
+    }
+    let span_s = trial.t_s.last().unwrap_or(&0.0) - trial.t_s[0];
+    eprintln!(
+        "sans: BROAD recording {}: {} samples over {span_s:.2} s, filter {}",
+        log_path.display(),
+        trial.t_s.len(),
+        if params.get("SANS_FILTER") == 1.0 {
+            "Kalman"
+        } else {
+            "complementary"
+        }
+    );
+    match trial.rmse(&q_es) {
+        Some(r) => eprintln!(
+            "sans: BROAD RMSE over {} movement samples ({} with truth): total {:.3} deg, heading {:.3} deg, inclination {:.3} deg",
+            r.movement_samples, r.used_samples, r.total_deg, r.heading_deg, r.inclination_deg
+        ),
+        None if trial.truth_es.is_some() => {
+            eprintln!("sans: no movement sample with truth: no BROAD RMSE")
+        }
+        None => eprintln!("sans: no truth columns: no BROAD RMSE"),
     }
     Ok(())
 }
