@@ -1,5 +1,6 @@
 //! One integration-test binary with a module per topic (it links once).
 
+mod broad;
 mod cli;
 mod common;
 mod estimator;
