@@ -378,7 +378,9 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
     })
 }
 
-fn make_row(
+/// The row of a state with the truth beside it, in the filter's own frame (`frame`: the
+/// filter's origin's, when it has one), so that every error is absolute.
+pub fn make_row(
     s: &NavState,
     truth: &Truth,
     sim: &Simulation,
