@@ -11,10 +11,12 @@
 //! * [`params`]: the one parameter registry, and [`config`]: the TOML file that sets it;
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
 //! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV;
+//! * [`compare`]: both filters side by side on the scenarios, a real NMEA log and BROAD;
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically.
 
+pub mod compare;
 pub mod config;
 pub mod estimator;
 pub mod inputs;

@@ -1,0 +1,818 @@
+//! `sans compare`: the complementary filter (SANS_FILTER = 0) and the Kalman filter
+//! (SANS_FILTER = 1) side by side, on the same inputs, in one markdown table.
+//!
+//! Three sources, each filter fed exactly the same measurements:
+//!
+//! * **the scenarios** (the simulator, Monte Carlo over seeds 1..=N): one simulation feeds both
+//!   filters, and from the last GPS fix at or before half the run a copy of each that gets no
+//!   more GPS (dead reckoning);
+//! * **the real NMEA log** (`irene-2014-06-18.nmea`): [`crate::replay::dr_windows`], 192 s
+//!   windows without GPS, with `configs/sailing-log.toml`'s parameters;
+//! * **the BROAD recordings**: [`crate::replay::broad`], BROAD's orientation metric, with the
+//!   peers' published figures beside ours.
+//!
+//! Every metric is defined in [`METRICS`] (the command's help and the README say the same).
+
+use crate::config::Config;
+use crate::estimator::angles::wrap_pi;
+use crate::estimator::geo::LocalFrame;
+use crate::estimator::{Estimator, NavFilter, NavState};
+use crate::measurement::Sample;
+use crate::offline::{self, RunError, RunRequest};
+use crate::params::{ParamError, Params};
+use crate::replay::{self, broad};
+use crate::sim::{find_scenario, sensors::SpeedSensor};
+use nalgebra::{UnitQuaternion, Vector2};
+use std::path::{Path, PathBuf};
+
+/// Dead-reckoning horizons: the error this long after the last GPS fix, s (1, 3.2, 10 min).
+pub const DR_HORIZONS_S: [f64; 3] = [60.0, 192.0, 600.0];
+/// The current has converged once its error stays below this, m/s (half auv-survey's 0.3 m/s
+/// current: what knowing nothing about it gives).
+pub const CURRENT_CONVERGED_M_S: f64 = 0.15;
+/// The NMEA log's dead-reckoning windows, s, and where the first starts (the filters learn the
+/// current and the log's scale first), as in the README's sailing-log table.
+pub const NMEA_WINDOW_S: f64 = 192.0;
+pub const NMEA_FIRST_WINDOW_S: f64 = 300.0;
+/// The NMEA log and the BROAD trials in the data directory.
+pub const NMEA_LOG: &str = "nmea/irene-2014-06-18.nmea";
+pub const BROAD_DIR: &str = "broad";
+pub const BROAD_TRIALS: [&str; 3] = [
+    "01_undisturbed_slow_rotation_A",
+    "07_undisturbed_fast_rotation_B",
+    "28_disturbed_stationary_magnet_A",
+];
+/// The peers' RMSEs (total, heading, inclination, degrees) per trial in [`BROAD_TRIALS`]'s
+/// order, from `../shared/data/broad/README.md` ("Reference numbers").
+pub const BROAD_PEERS: [(&str, [[f64; 3]; 3]); 3] = [
+    (
+        "VQF offline 9D (peer)",
+        [
+            [3.372, 3.351, 0.371],
+            [1.710, 1.415, 0.959],
+            [2.383, 2.243, 0.805],
+        ],
+    ),
+    (
+        "VQF online 9D (peer)",
+        [
+            [1.986, 1.893, 0.599],
+            [1.755, 1.426, 1.023],
+            [4.042, 3.858, 1.206],
+        ],
+    ),
+    (
+        "gyro-only strapdown from truth (peer)",
+        [
+            [10.560, 7.258, 7.683],
+            [4.223, 2.418, 3.462],
+            [10.199, 6.776, 7.631],
+        ],
+    ),
+];
+/// The parameters the NMEA log is replayed with (README, "Dead reckoning on a real sailing
+/// log").
+const SAILING_LOG_TOML: &str = include_str!("../configs/sailing-log.toml");
+
+/// The table's columns, in order.
+pub const COLUMNS: [&str; 13] = [
+    "source",
+    "filter",
+    "attitude RMS °",
+    "heading RMS °",
+    "inclination RMS °",
+    "DR 1 min m",
+    "DR 3.2 min m",
+    "DR 10 min m",
+    "current RMS m/s",
+    "current converged s",
+    "1σ position %",
+    "1σ heading %",
+    "1σ current %",
+];
+
+/// What each column means (the command's long help and the README carry the same text).
+pub const METRICS: &str = "\
+Scenarios (the simulator; seeds 1..=N, each cell the mean ± the standard deviation over the
+seeds; one simulation feeds both filters the same measurements, sampled at SANS_OUT_HZ):
+  attitude RMS     RMS of the rotation angle of q_est ⊗ q_true* (the whole attitude error),
+                   from the end of the calibration at rest (SANS_CAL_S) to the end
+  heading RMS      RMS of the yaw difference, wrapped to ±180°, same samples
+  inclination RMS  RMS of the tilt part of the error (BROAD's inclination: the swing left when
+                   the rotation about the vertical is taken out), same samples
+  DR T m           dead reckoning: a copy of each filter gets no GPS after the last fix at or
+                   before half the run; its horizontal distance to the truth T after that fix
+                   (1 min, 3.2 min, 10 min); — when the run ends sooner
+  current RMS      RMS of |current estimate − true current| over the second half of the run;
+                   the true current is the simulator's water current, or where the water speed
+                   is typed in (bench-current, golf-cart) the apparent current the paper's filter
+                   learns: ground velocity less the typed speed along the true heading
+  current conv.    the first time after which that error stays below 0.15 m/s to the end
+                   (mean over the seeds that converge; \"never\" when none does)
+  1σ position      Kalman only: the fraction of samples (after the calibration) whose north
+                   and east position errors each lie within ±1σ of the filter's own covariance
+                   (uncertainty.pose), both axes pooled; ≈ 68 % is honest
+  1σ heading       the same for the yaw error against the yaw's σ
+  1σ current       the same for the north and east current errors (uncertainty.current_ne)
+NMEA log (irene-2014-06-18.nmea, configs/sailing-log.toml's parameters):
+  DR 3.2 min       the error at the first fix after each back-to-back 192 s window without
+                   GPS (from 300 s on; `sans replay LOG --dr-windows 192`), mean ± standard
+                   deviation over the windows; also plain dead reckoning (the log's heading and
+                   water speed from the last fix, no current)
+BROAD (three trials; BROAD's own metric, `sans replay --format broad`):
+  attitude, heading, inclination RMS are BROAD's total, heading (the rotation of the error
+  about the vertical) and inclination RMSE over the movement samples; the peers' rows are the
+  figures published with the data (VQF 2.1.2 offline and online, gyro-only from the truth);
+  \"BROAD mean\" is the mean over the three trials";
+
+/// What to compare.
+#[derive(Debug, Clone)]
+pub struct CompareRequest {
+    /// Scenario names (`sans scenarios`).
+    pub scenarios: Vec<String>,
+    /// Seeds 1..=seeds of every scenario.
+    pub seeds: u64,
+    /// Simulated seconds of every scenario; `None`: each one's own length.
+    pub duration_s: Option<f64>,
+    /// Parameters applied to every source after its own (a config's, then `--set`);
+    /// SANS_FILTER is then set to 0 and 1.
+    pub sets: Vec<(String, f64)>,
+    /// The NMEA log; `None`: not compared.
+    pub nmea_log: Option<PathBuf>,
+    /// The directory of the BROAD trials; `None`: not compared.
+    pub broad_dir: Option<PathBuf>,
+    /// Worker threads (the jobs are scenario seeds, the NMEA log per filter, BROAD trials).
+    pub threads: usize,
+}
+
+/// `../shared/data`, next to the repository this was built from.
+pub fn default_data_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
+}
+
+/// Why a comparison could not run. Every message names what was wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    #[error(transparent)]
+    Log(#[from] replay::LogError),
+    #[error("{0}")]
+    Request(String),
+}
+
+/// Both filters' metrics on one seed of one scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeedMetrics {
+    pub attitude_rms_deg: f64,
+    pub heading_rms_deg: f64,
+    pub inclination_rms_deg: f64,
+    /// Horizontal error [`DR_HORIZONS_S`] after the last fix at or before half the run, GPS
+    /// withheld from then on, m; `None` when the run ends sooner (or has no such fix).
+    pub dr_m: [Option<f64>; 3],
+    /// RMS of the current error over the second half of the run, m/s.
+    pub current_rms_m_s: f64,
+    /// The first time after which the current error stays below [`CURRENT_CONVERGED_M_S`], s;
+    /// `None`: it never does.
+    pub current_converged_s: Option<f64>,
+    /// Fractions of samples within ±1σ (position, heading, current); `None` without a
+    /// covariance (the complementary filter).
+    pub coverage: Option<[f64; 3]>,
+}
+
+/// Root mean square, accumulated.
+#[derive(Debug, Clone, Copy, Default)]
+struct Rms {
+    sum_sq: f64,
+    n: usize,
+}
+
+impl Rms {
+    fn add(&mut self, x: f64) {
+        self.sum_sq += x * x;
+        self.n += 1;
+    }
+    fn value(&self) -> f64 {
+        (self.sum_sq / self.n.max(1) as f64).sqrt()
+    }
+}
+
+/// A fraction of samples inside their ±1σ, accumulated.
+#[derive(Debug, Clone, Copy, Default)]
+struct Inside {
+    inside: usize,
+    n: usize,
+}
+
+impl Inside {
+    fn add(&mut self, error: f64, sd: f64) {
+        self.inside += usize::from(error.abs() <= sd);
+        self.n += 1;
+    }
+    fn fraction(&self) -> f64 {
+        self.inside as f64 / self.n.max(1) as f64
+    }
+}
+
+/// One filter's accumulators over a run with GPS.
+#[derive(Debug, Default)]
+struct Track {
+    frame: Option<LocalFrame>,
+    attitude: Rms,
+    heading: Rms,
+    inclination: Rms,
+    current: Rms,
+    /// The first sample of the last stretch whose current error is below the threshold.
+    current_converged_s: Option<f64>,
+    position_in: Inside,
+    heading_in: Inside,
+    current_in: Inside,
+    has_covariance: bool,
+}
+
+/// The estimate's row (truth beside it, in the filter's frame) for a state.
+fn row_of(
+    s: &NavState,
+    truth: &crate::sim::Truth,
+    sim: &crate::sim::Simulation,
+    frame: &mut Option<LocalFrame>,
+) -> offline::Row {
+    if frame.map(|f| f.origin) != s.origin {
+        *frame = s.origin.map(LocalFrame::new);
+    }
+    offline::make_row(s, truth, sim, frame.as_ref(), false)
+}
+
+/// The attitude errors of a state against the truth: total rotation, yaw, tilt, rad.
+fn attitude_errors_rad(s: &NavState, truth: &crate::sim::Truth) -> (f64, f64, f64) {
+    let e = truth.vehicle.euler_rad;
+    let q_true = UnitQuaternion::from_euler_angles(e.x, e.y, e.z);
+    let q = |q: &UnitQuaternion<f64>| [q.w, q.i, q.j, q.k];
+    // BROAD's split works in any frame whose third axis is the vertical (NED's down is).
+    let b = broad::sample_errors(&q(&s.attitude), &q(&q_true));
+    (b.total_rad, wrap_pi(s.yaw_rad - e.z), b.inclination_rad)
+}
+
+impl Track {
+    /// Takes one sample; `current_ne_m_s` is the current the filter should have learnt.
+    fn sample(
+        &mut self,
+        s: &NavState,
+        truth: &crate::sim::Truth,
+        sim: &crate::sim::Simulation,
+        current_ne_m_s: Vector2<f64>,
+        after_calibration: bool,
+        second_half: bool,
+    ) {
+        let row = row_of(s, truth, sim, &mut self.frame);
+        let cur_err = (
+            row.cur_n_m_s - current_ne_m_s.x,
+            row.cur_e_m_s - current_ne_m_s.y,
+        );
+        let cur_norm = cur_err.0.hypot(cur_err.1);
+        // The start of the last stretch below the threshold, so far.
+        if cur_norm >= CURRENT_CONVERGED_M_S {
+            self.current_converged_s = None;
+        } else if self.current_converged_s.is_none() {
+            self.current_converged_s = Some(row.t_s);
+        }
+        if second_half {
+            self.current.add(cur_norm);
+        }
+        if !after_calibration {
+            return;
+        }
+        let (total, yaw, incl) = attitude_errors_rad(s, truth);
+        self.attitude.add(total);
+        self.heading.add(yaw);
+        self.inclination.add(incl);
+        if let Some(u) = &s.uncertainty {
+            self.has_covariance = true;
+            let sd = |v: f64| v.max(0.0).sqrt();
+            self.position_in
+                .add(row.pos_n_m - row.true_pos_n_m, sd(u.pose[(0, 0)]));
+            self.position_in
+                .add(row.pos_e_m - row.true_pos_e_m, sd(u.pose[(1, 1)]));
+            self.heading_in.add(yaw, sd(u.pose[(5, 5)]));
+            self.current_in.add(cur_err.0, sd(u.current_ne[(0, 0)]));
+            self.current_in.add(cur_err.1, sd(u.current_ne[(1, 1)]));
+        }
+    }
+
+    fn finish(&self, dr_m: [Option<f64>; 3]) -> SeedMetrics {
+        SeedMetrics {
+            attitude_rms_deg: self.attitude.value().to_degrees(),
+            heading_rms_deg: self.heading.value().to_degrees(),
+            inclination_rms_deg: self.inclination.value().to_degrees(),
+            dr_m,
+            current_rms_m_s: self.current.value(),
+            current_converged_s: self.current_converged_s,
+            coverage: self.has_covariance.then(|| {
+                [
+                    self.position_in.fraction(),
+                    self.heading_in.fraction(),
+                    self.current_in.fraction(),
+                ]
+            }),
+        }
+    }
+}
+
+/// The current a filter should learn, north and east, m/s: the simulator's water current; or,
+/// where the water speed is typed in, the apparent current, ground velocity less the typed speed
+/// along the true heading (the paper's bench: −10 ft/s north; its golf cart: the excess speed).
+fn apparent_current_ne_m_s(truth: &crate::sim::Truth, speed: &SpeedSensor) -> Vector2<f64> {
+    match *speed {
+        SpeedSensor::Typed {
+            value_m_s,
+            from_s,
+            until_s,
+            ..
+        } => {
+            let u = if (from_s..until_s).contains(&truth.t_s) {
+                value_m_s
+            } else {
+                0.0
+            };
+            let e = truth.vehicle.euler_rad;
+            let along = u * e.y.cos();
+            truth.vel_ned_m_s.xy() - Vector2::new(along * e.z.cos(), along * e.z.sin())
+        }
+        _ => truth.current_ne_m_s,
+    }
+}
+
+/// The parameters of `base` with SANS_FILTER = `filter`.
+fn with_filter(base: &Params, filter: f64) -> Params {
+    let mut p = base.clone();
+    p.set("SANS_FILTER", filter)
+        .expect("0 and 1 are SANS_FILTER's values");
+    p
+}
+
+/// One seed of one scenario: both filters on the same simulation, and each one's
+/// dead-reckoning copy from the last GPS fix at or before half the run. `[complementary,
+/// Kalman]`.
+pub fn scenario_seed(
+    scenario: &str,
+    seed: u64,
+    duration_s: Option<f64>,
+    sets: &[(String, f64)],
+) -> Result<[SeedMetrics; 2], RunError> {
+    let mut req = RunRequest::new(scenario).seed(seed);
+    req.duration_s = duration_s;
+    req.sets = sets.to_vec();
+    // A first pass of the simulation alone finds the fix the dead reckoning starts from (the
+    // simulation is seeded: the second pass gives the same measurements).
+    let offline::Prepared {
+        sim: mut probe,
+        duration_s,
+        ..
+    } = offline::prepare(&req)?;
+    let half_s = duration_s / 2.0;
+    let ticks = (duration_s / probe.dt_s()).round() as u64;
+    let mut buf = Vec::with_capacity(8);
+    let mut dr_from_s = None;
+    for _ in 0..ticks {
+        buf.clear();
+        let t = probe.step(&mut buf);
+        if t.t_s > half_s {
+            break;
+        }
+        if buf.iter().any(|m| matches!(m.sample, Sample::Gps(_))) {
+            dr_from_s = Some(t.t_s);
+        }
+    }
+
+    let told_speed = find_scenario(scenario)
+        .expect("prepared, so it exists")
+        .build()
+        .sensors
+        .speed;
+    let prepared = offline::prepare(&req)?;
+    let cal_s = prepared.params.get("SANS_CAL_S");
+    let out_every = ((1.0 / prepared.params.get("SANS_OUT_HZ")) / prepared.sim.dt_s())
+        .round()
+        .max(1.0) as u64;
+    let configs = [0.0, 1.0].map(|f| prepared.config_for(&with_filter(&prepared.params, f)));
+    let mut sim = prepared.sim;
+    let mut filters = configs.map(NavFilter::new);
+    let mut tracks = [Track::default(), Track::default()];
+    // The dead-reckoning copies, made when the stream passes the fix at `dr_from_s`.
+    let mut dr: Option<[NavFilter; 2]> = None;
+    let mut dr_frames: [Option<LocalFrame>; 2] = [None, None];
+    let mut dr_m = [[None; 3]; 2];
+    for tick in 0..ticks {
+        buf.clear();
+        let truth = sim.step(&mut buf);
+        for m in &buf {
+            for f in filters.iter_mut() {
+                f.handle(m);
+            }
+            if let Some(d) = dr.as_mut() {
+                if !matches!(m.sample, Sample::Gps(_)) {
+                    for f in d.iter_mut() {
+                        f.handle(m);
+                    }
+                }
+            }
+        }
+        if dr.is_none() && dr_from_s == Some(truth.t_s) {
+            dr = Some(filters.clone());
+        }
+        // Dead reckoning is sampled at the simulation's own step, the rest at the output rate.
+        if let (Some(d), Some(from_s)) = (dr.as_ref(), dr_from_s) {
+            for (k, f) in d.iter().enumerate() {
+                for (j, h) in DR_HORIZONS_S.iter().enumerate() {
+                    if dr_m[k][j].is_none() && truth.t_s >= from_s + h {
+                        let row = row_of(&f.state(), &truth, &sim, &mut dr_frames[k]);
+                        dr_m[k][j] = Some(row.horizontal_error_m());
+                    }
+                }
+            }
+        }
+        if tick % out_every != 0 {
+            continue;
+        }
+        let current = apparent_current_ne_m_s(&truth, &told_speed);
+        for (f, track) in filters.iter().zip(tracks.iter_mut()) {
+            track.sample(
+                &f.state(),
+                &truth,
+                &sim,
+                current,
+                truth.t_s >= cal_s,
+                truth.t_s >= half_s,
+            );
+        }
+    }
+    Ok([tracks[0].finish(dr_m[0]), tracks[1].finish(dr_m[1])])
+}
+
+/// The NMEA log's dead-reckoning windows with SANS_FILTER = `filter`: (the filter's error at
+/// the end of each window, plain dead reckoning's), m.
+pub fn nmea_windows(
+    path: &Path,
+    sets: &[(String, f64)],
+    filter: f64,
+) -> Result<(Vec<f64>, Vec<f64>), CompareError> {
+    let config = Config::parse(SAILING_LOG_TOML, "configs/sailing-log.toml")
+        .map_err(|e| CompareError::Request(e.to_string()))?;
+    let mut params = Params::default();
+    for (n, v) in config.params.iter().chain(sets) {
+        params.set(n, *v)?;
+    }
+    let params = with_filter(&params, filter);
+    let log = replay::read_log(path, &params, Default::default())?;
+    let windows = replay::dr_windows(&log, &params, NMEA_FIRST_WINDOW_S, NMEA_WINDOW_S)?;
+    Ok((
+        windows.iter().map(|w| w.filter_err_m).collect(),
+        windows.iter().map(|w| w.plain_err_m).collect(),
+    ))
+}
+
+/// A BROAD trial through both filters: `[complementary, Kalman]` RMSEs.
+pub fn broad_trial(path: &Path, sets: &[(String, f64)]) -> Result<[broad::Rmse; 2], CompareError> {
+    let trial = broad::read(path)?;
+    let mut params = Params::default();
+    for (n, v) in broad::DEFAULT_PARAMS {
+        params.set(n, v)?;
+    }
+    for (n, v) in sets {
+        params.set(n, *v)?;
+    }
+    let mut out = [None, None];
+    for (k, f) in [0.0, 1.0].into_iter().enumerate() {
+        let q = broad::replay(&trial, &with_filter(&params, f));
+        out[k] = trial.rmse(&q);
+    }
+    match out {
+        [Some(c), Some(k)] => Ok([c, k]),
+        _ => Err(CompareError::Request(format!(
+            "'{}': no movement sample with truth to score",
+            path.display()
+        ))),
+    }
+}
+
+/// One line of the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableRow {
+    pub source: String,
+    pub filter: String,
+    /// The cells after `source` and `filter`, in [`COLUMNS`]' order.
+    pub cells: Vec<String>,
+}
+
+/// The comparison's table (markdown when displayed).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Table {
+    pub rows: Vec<TableRow>,
+}
+
+impl std::fmt::Display for Table {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "| {} |", COLUMNS.join(" | "))?;
+        writeln!(
+            f,
+            "|{}",
+            COLUMNS
+                .iter()
+                .enumerate()
+                .map(|(i, _)| if i < 2 { "---|" } else { "---:|" })
+                .collect::<String>()
+        )?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "| {} | {} | {} |",
+                r.source,
+                r.filter,
+                r.cells.join(" | ")
+            )?;
+        }
+        Ok(())
+    }
+}
+
+const NONE: &str = "—";
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// "mean ± standard deviation" (n − 1 in the denominator) to `decimals`; the mean alone for
+/// one value; "—" for none.
+fn stat(v: &[f64], decimals: usize) -> String {
+    match v.len() {
+        0 => NONE.into(),
+        1 => format!("{:.*}", decimals, v[0]),
+        n => {
+            let m = mean(v);
+            let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+            format!("{m:.decimals$} ± {sd:.decimals$}")
+        }
+    }
+}
+
+/// The cells of one filter on one scenario over its seeds.
+fn scenario_cells(seeds: &[SeedMetrics]) -> Vec<String> {
+    let col = |f: &dyn Fn(&SeedMetrics) -> Option<f64>, scale: f64, decimals: usize| {
+        let v: Vec<f64> = seeds.iter().filter_map(f).map(|x| x * scale).collect();
+        // A metric some seeds lack (a dead reckoning past the run's end) is not averaged over
+        // the others: it is missing.
+        if v.len() < seeds.len() {
+            NONE.to_string()
+        } else {
+            stat(&v, decimals)
+        }
+    };
+    let converged: Vec<f64> = seeds.iter().filter_map(|s| s.current_converged_s).collect();
+    let never = seeds.len() - converged.len();
+    let converged_cell = match (converged.len(), never) {
+        (0, _) => "never".to_string(),
+        (_, 0) => stat(&converged, 0),
+        (_, n) => format!("{} ({n} never)", stat(&converged, 0)),
+    };
+    vec![
+        col(&|s| Some(s.attitude_rms_deg), 1.0, 2),
+        col(&|s| Some(s.heading_rms_deg), 1.0, 2),
+        col(&|s| Some(s.inclination_rms_deg), 1.0, 2),
+        col(&|s| s.dr_m[0], 1.0, 1),
+        col(&|s| s.dr_m[1], 1.0, 1),
+        col(&|s| s.dr_m[2], 1.0, 1),
+        col(&|s| Some(s.current_rms_m_s), 1.0, 3),
+        converged_cell,
+        col(&|s| s.coverage.map(|c| c[0]), 100.0, 0),
+        col(&|s| s.coverage.map(|c| c[1]), 100.0, 0),
+        col(&|s| s.coverage.map(|c| c[2]), 100.0, 0),
+    ]
+}
+
+/// Cells with only the three attitude columns (BROAD) or only DR 3.2 min (the NMEA log).
+fn attitude_only(total: String, heading: String, inclination: String) -> Vec<String> {
+    let mut c = vec![NONE.to_string(); COLUMNS.len() - 2];
+    c[0] = total;
+    c[1] = heading;
+    c[2] = inclination;
+    c
+}
+
+fn dr_only(dr: String) -> Vec<String> {
+    let mut c = vec![NONE.to_string(); COLUMNS.len() - 2];
+    c[4] = dr;
+    c
+}
+
+/// One unit of work for the threads.
+enum Job {
+    Seed { scenario: usize, seed: u64 },
+    Nmea { filter: f64 },
+    Broad { trial: usize },
+}
+
+enum Done {
+    Seed([SeedMetrics; 2]),
+    Nmea((Vec<f64>, Vec<f64>)),
+    Broad([broad::Rmse; 2]),
+}
+
+const FILTER_NAMES: [&str; 2] = ["complementary", "Kalman"];
+
+/// Runs the comparison. Inputs are checked (scenarios, parameters, duration, paths) before
+/// anything runs.
+pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
+    if req.seeds == 0 {
+        return Err(CompareError::Request("--seeds must be at least 1".into()));
+    }
+    for s in &req.scenarios {
+        let mut r = RunRequest::new(s);
+        r.duration_s = req.duration_s;
+        r.sets = req.sets.clone();
+        r.validate()?;
+    }
+    let exists = |p: &Path, what: &str| {
+        if p.exists() {
+            Ok(())
+        } else {
+            Err(CompareError::Request(format!(
+                "{what} '{}' does not exist (see --nmea-log, --broad-dir, --no-nmea, --no-broad)",
+                p.display()
+            )))
+        }
+    };
+    if let Some(p) = &req.nmea_log {
+        exists(p, "NMEA log")?;
+    }
+    let broad_paths: Vec<PathBuf> = match &req.broad_dir {
+        Some(d) => BROAD_TRIALS
+            .iter()
+            .map(|t| d.join(format!("{t}.csv")))
+            .collect(),
+        None => Vec::new(),
+    };
+    for p in &broad_paths {
+        exists(p, "BROAD trial")?;
+    }
+
+    // The scenarios' seeds first (the longest jobs), so that the threads finish together.
+    let mut jobs = Vec::new();
+    for i in 0..req.scenarios.len() {
+        for seed in 1..=req.seeds {
+            jobs.push(Job::Seed { scenario: i, seed });
+        }
+    }
+    if req.nmea_log.is_some() {
+        jobs.extend([0.0, 1.0].map(|filter| Job::Nmea { filter }));
+    }
+    jobs.extend((0..broad_paths.len()).map(|trial| Job::Broad { trial }));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done: std::sync::Mutex<Vec<Option<Result<Done, CompareError>>>> =
+        std::sync::Mutex::new((0..jobs.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..req.threads.max(1).min(jobs.len().max(1)) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(job) = jobs.get(i) else { break };
+                let result = match job {
+                    Job::Seed { scenario, seed } => {
+                        scenario_seed(&req.scenarios[*scenario], *seed, req.duration_s, &req.sets)
+                            .map(Done::Seed)
+                            .map_err(CompareError::from)
+                    }
+                    Job::Nmea { filter } => nmea_windows(
+                        req.nmea_log.as_deref().expect("an NMEA job has a log"),
+                        &req.sets,
+                        *filter,
+                    )
+                    .map(Done::Nmea),
+                    Job::Broad { trial } => {
+                        broad_trial(&broad_paths[*trial], &req.sets).map(Done::Broad)
+                    }
+                };
+                done.lock().expect("no worker panics holding it")[i] = Some(result);
+            });
+        }
+    });
+    let done = done.into_inner().expect("no worker panics holding it");
+    let mut results = Vec::with_capacity(done.len());
+    for d in done {
+        results.push(d.expect("every job ran")?);
+    }
+
+    // In the jobs' order: scenario by scenario and seed by seed, the NMEA log's two filters,
+    // the BROAD trials.
+    let mut table = Table::default();
+    let mut results = results.into_iter();
+    for name in &req.scenarios {
+        let seeds: Vec<[SeedMetrics; 2]> = results
+            .by_ref()
+            .take(req.seeds as usize)
+            .filter_map(|d| match d {
+                Done::Seed(m) => Some(m),
+                _ => None,
+            })
+            .collect();
+        for (k, filter) in FILTER_NAMES.iter().enumerate() {
+            let per_seed: Vec<SeedMetrics> = seeds.iter().map(|m| m[k]).collect();
+            table.rows.push(TableRow {
+                source: name.clone(),
+                filter: filter.to_string(),
+                cells: scenario_cells(&per_seed),
+            });
+        }
+    }
+    if let Some(p) = &req.nmea_log {
+        let source = p
+            .file_name()
+            .map_or_else(|| p.display().to_string(), |f| f.to_string_lossy().into());
+        let mut plain = Vec::new();
+        for (k, d) in results.by_ref().take(2).enumerate() {
+            if let Done::Nmea((filter_m, plain_m)) = d {
+                table.rows.push(TableRow {
+                    source: source.clone(),
+                    filter: FILTER_NAMES[k].into(),
+                    cells: dr_only(stat(&filter_m, 1)),
+                });
+                plain = plain_m;
+            }
+        }
+        table.rows.push(TableRow {
+            source,
+            filter: "plain dead reckoning".into(),
+            cells: dr_only(stat(&plain, 1)),
+        });
+    }
+    // Per estimator, the (total, heading, inclination) of each trial, for the mean rows.
+    let mut ours: [Vec<[f64; 3]>; 2] = [Vec::new(), Vec::new()];
+    let f3 = |v: f64| format!("{v:.3}");
+    for (t, d) in results.enumerate() {
+        let Done::Broad(r) = d else { continue };
+        let source = format!("BROAD {}", &BROAD_TRIALS[t][..2]);
+        for (k, rmse) in r.iter().enumerate() {
+            let v = [rmse.total_deg, rmse.heading_deg, rmse.inclination_deg];
+            ours[k].push(v);
+            table.rows.push(TableRow {
+                source: source.clone(),
+                filter: FILTER_NAMES[k].into(),
+                cells: attitude_only(f3(v[0]), f3(v[1]), f3(v[2])),
+            });
+        }
+        for (name, figures) in BROAD_PEERS {
+            let v = figures[t];
+            table.rows.push(TableRow {
+                source: source.clone(),
+                filter: name.into(),
+                cells: attitude_only(f3(v[0]), f3(v[1]), f3(v[2])),
+            });
+        }
+    }
+    if ours[0].len() == BROAD_TRIALS.len() {
+        let peers = BROAD_PEERS.map(|(name, f)| (name, f.to_vec()));
+        let rows = FILTER_NAMES
+            .iter()
+            .zip(ours.iter())
+            .map(|(n, v)| (*n, v.clone()))
+            .chain(peers);
+        for (name, v) in rows {
+            let m = |i: usize| f3(v.iter().map(|x| x[i]).sum::<f64>() / v.len() as f64);
+            table.rows.push(TableRow {
+                source: "BROAD mean".into(),
+                filter: name.into(),
+                cells: attitude_only(m(0), m(1), m(2)),
+            });
+        }
+    }
+    Ok(table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stat_gives_mean_and_sample_standard_deviation() {
+        assert_eq!(stat(&[], 1), "—");
+        assert_eq!(stat(&[2.25], 1), "2.2");
+        assert_eq!(stat(&[1.0, 3.0], 2), "2.00 ± 1.41");
+    }
+
+    #[test]
+    fn the_table_has_every_column_in_each_row() {
+        let t = Table {
+            rows: vec![TableRow {
+                source: "s".into(),
+                filter: "f".into(),
+                cells: dr_only("1.0".into()),
+            }],
+        };
+        let text = t.to_string();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3);
+        for l in lines {
+            assert_eq!(l.matches('|').count(), COLUMNS.len() + 1, "{l}");
+        }
+    }
+}
