@@ -131,6 +131,46 @@ pub enum Command {
         #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
         dr_start: f64,
     },
+    /// Both filters side by side, on the same inputs, as one markdown table on standard output:
+    /// every scenario over seeds (attitude, heading, dead reckoning, current, the Kalman
+    /// filter's 1σ honesty), the real NMEA log's dead-reckoning windows, the BROAD recordings
+    /// with the published peers' figures.
+    #[command(after_long_help = sans::compare::METRICS)]
+    Compare {
+        /// Seeds 1..=N of every scenario (Monte Carlo).
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        /// The scenarios, comma-separated (default: every one; see `sans scenarios`).
+        #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
+        scenarios: Vec<String>,
+        /// Simulated seconds of every scenario (default: each one's own length).
+        #[arg(long, allow_negative_numbers = true)]
+        duration: Option<f64>,
+        /// The NMEA log (default: ../shared/data/nmea/irene-2014-06-18.nmea, next to the
+        /// repository).
+        #[arg(long, value_name = "FILE")]
+        nmea_log: Option<std::path::PathBuf>,
+        /// The directory of the three BROAD trials (default: ../shared/data/broad, next to the
+        /// repository).
+        #[arg(long, value_name = "DIR")]
+        broad_dir: Option<std::path::PathBuf>,
+        /// Leave the NMEA log out.
+        #[arg(long, conflicts_with = "nmea_log")]
+        no_nmea: bool,
+        /// Leave the BROAD recordings out.
+        #[arg(long, conflicts_with = "broad_dir")]
+        no_broad: bool,
+        /// Worker threads (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// A TOML configuration whose [params] apply to every source (after the scenario's, the
+        /// log's or BROAD's own), before --set; SANS_FILTER is then set to 0 and to 1.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Set a parameter for every source, NAME=VALUE (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
+    },
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.

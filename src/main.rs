@@ -172,6 +172,66 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             dr_windows,
             dr_start,
         } => replay(log, &overrides, out, dr_windows, dr_start),
+        Command::Compare {
+            seeds,
+            scenarios,
+            duration,
+            nmea_log,
+            broad_dir,
+            no_nmea,
+            no_broad,
+            threads,
+            config,
+            sets,
+        } => {
+            use sans::compare;
+            let o = read_overrides(&cli::Overrides {
+                config,
+                sets,
+                gps_outages: Vec::new(),
+            })?;
+            if threads == Some(0) {
+                return Err(bad_args("--threads must be at least 1".into()));
+            }
+            let data = compare::default_data_dir();
+            let req = compare::CompareRequest {
+                scenarios: if scenarios.is_empty() {
+                    sans::sim::SCENARIOS
+                        .iter()
+                        .map(|s| s.name.to_string())
+                        .collect()
+                } else {
+                    scenarios
+                },
+                seeds,
+                duration_s: duration,
+                sets: o.sets,
+                nmea_log: (!no_nmea).then(|| nmea_log.unwrap_or(data.join(compare::NMEA_LOG))),
+                broad_dir: (!no_broad).then(|| broad_dir.unwrap_or(data.join(compare::BROAD_DIR))),
+                threads: threads
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+            };
+            let started = std::time::Instant::now();
+            let table = compare::run(&req).map_err(|e| bad_args(e.to_string()))?;
+            print!("{table}");
+            eprintln!(
+                "sans: compared {} scenario(s) over seeds 1..={}{}{} in {:.1} s",
+                req.scenarios.len(),
+                req.seeds,
+                if req.nmea_log.is_some() {
+                    ", the NMEA log"
+                } else {
+                    ""
+                },
+                if req.broad_dir.is_some() {
+                    ", BROAD"
+                } else {
+                    ""
+                },
+                started.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
