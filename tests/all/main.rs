@@ -3,6 +3,7 @@
 mod broad;
 mod cli;
 mod common;
+mod compare;
 mod estimator;
 mod paper;
 mod replay;

@@ -1,0 +1,238 @@
+//! `sans compare` on a quick configuration (auv-survey, 4 seeds of 25 minutes, the NMEA log
+//! and BROAD): one table with every column, and the requirements of the Kalman filter
+//! as numbers. These are the acceptance tests of its tuning.
+
+use sans::compare::COLUMNS;
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// Seeds and duration of the quick configuration: long enough for the 10-minute dead
+/// reckoning (from the last fix before 750 s), short enough for a test.
+const SEEDS: &str = "4";
+const DURATION_S: &str = "1500";
+
+/// The table `sans compare` printed, run once for every test of this module.
+fn table() -> &'static str {
+    static T: OnceLock<String> = OnceLock::new();
+    T.get_or_init(|| {
+        let o = Command::new(env!("CARGO_BIN_EXE_sans"))
+            .args([
+                "compare",
+                "--seeds",
+                SEEDS,
+                "--scenarios",
+                "auv-survey",
+                "--duration",
+                DURATION_S,
+            ])
+            .output()
+            .expect("sans runs");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{stderr}");
+        eprint!("{stderr}");
+        let text = String::from_utf8(o.stdout).unwrap();
+        eprint!("{text}");
+        text
+    })
+}
+
+/// The table's rows as (source, filter, cells after those two).
+fn rows() -> Vec<(String, String, Vec<String>)> {
+    table()
+        .lines()
+        .skip(2)
+        .map(|l| {
+            let cells: Vec<String> = l
+                .trim_matches('|')
+                .split('|')
+                .map(|c| c.trim().to_string())
+                .collect();
+            (cells[0].clone(), cells[1].clone(), cells[2..].to_vec())
+        })
+        .collect()
+}
+
+/// The mean of a cell ("12.3 ± 4.5", "12.3", "30 (1 never)"); `None` for "—" or "never".
+fn number(cell: &str) -> Option<f64> {
+    cell.split([' ', '(']).next()?.parse().ok()
+}
+
+/// The cell of `column` in the row of `source` and `filter`.
+fn cell(source: &str, filter: &str, column: &str) -> String {
+    let i = COLUMNS
+        .iter()
+        .position(|c| *c == column)
+        .unwrap_or_else(|| panic!("no column {column}"));
+    let (_, _, cells) = rows()
+        .into_iter()
+        .find(|(s, f, _)| s == source && f == filter)
+        .unwrap_or_else(|| panic!("no row {source} / {filter}"));
+    cells[i - 2].clone()
+}
+
+fn value(source: &str, filter: &str, column: &str) -> f64 {
+    let c = cell(source, filter, column);
+    number(&c).unwrap_or_else(|| panic!("{source} / {filter} / {column}: '{c}' is no number"))
+}
+
+#[test]
+fn compare_prints_one_markdown_table_with_every_column_and_source() {
+    let text = table();
+    let lines: Vec<&str> = text.lines().collect();
+    let header: Vec<&str> = lines[0]
+        .trim_matches('|')
+        .split('|')
+        .map(str::trim)
+        .collect();
+    assert_eq!(header, COLUMNS);
+    assert!(lines[1].starts_with("|---|---|---:|"), "{}", lines[1]);
+    // One table: every line a row of it, with every column.
+    for l in &lines {
+        assert_eq!(l.matches('|').count(), COLUMNS.len() + 1, "{l}");
+    }
+    let names: Vec<(String, String)> = rows().into_iter().map(|(s, f, _)| (s, f)).collect();
+    let mut want = vec![
+        ("auv-survey", "complementary"),
+        ("auv-survey", "Kalman"),
+        ("irene-2014-06-18.nmea", "complementary"),
+        ("irene-2014-06-18.nmea", "Kalman"),
+        ("irene-2014-06-18.nmea", "plain dead reckoning"),
+    ];
+    for source in ["BROAD 01", "BROAD 07", "BROAD 28", "BROAD mean"] {
+        for filter in [
+            "complementary",
+            "Kalman",
+            "VQF offline 9D (peer)",
+            "VQF online 9D (peer)",
+            "gyro-only strapdown from truth (peer)",
+        ] {
+            want.push((source, filter));
+        }
+    }
+    let want: Vec<(String, String)> = want
+        .into_iter()
+        .map(|(s, f)| (s.to_string(), f.to_string()))
+        .collect();
+    assert_eq!(names, want);
+    // The scenario rows have every metric (4 seeds: mean ± spread); only the Kalman filter has a
+    // covariance to be honest about.
+    for filter in ["complementary", "Kalman"] {
+        for column in &COLUMNS[2..10] {
+            let c = cell("auv-survey", filter, column);
+            assert!(
+                number(&c).is_some() && c.contains(" ± "),
+                "{filter} {column}: {c}"
+            );
+        }
+        for column in &COLUMNS[10..] {
+            let c = cell("auv-survey", filter, column);
+            assert_eq!(
+                number(&c).is_some(),
+                filter == "Kalman",
+                "{filter} {column}: {c}"
+            );
+        }
+    }
+    // The log: 18 windows of 192 s, the README's 23.8 m and 60.5 m for the complementary filter
+    // and plain dead reckoning.
+    assert_eq!(
+        cell("irene-2014-06-18.nmea", "complementary", "DR 3.2 min m"),
+        "23.8 ± 13.6"
+    );
+    assert_eq!(
+        value(
+            "irene-2014-06-18.nmea",
+            "plain dead reckoning",
+            "DR 3.2 min m"
+        ),
+        60.5
+    );
+    assert!(value("irene-2014-06-18.nmea", "Kalman", "DR 3.2 min m").is_finite());
+    // BROAD: the peers as published, the mean of the causal VQF being the Kalman filter's target.
+    assert_eq!(
+        value("BROAD 01", "VQF offline 9D (peer)", "attitude RMS °"),
+        3.372
+    );
+    assert_eq!(
+        value("BROAD mean", "VQF online 9D (peer)", "attitude RMS °"),
+        2.594
+    );
+    for source in ["BROAD 01", "BROAD 07", "BROAD 28", "BROAD mean"] {
+        for filter in ["complementary", "Kalman"] {
+            for column in &COLUMNS[2..5] {
+                assert!(value(source, filter, column).is_finite());
+            }
+        }
+    }
+}
+
+#[test]
+fn compare_kalman_filter_beats_the_complementary_on_dead_reckoning_in_auv_survey() {
+    let all: Vec<(&str, f64, f64)> = ["DR 1 min m", "DR 3.2 min m", "DR 10 min m"]
+        .into_iter()
+        .map(|column| {
+            (
+                column,
+                value("auv-survey", "Kalman", column),
+                value("auv-survey", "complementary", column),
+            )
+        })
+        .collect();
+    let said: Vec<String> = all
+        .iter()
+        .map(|(c, kf, cf)| format!("{c}: Kalman {kf}, complementary {cf}"))
+        .collect();
+    eprintln!("{}", said.join("; "));
+    // Every horizon said, whichever fails.
+    assert!(all.iter().all(|(_, kf, cf)| kf < cf), "{}", said.join("; "));
+}
+
+#[test]
+fn compare_kalman_filter_beats_the_complementary_on_current_error_in_auv_survey() {
+    let (kf, cf) = (
+        value("auv-survey", "Kalman", "current RMS m/s"),
+        value("auv-survey", "complementary", "current RMS m/s"),
+    );
+    assert!(
+        kf < cf,
+        "current RMS: Kalman {kf} m/s, complementary {cf} m/s"
+    );
+}
+
+#[test]
+fn compare_kalman_filter_position_1_sigma_covers_55_to_80_percent() {
+    let p = value("auv-survey", "Kalman", "1σ position %");
+    eprintln!(
+        "1σ coverage: position {p} %, heading {}, current {}",
+        cell("auv-survey", "Kalman", "1σ heading %"),
+        cell("auv-survey", "Kalman", "1σ current %")
+    );
+    assert!((55.0..=80.0).contains(&p), "position within 1σ: {p} %");
+}
+
+#[test]
+fn compare_refuses_bad_arguments_before_running() {
+    for (args, want) in [
+        (
+            &["--scenarios", "submarine"][..],
+            "unknown scenario 'submarine'",
+        ),
+        (&["--seeds", "0"][..], "--seeds must be at least 1"),
+        (&["--duration", "-5"][..], "duration -5 s"),
+        (
+            &["--nmea-log", "/nonexistent/log.nmea", "--no-broad"][..],
+            "NMEA log '/nonexistent/log.nmea' does not exist",
+        ),
+        (&["--set", "SANS_K1=50"][..], "SANS_K1 = 50 is out of range"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_sans"))
+            .arg("compare")
+            .args(args)
+            .output()
+            .expect("sans runs");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(want), "{args:?}: {stderr}");
+        assert!(o.stdout.is_empty(), "{args:?}");
+    }
+}
