@@ -107,7 +107,7 @@ seeds; one simulation feeds both filters the same measurements, sampled at SANS_
                    the true current is the simulator's water current, or where the water speed
                    is typed in (bench-current, golf-cart) the apparent current the paper's filter
                    learns: ground velocity less the typed speed along the true heading
-  current conv.    the first time after which that error stays below 0.15 m/s to the end
+  converged        the first time after which that error stays below 0.15 m/s to the end
                    (mean over the seeds that converge; \"never\" when none does)
   1σ position      Kalman only: the fraction of samples (after the calibration) whose north
                    and east position errors each lie within ±1σ of the filter's own covariance
