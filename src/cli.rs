@@ -1,6 +1,6 @@
 //! The command line (clap definitions only).
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 
 /// What `sans sim` and `sans replay` change of a run.
 #[derive(Debug, Args)]
@@ -15,6 +15,15 @@ pub struct Overrides {
     /// from a log's first fix (repeatable).
     #[arg(long = "gps-outage", value_name = "START_S:END_S")]
     pub gps_outages: Vec<String>,
+}
+
+/// What kind of file `sans replay` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// A recording, an NMEA 0183 log or a .tlog, told apart by content.
+    Auto,
+    /// A BROAD IMU recording (CSV).
+    Broad,
 }
 
 #[derive(Debug, Parser)]
@@ -93,10 +102,20 @@ pub enum Command {
         out: Option<std::path::PathBuf>,
     },
     /// Replay a log through the filter as fast as the machine allows: a recording of
-    /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog).
+    /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog); or, with
+    /// `--format broad`, a BROAD IMU recording (CSV) to its orientation estimates.
     Replay {
-        /// The log (its kind is told from its content).
+        /// The log (its kind is told from its content, unless --format says it).
         log: std::path::PathBuf,
+        /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
+        /// layout of ../shared/data/broad/ (columns by header name: t_s, gyr_*_rad_s,
+        /// acc_*_m_s2, mag_*_ut, optionally opt_q* and movement), IMU axes z up, turned into
+        /// body FRD by 180° about x; parameters start from a magnetic-north frame
+        /// (SANS_DECL_AUTO=0, SANS_DECL_DEG=0, SANS_DEV_EN=0) under --config and --set; --out
+        /// writes t_s,qw,qx,qy,qz per sample, sensor to ENU, for broad_error.py; with truth the
+        /// BROAD RMSEs are printed.
+        #[arg(long, value_enum, default_value_t = LogFormat::Auto)]
+        format: LogFormat,
         #[command(flatten)]
         overrides: Overrides,
         /// The output CSV ("-" for standard output).
@@ -111,6 +130,46 @@ pub enum Command {
         /// learn the current).
         #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
         dr_start: f64,
+    },
+    /// Both filters side by side, on the same inputs, as one markdown table on standard output:
+    /// every scenario over seeds (attitude, heading, dead reckoning, current, the Kalman
+    /// filter's 1σ honesty), the real NMEA log's dead-reckoning windows, the BROAD recordings
+    /// with the published peers' figures.
+    #[command(after_long_help = sans::compare::METRICS)]
+    Compare {
+        /// Seeds 1..=N of every scenario (Monte Carlo).
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        /// The scenarios, comma-separated (default: every one; see `sans scenarios`).
+        #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
+        scenarios: Vec<String>,
+        /// Simulated seconds of every scenario (default: each one's own length).
+        #[arg(long, allow_negative_numbers = true)]
+        duration: Option<f64>,
+        /// The NMEA log (default: ../shared/data/nmea/irene-2014-06-18.nmea, next to the
+        /// repository).
+        #[arg(long, value_name = "FILE")]
+        nmea_log: Option<std::path::PathBuf>,
+        /// The directory of the three BROAD trials (default: ../shared/data/broad, next to the
+        /// repository).
+        #[arg(long, value_name = "DIR")]
+        broad_dir: Option<std::path::PathBuf>,
+        /// Leave the NMEA log out.
+        #[arg(long, conflicts_with = "nmea_log")]
+        no_nmea: bool,
+        /// Leave the BROAD recordings out.
+        #[arg(long, conflicts_with = "broad_dir")]
+        no_broad: bool,
+        /// Worker threads (default: the machine's cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// A TOML configuration whose [params] apply to every source (after the scenario's, the
+        /// log's or BROAD's own), before --set; SANS_FILTER is then set to 0 and to 1.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Set a parameter for every source, NAME=VALUE (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
     },
     /// List the scenarios, one line each.
     Scenarios,

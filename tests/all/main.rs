@@ -1,7 +1,9 @@
 //! One integration-test binary with a module per topic (it links once).
 
+mod broad;
 mod cli;
 mod common;
+mod compare;
 mod estimator;
 mod paper;
 mod replay;
