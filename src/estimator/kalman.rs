@@ -89,8 +89,9 @@ const SCALE_RW: f64 = 1e-4;
 /// table, the magnetic model's declination error), 1σ, rad; and without a deviation table.
 const HEADING_SYSTEMATIC_SD: f64 = 0.5 * std::f64::consts::PI / 180.0;
 const HEADING_UNCALIBRATED_SD: f64 = 2.0 * std::f64::consts::PI / 180.0;
-/// The current before any fix, 1σ per axis, m/s: unknown, up to a knot or so.
-const CURRENT_PRIOR_SD: f64 = 0.5;
+/// The current before any fix, 1σ per axis, m/s: unknown, up to a few knots (the paper's bench
+/// learns 10 ft/s).
+const CURRENT_PRIOR_SD: f64 = 2.0;
 /// 1σ of the vertical velocity, which the filter does not estimate, m/s.
 const VERTICAL_VEL_SD_M_S: f64 = 0.1;
 /// 1σ of the depth sensor, m.
@@ -844,13 +845,18 @@ impl KalmanFilter {
                 if t_s - since < kf.reset_after_s {
                     return Err(Rejection::Outlier);
                 }
-                // The fixes have disagreed with the filter for too long: believe them.
+                // The fixes have disagreed with the filter for too long: believe them, and the
+                // GPS error model that could not explain them starts again.
                 let c = &mut self.core;
-                c.x.pos_ne_m = z - c.x.gps_bias_ne_m;
+                c.x.pos_ne_m = z;
+                c.x.gps_bias_ne_m = Vector2::zeros();
+                for i in [POS, POS + 1, BP, BP + 1] {
+                    c.p.row_mut(i).fill(0.0);
+                    c.p.column_mut(i).fill(0.0);
+                }
                 for i in 0..2 {
-                    c.p.row_mut(POS + i).fill(0.0);
-                    c.p.column_mut(POS + i).fill(0.0);
-                    c.p[(POS + i, POS + i)] = sd * sd + kf.gps_bias_sd_m * kf.gps_bias_sd_m;
+                    c.p[(POS + i, POS + i)] = sd * sd;
+                    c.p[(BP + i, BP + i)] = kf.gps_bias_sd_m * kf.gps_bias_sd_m;
                 }
                 c.gps_rejected_since = None;
                 c.counters.resets += 1;

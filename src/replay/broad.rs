@@ -237,13 +237,24 @@ pub fn enu_from_sensor(q_nb: &UnitQuaternion<f64>) -> Quat {
 }
 
 /// Runs a trial through the filter that `params` choose: at each sample, the IMU and then the
-/// magnetometer, both turned into body FRD, at the sample's time. Returns q_ES per sample.
+/// magnetometer, both turned into body FRD. Returns q_ES per sample.
+///
+/// Timing: an IMU sample is stamped at the start of the interval it covers, the previous
+/// sample's time (the first one, one period before its own). The recorded rates are the mean
+/// over the interval that ends at their time stamp, as a MEMS IMU's own filter and decimation
+/// make them: integrating the gyro from the truth that way follows it to 3.31° total RMSE in
+/// trial 07 against 4.22° stamped at their own time (10.43 / 9.80° against 10.56 / 10.20° in
+/// trials 01 / 28).
 pub fn replay(trial: &Trial, params: &Params) -> Vec<Quat> {
     let mut filter = NavFilter::new(FilterConfig::from_params(params));
     let mut out = Vec::with_capacity(trial.t_s.len());
     for (i, &t_s) in trial.t_s.iter().enumerate() {
+        let interval_start_s = match i {
+            0 => t_s - trial.t_s.get(1).map_or(0.0, |t1| t1 - t_s),
+            _ => trial.t_s[i - 1],
+        };
         filter.handle(&Measurement {
-            t_s,
+            t_s: interval_start_s,
             sample: Sample::Imu(ImuSample {
                 gyro_rad_s: body_from_sensor(&trial.gyro_s_rad_s[i]),
                 accel_m_s2: body_from_sensor(&trial.accel_s_m_s2[i]),

@@ -76,7 +76,8 @@ fn monterey() -> GeoPoint {
 const UTC_T0_S: f64 = 1_781_546_400.0;
 
 /// The paper's bench and cart gains, K1..K4, with a hard position reset at each fix (the
-/// reading of Fig. 2 under which its bench convergence times come out).
+/// reading of Fig. 2 under which its bench convergence times come out), and the land DGPS's
+/// noise for the Kalman filter.
 fn paper_gains(k2: f64, k4: f64) -> Vec<(&'static str, f64)> {
     vec![
         ("SANS_K1", 0.1),
@@ -84,6 +85,10 @@ fn paper_gains(k2: f64, k4: f64) -> Vec<(&'static str, f64)> {
         ("SANS_K3", 2.0),
         ("SANS_K4", k4),
         ("SANS_KP", 1.0),
+        // The Kalman filter told the land DGPS's noise (filter.md), as a user would configure
+        // the receiver they have; the defaults are the sea's.
+        ("SANS_KF_GPS_SD", 0.3),
+        ("SANS_KF_GPSB_SD", 0.5),
     ]
 }
 

@@ -5,6 +5,7 @@ mod cli;
 mod common;
 mod compare;
 mod estimator;
+mod kalman;
 mod paper;
 mod replay;
 mod robustness;
