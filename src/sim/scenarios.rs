@@ -263,7 +263,13 @@ fn golf_cart() -> ScenarioSpec {
             1.0,
         ),
         current: CurrentField::None,
-        params: paper_gains(0.5, 0.01),
+        params: {
+            // The typed speed is 11.6 ft/s where the cart does 9.5 to 15: told so, the Kalman
+            // filter takes it as the guess it is, and the "current" as what makes up the rest.
+            let mut p = paper_gains(0.5, 0.01);
+            p.extend([("SANS_KF_SPD_SD", 2.0), ("SANS_KF_CUR_SD", 1.0)]);
+            p
+        },
         calibrated_compass: false,
         origin_given: false,
     }
