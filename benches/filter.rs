@@ -1,11 +1,12 @@
 //! Speed of the estimator and of a whole simulated mission.
 //!
-//! Targets (issue 2, on the 2-core CI machine): at most 300 ns per IMU step, and a 1-hour mission
-//! at 100 Hz simulated and filtered in under 1 s. The README holds the measured figures.
+//! Targets (issue 2, on the 2-core CI machine): at most 300 ns per IMU step of the complementary
+//! filter, and a 1-hour mission at 100 Hz simulated and filtered in under 1 s; the Kalman
+//! filter's figures beside them. The README holds the measured figures.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
-use sans::estimator::{ComplementaryFilter, Estimator, FilterConfig};
+use sans::estimator::{Estimator, FilterConfig, FilterKind, NavFilter};
 use sans::measurement::{
     CompassSample, HeadingNorth, ImuSample, Measurement, Sample, WaterSpeedSample,
 };
@@ -45,8 +46,11 @@ fn speed(t_s: f64) -> Measurement {
 
 /// A filter past its calibration, with a compass and a water speed held: every IMU step then
 /// runs the whole attitude, bias and velocity path.
-fn navigating_filter() -> (ComplementaryFilter, f64) {
-    let mut f = ComplementaryFilter::new(FilterConfig::default());
+fn navigating_filter(kind: FilterKind) -> (NavFilter, f64) {
+    let mut f = NavFilter::new(FilterConfig {
+        kind,
+        ..FilterConfig::default()
+    });
     let mut t = 0.0;
     for k in 0..4000u64 {
         t = k as f64 * 0.01;
@@ -61,31 +65,46 @@ fn navigating_filter() -> (ComplementaryFilter, f64) {
 }
 
 fn filter_step(c: &mut Criterion) {
-    let (mut f, mut t) = navigating_filter();
-    let mut k = 0u64;
-    c.bench_function("complementary filter: one IMU step", |b| {
-        b.iter(|| {
-            // Keep the compass and speed live: one of each per 10 IMU steps, as in the unit.
-            t += 0.01;
-            k += 1;
-            f.handle(black_box(&imu(t, k)));
-            if k % 10 == 0 {
-                f.handle(&speed(t));
-                f.handle(&compass(t));
-            }
-        })
-    });
+    for (kind, name) in [
+        (
+            FilterKind::Complementary,
+            "complementary filter: one IMU step",
+        ),
+        (FilterKind::Kalman, "Kalman filter: one IMU step"),
+    ] {
+        let (mut f, mut t) = navigating_filter(kind);
+        let mut k = 0u64;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                // Keep the compass and speed live: one of each per 10 IMU steps, as in the unit.
+                t += 0.01;
+                k += 1;
+                f.handle(black_box(&imu(t, k)));
+                if k % 10 == 0 {
+                    f.handle(&speed(t));
+                    f.handle(&compass(t));
+                }
+            })
+        });
+    }
 }
 
 fn mission(c: &mut Criterion) {
     let mut g = c.benchmark_group("auv-survey");
     g.sample_size(10).measurement_time(Duration::from_secs(8));
-    g.bench_function("1 h at 100 Hz, simulated and filtered", |b| {
-        b.iter(|| {
-            let out = run(&RunRequest::new("auv-survey").duration(3600.0)).unwrap();
-            black_box(out.rows.len())
-        })
-    });
+    for (filter, name) in [
+        (0.0, "1 h at 100 Hz, simulated and filtered (complementary)"),
+        (1.0, "1 h at 100 Hz, simulated and filtered (Kalman)"),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let req = RunRequest::new("auv-survey")
+                    .duration(3600.0)
+                    .set("SANS_FILTER", filter);
+                black_box(run(&req).unwrap().rows.len())
+            })
+        });
+    }
     g.finish();
 }
 

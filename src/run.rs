@@ -8,7 +8,7 @@
 //! ```
 
 use crate::config::Config;
-use crate::estimator::{Estimator, FilterConfig, NavFilter, NavState};
+use crate::estimator::{Estimator, FilterConfig, NavFilter, NavState, Rejection};
 use crate::inputs::{InputStats, Source};
 use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
@@ -604,10 +604,16 @@ fn log_counts(r: &mut RealSensors, nav: &NavState, all: bool) {
             .filter(|s| c.of(**s).rejected > 0)
             .map(|s| format!("{} {}", s.name(), c.of(*s).rejected))
             .collect();
+        let why: Vec<String> = Rejection::ALL
+            .iter()
+            .filter(|r| c.reasons[**r as usize] > 0)
+            .map(|r| format!("{} {}", r.name(), c.reasons[*r as usize]))
+            .collect();
         eprintln!(
-            "sans: filter rejected {} inputs ({})",
+            "sans: filter rejected {} inputs ({}; {})",
             c.total_rejected(),
-            per.join(", ")
+            per.join(", "),
+            why.join(", ")
         );
     }
 }

@@ -14,6 +14,16 @@ pub const GRAVITY_M_S2: f64 = 9.80665;
 /// A GPS fix may be this much older than the state (its latency) and still be fused at its own
 /// time (s): SANS_GPS_LAT's maximum, for acoustic and other late fixes.
 pub const GPS_DELAY_MAX_S: f64 = 10.0;
+/// An IMU sample is held for at most this long; past it the IMU counts as missing (s).
+pub const IMU_HOLD_S: f64 = 0.1;
+/// A compass reading older than this is not used as a reference (s).
+pub const COMPASS_TIMEOUT_S: f64 = 1.0;
+/// A water speed older than this is not used (s). Wheel and paddle sensors report at 1–10 Hz.
+pub const SPEED_TIMEOUT_S: f64 = 2.5;
+/// Depth older than this marks the depth sensor as not live (s); the value itself is held.
+pub const DEPTH_TIMEOUT_S: f64 = 2.0;
+/// GPS counts as live for this long after a fused fix (s).
+pub const GPS_LIVE_S: f64 = 3.0;
 /// A measurement this much older than the state counts toward a clock jump (s) ...
 const CLOCK_JUMP_S: f64 = 1.0;
 /// ... and this many of them in a row re-base the filter's time on the new clock.

@@ -17,7 +17,8 @@
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
     resolve_heading, tilt_from_specific_force, validate, Admission, Alignment, Clock, CompassHeld,
-    MagneticDeclination, GPS_DELAY_MAX_S, GRAVITY_M_S2,
+    MagneticDeclination, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S,
+    GRAVITY_M_S2, IMU_HOLD_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
@@ -26,16 +27,6 @@ use crate::sensors::mag::tilt_compensated_heading_rad;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
 
-/// An IMU sample is held for at most this long; past it the IMU counts as missing (s).
-const IMU_HOLD_S: f64 = 0.1;
-/// A compass reading older than this is not used as a reference (s).
-const COMPASS_TIMEOUT_S: f64 = 1.0;
-/// A water speed older than this is not used (s). Wheel and paddle sensors report at 1–10 Hz.
-const SPEED_TIMEOUT_S: f64 = 2.5;
-/// Depth older than this marks the depth sensor as not live (s); the value itself is held.
-const DEPTH_TIMEOUT_S: f64 = 2.0;
-/// GPS counts as live for this long after a fused fix (s).
-const GPS_LIVE_S: f64 = 3.0;
 /// Time constant of the low-pass on the differentiated water speed (s): a paddle wheel's noise
 /// differentiated at 10 Hz is far larger than any real du/dt.
 const SPEED_RATE_TAU_S: f64 = 2.0;

@@ -33,7 +33,8 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    resolve_heading, validate, Admission, Alignment, Clock, MagneticDeclination, GPS_DELAY_MAX_S,
+    resolve_heading, validate, Admission, Alignment, Clock, MagneticDeclination, COMPASS_TIMEOUT_S,
+    DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
@@ -53,14 +54,6 @@ const SC: usize = 14;
 
 type Mat = SMatrix<f64, N, N>;
 
-/// An IMU sample is held for at most this long; past it the IMU counts as missing (s).
-const IMU_HOLD_S: f64 = 0.1;
-/// A compass or magnetometer reading counts as live for this long (s).
-const COMPASS_LIVE_S: f64 = 1.0;
-/// A water speed older than this is not used (s).
-const SPEED_TIMEOUT_S: f64 = 2.5;
-const DEPTH_TIMEOUT_S: f64 = 2.0;
-const GPS_LIVE_S: f64 = 3.0;
 /// The covariance is propagated, the magnetometer fused and (a unit with no log or GPS) the
 /// velocity held near zero, at most this often (s): the mean field over 20 ms is a better
 /// heading than one noisy sample, and a 15×15 propagation at every 285 Hz IMU sample would be
@@ -387,7 +380,7 @@ impl KalmanFilter {
         let age = |h: Option<f64>, limit: f64| h.is_some_and(|ht| t - ht <= limit);
         match sensor {
             Sensor::Imu => age(c.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
-            Sensor::Compass => age(c.compass_t_s, COMPASS_LIVE_S),
+            Sensor::Compass => age(c.compass_t_s, COMPASS_TIMEOUT_S),
             Sensor::WaterSpeed => age(c.speed.map(|h| h.t_s), SPEED_TIMEOUT_S),
             Sensor::Depth => age(c.depth_t_s, DEPTH_TIMEOUT_S),
             Sensor::Gps => age(c.last_fix_t_s, GPS_LIVE_S),

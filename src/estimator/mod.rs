@@ -202,6 +202,27 @@ pub enum Rejection {
     Outlier,
 }
 
+impl Rejection {
+    pub const ALL: [Rejection; 6] = [
+        Rejection::NotFinite,
+        Rejection::Stale,
+        Rejection::Absurd,
+        Rejection::Jump,
+        Rejection::Quality,
+        Rejection::Outlier,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::NotFinite => "not finite",
+            Rejection::Stale => "stale",
+            Rejection::Absurd => "absurd",
+            Rejection::Jump => "jump",
+            Rejection::Quality => "quality",
+            Rejection::Outlier => "outlier",
+        }
+    }
+}
+
 /// Per-sensor counts of accepted and rejected inputs.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SensorCounters {
