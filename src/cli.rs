@@ -171,6 +171,13 @@ pub enum Command {
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
     },
+    /// Calibrate the compass's deviation table, a magnetometer's hard and soft iron, or the
+    /// gyro biases from your own data (the paper's section III.C), each in the format the unit
+    /// loads.
+    Calibrate {
+        #[command(subcommand)]
+        what: Calibrate,
+    },
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.
@@ -178,5 +185,71 @@ pub enum Command {
         /// Print a configuration file of every default instead (as configs/default.toml).
         #[arg(long)]
         toml: bool,
+    },
+}
+
+/// What `sans calibrate` calibrates.
+#[derive(Debug, Subcommand)]
+pub enum Calibrate {
+    /// The compass deviation table SANS_DEV_000..350 (magnetic = reading + deviation), fitted as
+    /// A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ of the reading ψ: from a swing (a CSV with
+    /// columns reference_deg, the magnetic heading of a transit or pelorus, and compass_deg,
+    /// what the compass read), or with --from-gps from any log `sans replay` reads, against GPS
+    /// course over ground at speed (which includes leeway and the current's set).
+    Compass {
+        /// The swing CSV, or with --from-gps the log.
+        file: std::path::PathBuf,
+        /// Compare the log's compass readings with GPS course over ground.
+        #[arg(long)]
+        from_gps: bool,
+        /// --from-gps: fixes slower over ground than this are not used, m/s.
+        #[arg(long, value_name = "M_S", default_value_t = 1.0, requires = "from_gps")]
+        min_speed: f64,
+        /// --from-gps: fixes whose course turns faster than this are not used, deg/s.
+        #[arg(
+            long,
+            value_name = "DEG_S",
+            default_value_t = 3.0,
+            requires = "from_gps"
+        )]
+        max_turn: f64,
+        /// --from-gps: the magnetic declination, degrees east (default: the heading sentence's
+        /// variation, else the World Magnetic Model at the fix's position and date).
+        #[arg(
+            long,
+            value_name = "DEG",
+            allow_negative_numbers = true,
+            requires = "from_gps"
+        )]
+        decl_deg: Option<f64>,
+        /// --from-gps: a config whose first NMEA [[input]] mounts an NMEA log's instruments (as
+        /// for `sans replay`).
+        #[arg(long, requires = "from_gps")]
+        config: Option<std::path::PathBuf>,
+        /// Write SANS_DEV_EN = 1 and the table into this config file ([params], as --config
+        /// loads it; an existing config keeps its other values).
+        #[arg(long, value_name = "FILE")]
+        write_params: Option<std::path::PathBuf>,
+    },
+    /// Hard and soft iron of a magnetometer from an ellipsoid fit of raw readings taken while
+    /// turning it through every orientation: a CSV with columns mx,my,mz (any one unit) or
+    /// BROAD's mag_x_ut,mag_y_ut,mag_z_ut. Prints the hard_iron and soft_iron keys of its
+    /// [[input]] table (corrected = soft_iron · (raw − hard_iron), sensor axes).
+    Mag {
+        /// The CSV of raw readings.
+        file: std::path::PathBuf,
+        /// Also write the snippet to this file.
+        #[arg(long, value_name = "FILE")]
+        write: Option<std::path::PathBuf>,
+    },
+    /// Gyro biases from a recording at rest: any log `sans replay` reads with IMU samples
+    /// (body axes), or a CSV with t_s,gx,gy,gz[,ax,ay,az] (rad/s, m/s²) or BROAD's columns
+    /// (sensor axes). Refused when the rates or the specific force say it moved.
+    Gyro {
+        /// The recording.
+        log: std::path::PathBuf,
+        /// A config whose [params] give SANS_CAL_S (the unit's own calibration at rest).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
     },
 }

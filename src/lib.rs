@@ -16,6 +16,7 @@
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically.
 
+pub mod calibrate;
 pub mod compare;
 pub mod config;
 pub mod estimator;

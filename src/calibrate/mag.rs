@@ -1,0 +1,218 @@
+//! Hard and soft iron of a 3-axis magnetometer from an ellipsoid fit.
+//!
+//! Turned through every orientation in a uniform field, an ideal magnetometer's readings lie on
+//! a sphere; the vehicle's magnetised parts (hard iron) move its centre, its soft iron and the
+//! sensor's own scale and cross-axis errors make it an ellipsoid. The fit finds the quadric
+//! `(raw − h)ᵀ M (raw − h) = 1` by linear least squares on
+//! `a x² + b y² + c z² + 2f yz + 2g xz + 2h xy + 2p x + 2q y + 2r z = 1`, and gives the unit's
+//! calibration ([`MagCalibration`]: `corrected = soft_iron · (raw − hard_iron)`) as
+//! `hard_iron = h` and `soft_iron = R · M^½`, the symmetric square root scaled by R = det(M)^(−1/6)
+//! so that its determinant is 1: the corrected field has the ellipsoid's mean radius, in the
+//! file's unit, and lies on a sphere. Sensor axes throughout (the `[[input]]` keys are applied
+//! before `axes`); any unit, kept.
+
+use super::CalibError;
+use crate::sensors::mag::MagCalibration;
+use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
+
+/// Fewer readings than this do not fit nine coefficients with any redundancy.
+pub const MIN_SAMPLES: usize = 30;
+/// The smallest spread of the readings' directions (the least eigenvalue of the covariance of
+/// the corrected unit vectors; a full sphere gives 1/3, a level turn, a circle, 0): below it
+/// the readings cover too few orientations to tell an ellipsoid from a sphere.
+pub const MIN_DIRECTION_SPREAD: f64 = 0.01;
+
+/// The spread of the field's strength over the readings, in the file's unit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spread {
+    pub mean: f64,
+    /// Standard deviation of |B|.
+    pub std: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    fn of(magnitudes: impl Iterator<Item = f64>) -> Spread {
+        let v: Vec<f64> = magnitudes.collect();
+        let n = v.len().max(1) as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+        Spread {
+            mean,
+            std,
+            min: v.iter().cloned().fold(f64::INFINITY, f64::min),
+            max: v.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+    /// Standard deviation as a percentage of the mean.
+    pub fn std_percent(&self) -> f64 {
+        100.0 * self.std / self.mean
+    }
+}
+
+/// A fitted calibration and what it did to the data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MagFit {
+    pub calibration: MagCalibration,
+    /// The corrected field's strength (the ellipsoid's mean radius), file unit.
+    pub radius: f64,
+    pub samples: usize,
+    /// |raw| and |corrected| over the readings.
+    pub before: Spread,
+    pub after: Spread,
+    /// The least eigenvalue of the corrected directions' covariance ([`MIN_DIRECTION_SPREAD`]).
+    pub direction_spread: f64,
+}
+
+/// Fits hard and soft iron to raw readings (sensor axes, any one unit).
+pub fn fit(raw: &[[f64; 3]]) -> Result<MagFit, CalibError> {
+    if raw.len() < MIN_SAMPLES {
+        return Err(CalibError::Data(format!(
+            "{} magnetometer readings: at least {MIN_SAMPLES} are needed, taken while turning the sensor through every orientation",
+            raw.len()
+        )));
+    }
+    if raw.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(CalibError::Data(
+            "a magnetometer reading is not a finite number".into(),
+        ));
+    }
+    let n = raw.len();
+    let v: Vec<Vector3<f64>> = raw.iter().map(|r| Vector3::from(*r)).collect();
+    // Centred and scaled to order one: the squares of raw counts would ruin the conditioning.
+    let mean = v.iter().sum::<Vector3<f64>>() / n as f64;
+    let scale = (v.iter().map(|x| (x - mean).norm_squared()).sum::<f64>() / n as f64).sqrt();
+    if !(scale > 0.0) {
+        return Err(CalibError::Data(
+            "every magnetometer reading is the same: the sensor was not turned".into(),
+        ));
+    }
+    let u: Vec<Vector3<f64>> = v.iter().map(|x| (x - mean) / scale).collect();
+    let d = DMatrix::from_fn(n, 9, |i, j| {
+        let (x, y, z) = (u[i].x, u[i].y, u[i].z);
+        match j {
+            0 => x * x,
+            1 => y * y,
+            2 => z * z,
+            3 => 2.0 * y * z,
+            4 => 2.0 * x * z,
+            5 => 2.0 * x * y,
+            6 => 2.0 * x,
+            7 => 2.0 * y,
+            _ => 2.0 * z,
+        }
+    });
+    let svd = d.svd(true, true);
+    let s = &svd.singular_values;
+    let poorly_covered = || {
+        CalibError::Data(
+            "the readings cover too few orientations for an ellipsoid (a level turn is a circle): turn the sensor through every orientation, nose up and down, rolled both ways".into(),
+        )
+    };
+    if s.min() < 1e-6 * s.max() {
+        return Err(poorly_covered());
+    }
+    let coef = svd
+        .solve(&DVector::from_element(n, 1.0), 1e-12)
+        .map_err(|e| CalibError::Data(format!("least squares failed: {e}")))?;
+    let (a, b, c, f, g, h) = (coef[0], coef[1], coef[2], coef[3], coef[4], coef[5]);
+    let quad = Matrix3::new(a, h, g, h, b, f, g, f, c);
+    let lin = Vector3::new(coef[6], coef[7], coef[8]);
+    let not_ellipsoid = || {
+        CalibError::Data(
+            "the readings do not lie on an ellipsoid (the fit is another quadric): a field that changed while recording (a magnet, a motor), or too few orientations".into(),
+        )
+    };
+    let inv = quad.try_inverse().ok_or_else(not_ellipsoid)?;
+    let centre_u = -(inv * lin);
+    let k = 1.0 + centre_u.dot(&(quad * centre_u));
+    if !(k > 0.0) {
+        return Err(not_ellipsoid());
+    }
+    let m_u = quad / k;
+    let eig = SymmetricEigen::new(m_u);
+    if eig.eigenvalues.iter().any(|&l| !(l > 0.0)) {
+        return Err(not_ellipsoid());
+    }
+    // Back to the file's unit: raw = mean + scale·u, so M_raw = M_u / scale².
+    let eigenvalues_raw = eig.eigenvalues / (scale * scale);
+    let radius = eigenvalues_raw.iter().product::<f64>().powf(-1.0 / 6.0);
+    let sqrt_m = eig.eigenvectors
+        * Matrix3::from_diagonal(&eigenvalues_raw.map(f64::sqrt))
+        * eig.eigenvectors.transpose();
+    let soft = sqrt_m * radius;
+    let hard = mean + centre_u * scale;
+    let calibration = MagCalibration {
+        hard_iron: hard.into(),
+        soft_iron: std::array::from_fn(|i| std::array::from_fn(|j| soft[(i, j)])),
+    };
+    let corrected: Vec<Vector3<f64>> = v.iter().map(|x| soft * (x - hard)).collect();
+    // How many orientations the readings cover, on the corrected sphere.
+    let dirs: Vec<Vector3<f64>> = corrected.iter().map(|c| c / c.norm().max(1e-300)).collect();
+    let dir_mean = dirs.iter().sum::<Vector3<f64>>() / n as f64;
+    let cov = dirs
+        .iter()
+        .map(|d| (d - dir_mean) * (d - dir_mean).transpose())
+        .sum::<Matrix3<f64>>()
+        / n as f64;
+    let direction_spread = SymmetricEigen::new(cov).eigenvalues.min();
+    if direction_spread < MIN_DIRECTION_SPREAD {
+        return Err(CalibError::Data(format!(
+            "the readings' directions spread {direction_spread:.4} in their narrowest axis (at least {MIN_DIRECTION_SPREAD}; a full sphere 0.333): turn the sensor through every orientation, nose up and down, rolled both ways"
+        )));
+    }
+    let fit = MagFit {
+        calibration,
+        radius,
+        samples: n,
+        before: Spread::of(v.iter().map(|x| x.norm())),
+        after: Spread::of(corrected.iter().map(|c| c.norm())),
+        direction_spread,
+    };
+    if ![fit.radius, fit.after.std, fit.before.std]
+        .iter()
+        .all(|x| x.is_finite())
+        || fit.calibration.hard_iron.iter().any(|x| !x.is_finite())
+    {
+        return Err(not_ellipsoid());
+    }
+    Ok(fit)
+}
+
+/// Reads raw readings from a CSV: columns `mx,my,mz` (any one unit), or BROAD's
+/// `mag_x_ut,mag_y_ut,mag_z_ut`, other columns ignored.
+pub fn read_raw(path: &std::path::Path) -> Result<Vec<[f64; 3]>, CalibError> {
+    let t = super::read_csv(
+        path,
+        &[
+            &["mx", "mag_x_ut", "mag_x"],
+            &["my", "mag_y_ut", "mag_y"],
+            &["mz", "mag_z_ut", "mag_z"],
+        ],
+    )?;
+    Ok(t.rows.iter().map(|r| [r[0], r[1], r[2]]).collect())
+}
+
+/// The `[[input]]` keys of a fit, TOML, to paste into the magnetometer's table.
+pub fn snippet(fit: &MagFit, source: &str) -> String {
+    let c = &fit.calibration;
+    let row = |r: &[f64; 3]| format!("[{:.6}, {:.6}, {:.6}]", r[0], r[1], r[2]);
+    format!(
+        "# sans calibrate mag {source}: {} readings; |B| {:.3} ± {:.3} ({:.2} %) before, {:.3} ± {:.3} ({:.2} %) after, in the file's unit\n\
+         # Paste into the magnetometer's [[input]] table (sensor axes; corrected = soft_iron · (raw − hard_iron)):\n\
+         hard_iron = {}\n\
+         soft_iron = [{}, {}, {}]\n",
+        fit.samples,
+        fit.before.mean,
+        fit.before.std,
+        fit.before.std_percent(),
+        fit.after.mean,
+        fit.after.std,
+        fit.after.std_percent(),
+        row(&c.hard_iron),
+        row(&c.soft_iron[0]),
+        row(&c.soft_iron[1]),
+        row(&c.soft_iron[2]),
+    )
+}
