@@ -133,7 +133,7 @@ fn largest_gap_deg(readings_deg: &[f64]) -> f64 {
 pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
     if pairs.len() < MIN_POINTS {
         return Err(CalibError::Data(format!(
-            "{} compass readings: at least {MIN_POINTS} are needed, over all headings (the paper swung the compass through 360° every 10°: 36)",
+            "{} points (swing readings, or for --from-gps 10° sectors with enough pairs): at least {MIN_POINTS} are needed, over all headings (the paper swung the compass through 360° every 10°: 36)",
             pairs.len()
         )));
     }

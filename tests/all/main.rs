@@ -1,6 +1,7 @@
 //! One integration-test binary with a module per topic (it links once).
 
 mod broad;
+mod calibrate;
 mod cli;
 mod common;
 mod compare;
