@@ -87,7 +87,7 @@ pub fn estimate(d: &RestData, cal_s: f64) -> Result<GyroBias, CalibError> {
         )));
     }
     let duration_s = d.t_s[n - 1] - d.t_s[0];
-    if !(duration_s >= MIN_DURATION_S) {
+    if duration_s.is_nan() || duration_s < MIN_DURATION_S {
         return Err(CalibError::Data(format!(
             "{duration_s:.1} s at rest: at least {MIN_DURATION_S} s are needed (the unit itself takes SANS_CAL_S, 20 s)"
         )));
@@ -227,7 +227,7 @@ pub fn from_csv(path: &std::path::Path) -> Result<RestData, CalibError> {
             .map(|r| Vector3::new(r[0], r[1], r[2]))
             .collect();
     }
-    if d.t_s.windows(2).any(|w| !(w[1] >= w[0])) {
+    if d.t_s.windows(2).any(|w| w[1] < w[0]) {
         return Err(CalibError::Content {
             path: path.display().to_string(),
             why: "t_s goes backwards".into(),

@@ -83,7 +83,7 @@ pub fn fit(raw: &[[f64; 3]]) -> Result<MagFit, CalibError> {
     // Centred and scaled to order one: the squares of raw counts would ruin the conditioning.
     let mean = v.iter().sum::<Vector3<f64>>() / n as f64;
     let scale = (v.iter().map(|x| (x - mean).norm_squared()).sum::<f64>() / n as f64).sqrt();
-    if !(scale > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         return Err(CalibError::Data(
             "every magnetometer reading is the same: the sensor was not turned".into(),
         ));
@@ -127,12 +127,12 @@ pub fn fit(raw: &[[f64; 3]]) -> Result<MagFit, CalibError> {
     let inv = quad.try_inverse().ok_or_else(not_ellipsoid)?;
     let centre_u = -(inv * lin);
     let k = 1.0 + centre_u.dot(&(quad * centre_u));
-    if !(k > 0.0) {
+    if k.is_nan() || k <= 0.0 {
         return Err(not_ellipsoid());
     }
     let m_u = quad / k;
     let eig = SymmetricEigen::new(m_u);
-    if eig.eigenvalues.iter().any(|&l| !(l > 0.0)) {
+    if eig.eigenvalues.iter().any(|&l| l.is_nan() || l <= 0.0) {
         return Err(not_ellipsoid());
     }
     // Back to the file's unit: raw = mean + scale·u, so M_raw = M_u / scale².

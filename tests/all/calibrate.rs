@@ -458,7 +458,8 @@ fn gyro_bias_is_recovered_at_rest_and_refused_when_moving() {
     assert!(out.contains("x +0.0100"), "{out}");
 
     // Turning back and forth, turning steadily, tilting slowly, vibrating: refused.
-    let cases: [(&str, Box<dyn Fn(f64) -> (Vector3<f64>, Vector3<f64>)>, &str); 4] = [
+    type Motion = Box<dyn Fn(f64) -> (Vector3<f64>, Vector3<f64>)>;
+    let cases: [(&str, Motion, &str); 4] = [
         (
             "rocking.csv",
             Box::new(|t: f64| {

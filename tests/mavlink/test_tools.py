@@ -1,0 +1,91 @@
+"""tools/sans_params.py and tools/live_current.py against a real `sans run` on loopback UDP."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import ROOT
+
+PARAMS = ROOT / "tools" / "sans_params.py"
+LIVE = ROOT / "tools" / "live_current.py"
+
+
+def tool(script, unit, *args, timeout=60):
+    return subprocess.run([sys.executable, str(script), "--connect", f"udpout:127.0.0.1:{unit.port}", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def parse_mavproxy(text):
+    return {n: float(v) for n, v in (line.split() for line in text.splitlines() if line and not line.startswith("#"))}
+
+
+def test_params_list_get_set_save_load_round_trip(unit_factory, tmp_path):
+    unit = unit_factory("--speedup", "5")
+    listed = tool(PARAMS, unit, "list")
+    assert listed.returncode == 0, listed.stderr
+    values = parse_mavproxy(listed.stdout)
+    assert len(values) >= 37 + 10 and values["SANS_K2"] == 0.1
+    only_dev = parse_mavproxy(tool(PARAMS, unit, "list", "SANS_DEV_0*").stdout)
+    assert len(only_dev) == 10
+
+    got = tool(PARAMS, unit, "get", "SANS_K4", "SANS_NOPE")
+    assert got.returncode == 1
+    assert parse_mavproxy(got.stdout) == {"SANS_K4": values["SANS_K4"]}
+    assert "SANS_NOPE: no such parameter" in got.stderr
+
+    s = tool(PARAMS, unit, "set", "SANS_K2", "0.25", "SANS_DEV_120", "-2.5")
+    assert s.returncode == 0, s.stderr
+    assert parse_mavproxy(tool(PARAMS, unit, "get", "SANS_K2", "SANS_DEV_120").stdout) == {
+        "SANS_K2": 0.25, "SANS_DEV_120": -2.5}
+    bad = tool(PARAMS, unit, "set", "SANS_K1", "50")
+    assert bad.returncode == 1 and "SANS_K1 = 50.0: refused, the unit keeps 0.1" in bad.stderr
+
+    qgc = tmp_path / "unit.param"
+    assert tool(PARAMS, unit, "save", str(qgc)).returncode == 0
+    lines = qgc.read_text().splitlines()
+    assert lines[0].startswith("# Onboard parameters for Vehicle 1")
+    rows = [line.split("\t") for line in lines if not line.startswith("#")]
+    assert len(rows) == len(values)
+    assert all(len(r) == 5 and r[0] == "1" and r[1] == "1" and r[4] == "9" for r in rows)
+    by_name = {r[2]: float(r[3]) for r in rows}
+    assert by_name["SANS_K2"] == 0.25 and by_name["SANS_DEV_120"] == -2.5
+
+    mp = tmp_path / "unit-mavproxy.param"
+    assert tool(PARAMS, unit, "save", str(mp), "--format", "mavproxy").returncode == 0
+    assert parse_mavproxy(mp.read_text()) == by_name
+
+    # Change two, then load the QGC file back: both restored. And a MAVProxy file loads too.
+    assert tool(PARAMS, unit, "set", "SANS_K2", "0.5", "SANS_DEV_120", "1").returncode == 0
+    loaded = tool(PARAMS, unit, "load", str(qgc))
+    assert loaded.returncode == 0, loaded.stderr
+    assert f"loaded {len(rows)} of {len(rows)}" in loaded.stderr
+    now = parse_mavproxy(tool(PARAMS, unit, "list").stdout)
+    assert now["SANS_K2"] == 0.25 and now["SANS_DEV_120"] == -2.5
+    small = tmp_path / "small.param"
+    small.write_text("# hand-written, MAVProxy style\nSANS_K2 0.3\nSANS_DEV_010,1.5\n")
+    assert tool(PARAMS, unit, "load", str(small)).returncode == 0
+    assert parse_mavproxy(tool(PARAMS, unit, "get", "SANS_K2", "SANS_DEV_010").stdout) == {
+        "SANS_K2": 0.3, "SANS_DEV_010": 1.5}
+
+    broken = tmp_path / "broken.param"
+    broken.write_text("SANS_K2 zero\n")
+    b = tool(PARAMS, unit, "load", str(broken))
+    assert b.returncode == 2 and "line 1: SANS_K2 = 'zero' is not a number" in b.stderr
+
+
+def test_live_current_headless_prints_the_current_for_a_few_seconds(unit_factory):
+    unit = unit_factory("--speedup", "5")
+    r = tool(LIVE, unit, "--csv", "--duration", "4")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "t_s,current_n_m_s,current_e_m_s,current_n_sigma_m_s,current_e_sigma_m_s,quality_pct,flags"
+    rows = [line.split(",") for line in lines[1:]]
+    # SANS_SR_CUR is 1 Hz of the unit's clock: about 4 a second at --speedup 5, less startup.
+    assert len(rows) >= 3, r.stdout
+    times = [float(x[0]) for x in rows]
+    assert times == sorted(times) and times[-1] > times[0]
+    for x in rows:
+        assert len(x) == 7
+        n, e = float(x[1]), float(x[2])
+        assert abs(n) < 5 and abs(e) < 5
+        assert 0 <= int(x[5]) <= 100
