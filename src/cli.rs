@@ -171,6 +171,16 @@ pub enum Command {
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
     },
+    /// Draw a run's CSV (of `sans sim` or `sans replay`) as figures like the paper's, PNG and
+    /// SVG: the north/east track, heading, current, attitude and horizontal error. Figures
+    /// whose columns the CSV lacks are skipped with a note; the files written are listed.
+    Plot {
+        /// The CSV (columns by header name; see "The CSV" in the README).
+        csv: std::path::PathBuf,
+        /// The directory for the figures (created if need be).
+        #[arg(long, value_name = "DIR")]
+        out: std::path::PathBuf,
+    },
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.

@@ -15,6 +15,7 @@
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically.
+//! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures.
 
 pub mod compare;
 pub mod config;
@@ -26,6 +27,7 @@ pub mod measurement;
 pub mod offline;
 pub mod param_file;
 pub mod params;
+pub mod plot;
 pub mod replay;
 pub mod run;
 pub mod sensors;

@@ -232,6 +232,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             );
             Ok(())
         }
+        Command::Plot { csv, out } => plot(&csv, &out),
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
@@ -247,6 +248,33 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             Ok(())
         }
     }
+}
+
+/// `sans plot`: the figures of a run's CSV; the files written on standard output, one a line,
+/// and a note on standard error for each figure skipped.
+fn plot(csv: &std::path::Path, out: &std::path::Path) -> Result<(), Failure> {
+    use sans::plot::PlotError;
+    let outcome = sans::plot::plot(csv, out).map_err(|e| Failure {
+        // Bad input is the user's to fix (2); an output that cannot be written is a failure (1).
+        code: match e {
+            PlotError::OutDir { .. } | PlotError::Write { .. } => 1,
+            _ => 2,
+        },
+        message: e.to_string(),
+    })?;
+    for (name, why) in &outcome.skipped {
+        eprintln!("sans: {name} skipped: {why}");
+    }
+    for path in &outcome.written {
+        println!("{}", path.display());
+    }
+    eprintln!(
+        "sans: {} figures ({} files) in {}",
+        outcome.written.len() / 2,
+        outcome.written.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 /// ~/.local/state/sans/params.toml (the XDG state directory), or ./sans-params.toml without a
