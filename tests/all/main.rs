@@ -7,5 +7,6 @@ mod compare;
 mod estimator;
 mod kalman;
 mod paper;
+mod plot;
 mod replay;
 mod robustness;
