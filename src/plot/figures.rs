@@ -291,8 +291,41 @@ fn near_deg(reference: &[f64], y: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// An unwrapped heading spanning more than this (°) is drawn wrapped in [0, 360) instead: an
+/// hour of tacking would otherwise climb to headings of −600° that no one reads at a glance.
+const MAX_UNWRAPPED_SPAN_DEG: f64 = 540.0;
+
+/// Headings as drawn: unwrapped ([`unwrap_deg`]) unless that spans more than
+/// [`MAX_UNWRAPPED_SPAN_DEG`], then as they are in [0, 360); and whether they were unwrapped.
+fn display_deg(y: &[f64]) -> (Vec<f64>, bool) {
+    let u = unwrap_deg(y);
+    let finite = u.iter().copied().filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    if hi - lo <= MAX_UNWRAPPED_SPAN_DEG {
+        (u, true)
+    } else {
+        (y.to_vec(), false)
+    }
+}
+
+/// A reference heading drawn beside [`display_deg`]'s: turned to the estimate when that was
+/// unwrapped, as it is otherwise.
+fn beside_deg(estimate: &[f64], y: &[f64], unwrapped: bool) -> Vec<f64> {
+    if unwrapped {
+        near_deg(estimate, y)
+    } else {
+        y.to_vec()
+    }
+}
+
 /// Points (x[i], y[i]) where both are numbers, split at gaps (NaN).
 fn lines(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
+    split_lines(x, y, false)
+}
+
+/// [`lines`], also split where an angle in [0, 360) wraps (a jump of over 180°) when `wraps`,
+/// so that no line crosses the chart.
+fn split_lines(x: &[f64], y: &[f64], wraps: bool) -> Vec<Vec<(f64, f64)>> {
     let mut parts: Vec<Vec<(f64, f64)>> = Vec::new();
     let mut cur: Vec<(f64, f64)> = Vec::new();
     for (&a, &b) in x.iter().zip(y) {
@@ -301,6 +334,9 @@ fn lines(x: &[f64], y: &[f64]) -> Vec<Vec<(f64, f64)>> {
                 parts.push(std::mem::take(&mut cur));
             }
             continue;
+        }
+        if wraps && cur.last().is_some_and(|p| (b - p.1).abs() > 180.0) {
+            parts.push(std::mem::take(&mut cur));
         }
         cur.push((a, b));
     }
@@ -452,14 +488,21 @@ fn heading(t: &Table, ctx: &Context) -> Result<Figure, String> {
                 .into(),
         );
     }
-    let mut p = Panel::new(TIME, "heading (deg from true north, unwrapped)");
-    let yaw = unwrap_deg(yaw);
+    let (yaw, unwrapped) = display_deg(yaw);
+    let mut p = Panel::new(
+        TIME,
+        if unwrapped {
+            "heading (deg from true north, unwrapped)"
+        } else {
+            "heading (deg from true north)"
+        },
+    );
     // The fixes first, under the lines.
     let mut course_deg = vec![f64::NAN; time.len()];
     for &(row, deg) in &course {
         course_deg[row] = deg;
     }
-    let course_deg = near_deg(&yaw, &course_deg);
+    let course_deg = beside_deg(&yaw, &course_deg, unwrapped);
     p.push(Series {
         label: "GPS course over ground (fix to fix)".into(),
         color: FIX_FUSED,
@@ -469,9 +512,16 @@ fn heading(t: &Table, ctx: &Context) -> Result<Figure, String> {
             .map(|&(row, _)| (time[row], course_deg[row]))
             .collect()],
     });
-    p.push(line("filtered (yaw_deg)", ESTIMATE, 3, lines(time, &yaw)));
+    let wraps = !unwrapped;
+    p.push(line(
+        "filtered (yaw_deg)",
+        ESTIMATE,
+        3,
+        split_lines(time, &yaw, wraps),
+    ));
     if let Some(ty) = truth {
-        p.push(line("truth", TRUTH, 1, lines(time, &near_deg(&yaw, ty))));
+        let ty = beside_deg(&yaw, ty, unwrapped);
+        p.push(line("truth", TRUTH, 1, split_lines(time, &ty, wraps)));
     }
     Ok(Figure {
         name: "heading",

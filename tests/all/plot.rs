@@ -276,7 +276,11 @@ fn a_replay_of_the_sailing_log_shows_its_fixes_used_and_withheld() {
             (
                 "heading",
                 figures::FIGURE_PX,
-                &["GPS course over ground (fix to fix)"],
+                // An hour of tacking: drawn in [0, 360), not unwrapped to -600 degrees.
+                &[
+                    "GPS course over ground (fix to fix)",
+                    "\nheading (deg from true north)\n</text>",
+                ],
             ),
             ("current", figures::FIGURE_PX, &["current north (m/s)"]),
             (
