@@ -8,5 +8,6 @@ mod compare;
 mod estimator;
 mod kalman;
 mod paper;
+mod plot;
 mod replay;
 mod robustness;
