@@ -26,6 +26,29 @@ pub enum LogFormat {
     Broad,
 }
 
+/// What `sans tune` minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TuneObjective {
+    /// Dead reckoning with GPS withheld: mean error at the first fix after each window, m.
+    Dr,
+    /// RMS total attitude error against --reference, deg.
+    Attitude,
+}
+
+const TUNE_HELP: &str = "\
+Objectives:
+  dr        GPS withheld in each window (--outage, or back-to-back --dr-windows from
+            --dr-start); the error is the horizontal distance from the estimate, carried to
+            the fix's time, to the first logged fix used after the window; the mean over
+            the windows, m.
+  attitude  The RMS over the output rows from SANS_CAL_S on (inside the reference's span)
+            of the total rotation angle between the filter's attitude and the reference's
+            (roll and pitch interpolated linearly, yaw across its wrap), deg.
+
+Values are searched inside their registry ranges (value = min + (max - min) * logistic(u));
+the result is rounded to 4 significant digits and kept only if it beats the start.
+The search is deterministic: the same log and arguments give the same gains.";
+
 #[derive(Debug, Parser)]
 #[command(
     name = "sans",
@@ -52,8 +75,13 @@ pub enum Command {
         #[command(flatten)]
         overrides: Overrides,
         /// The output CSV ("-" for standard output).
-        #[arg(long)]
-        out: String,
+        #[arg(long, required_unless_present = "record")]
+        out: Option<String>,
+        /// Also write the simulated sensors' output as a SANS-RECORD recording (the line
+        /// protocol for the IMU, compass, water speed and depth; NMEA ZDA and GGA for GPS), for
+        /// `sans replay` and `sans tune`. Every fix is recorded, --gps-outage or not.
+        #[arg(long, value_name = "FILE")]
+        record: Option<std::path::PathBuf>,
     },
     /// The main job: the unit as a MAVLink component, on the real sensors of the config's
     /// [[input]] tables, or on its built-in simulation in real time when there are none.
@@ -168,6 +196,61 @@ pub enum Command {
         #[arg(long)]
         config: Option<std::path::PathBuf>,
         /// Set a parameter for every source, NAME=VALUE (repeatable).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
+    },
+    /// Find the gains that minimise an error on a log (a recording, an NMEA 0183 log, a .tlog)
+    /// with Nelder-Mead: the dead-reckoning error with GPS withheld, or the attitude error
+    /// against a reference. Prints the gains and the error before and after.
+    #[command(after_long_help = TUNE_HELP)]
+    Tune {
+        /// The log, as `sans replay` reads it.
+        log: std::path::PathBuf,
+        /// What to minimise: `dr`, the mean dead-reckoning error (m) at the first fix after
+        /// each window without GPS; `attitude`, the RMS total attitude error (deg) against
+        /// --reference.
+        #[arg(long, value_enum, default_value_t = TuneObjective::Dr)]
+        objective: TuneObjective,
+        /// Withhold GPS in this window, START_S:END_S, s on the log's clock (repeatable; all in
+        /// one replay). Without it, --dr-windows.
+        #[arg(long = "outage", value_name = "START_S:END_S")]
+        outages: Vec<String>,
+        /// Without --outage: back-to-back windows of this many seconds, each replayed on its
+        /// own, as `sans replay --dr-windows`.
+        #[arg(
+            long,
+            value_name = "SECONDS",
+            default_value_t = 192.0,
+            allow_negative_numbers = true
+        )]
+        dr_windows: f64,
+        /// Where the first window starts, s on the log's clock (an NMEA log's from its first fix).
+        #[arg(
+            long,
+            value_name = "SECONDS",
+            default_value_t = 300.0,
+            allow_negative_numbers = true
+        )]
+        dr_start: f64,
+        /// The reference attitude of --objective attitude: a CSV with t_s and roll_deg,
+        /// pitch_deg, yaw_deg (or the true_* columns of a `sans sim --out` CSV).
+        #[arg(long, value_name = "FILE.csv")]
+        reference: Option<std::path::PathBuf>,
+        /// The parameters to tune, comma-separated registry names (K1 is short for SANS_K1).
+        /// Default: K3,K4 for dr (the paper's bench gains), K1,K2 for attitude (the tilt table's
+        /// and the compass's).
+        #[arg(long, value_delimiter = ',', value_name = "K1,K2,...")]
+        tune: Vec<String>,
+        /// Nelder-Mead iterations at most (each replays the log once to three times).
+        #[arg(long, default_value_t = sans::tune::DEFAULT_MAX_ITERS)]
+        max_iters: u64,
+        /// Write the tuned parameters to this file in the [params] format of --config.
+        #[arg(long, value_name = "FILE")]
+        write_params: Option<std::path::PathBuf>,
+        /// A TOML configuration whose [params] apply after the log's own, before --set.
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
+        /// Set a parameter, NAME=VALUE (repeatable): the tuning starts from these values.
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
     },

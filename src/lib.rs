@@ -15,6 +15,7 @@
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically.
+//! * [`tune`]: `sans tune`, the gains that minimise an error on a log (Nelder–Mead).
 
 pub mod compare;
 pub mod config;
@@ -30,3 +31,4 @@ pub mod replay;
 pub mod run;
 pub mod sensors;
 pub mod sim;
+pub mod tune;

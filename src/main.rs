@@ -47,6 +47,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             duration,
             overrides,
             out,
+            record,
         } => {
             let mut req = RunRequest::new(&scenario).seed(seed);
             req.duration_s = duration;
@@ -54,10 +55,17 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             req.sets = o.sets;
             req.gps_outages = o.outages;
             req.validate()?;
-            // Open the output before running: an unwritable path fails before minutes of simulation.
-            let mut sink = open_out(&out)?;
+            // Open the outputs before running: an unwritable path fails before minutes of simulation.
+            let mut sink = out.as_deref().map(open_out).transpose()?;
+            if let Some(path) = &record {
+                record_simulation(&req, path)?;
+            }
+            let Some(sink) = sink.as_mut() else {
+                return Ok(());
+            };
+            let out = out.unwrap_or_default();
             let result = offline::run(&req)?;
-            offline::write_csv(&result.rows, false, std::io::BufWriter::new(&mut sink)).map_err(
+            offline::write_csv(&result.rows, false, std::io::BufWriter::new(sink)).map_err(
                 |e| Failure {
                     code: 1,
                     message: format!("cannot write '{out}': {e}"),
@@ -232,6 +240,34 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             );
             Ok(())
         }
+        Command::Tune {
+            log,
+            objective,
+            outages,
+            dr_windows,
+            dr_start,
+            reference,
+            tune,
+            max_iters,
+            write_params,
+            config,
+            sets,
+        } => tune_command(TuneArgs {
+            log,
+            objective,
+            outages,
+            dr_windows,
+            dr_start,
+            reference,
+            tune,
+            max_iters,
+            write_params,
+            overrides: cli::Overrides {
+                config,
+                sets,
+                gps_outages: Vec::new(),
+            },
+        }),
         Command::Scenarios => {
             for s in sans::sim::SCENARIOS {
                 println!("{:<14} {}", s.name, s.summary);
@@ -487,4 +523,246 @@ fn replay_broad(
         None => eprintln!("sans: no truth columns: no BROAD RMSE"),
     }
     Ok(())
+}
+
+/// `sans sim --record FILE`: the simulated sensors as a recording, written beside the file and
+/// renamed over it when complete.
+fn record_simulation(req: &RunRequest, path: &std::path::Path) -> Result<(), Failure> {
+    let cannot = |e: std::io::Error| Failure {
+        code: 1,
+        message: format!("cannot write '{}': {e}", path.display()),
+    };
+    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+    tmp_name.push(format!(".tmp-{}", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let file = std::fs::File::create(&tmp).map_err(cannot)?;
+    let written = sans::tune::sim_record::record(req, std::io::BufWriter::new(file))?;
+    let done = written.and_then(|d| std::fs::rename(&tmp, path).map(|_| d));
+    match done {
+        Ok(d) => {
+            eprintln!(
+                "sans: recorded {:.0} s of {} (seed {}) to {}: {} chunks, {} GPS fixes",
+                d.duration_s,
+                req.scenario,
+                req.seed,
+                path.display(),
+                d.chunks,
+                d.gps_fixes
+            );
+            Ok(())
+        }
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(cannot(e))
+        }
+    }
+}
+
+struct TuneArgs {
+    log: std::path::PathBuf,
+    objective: cli::TuneObjective,
+    outages: Vec<String>,
+    dr_windows: f64,
+    dr_start: f64,
+    reference: Option<std::path::PathBuf>,
+    tune: Vec<String>,
+    max_iters: u64,
+    write_params: Option<std::path::PathBuf>,
+    overrides: cli::Overrides,
+}
+
+/// `sans tune`: every argument checked before the log is read, then the search.
+fn tune_command(a: TuneArgs) -> Result<(), Failure> {
+    use sans::tune::{self, DrWindows, Objective};
+    let Read {
+        sets: user, config, ..
+    } = read_overrides(&a.overrides)?;
+    let names = if a.tune.is_empty() {
+        match a.objective {
+            cli::TuneObjective::Dr => vec!["SANS_K3".to_string(), "SANS_K4".to_string()],
+            cli::TuneObjective::Attitude => vec!["SANS_K1".to_string(), "SANS_K2".to_string()],
+        }
+    } else {
+        a.tune.clone()
+    };
+    let tuned = tune::resolve_names(&names).map_err(|e| bad_args(e.to_string()))?;
+    if a.max_iters == 0 {
+        return Err(bad_args("--max-iters must be at least 1".into()));
+    }
+    let outages = a
+        .outages
+        .iter()
+        .map(|g| {
+            g.parse::<Outage>().map_err(|_| {
+                bad_args(format!(
+                    "--outage '{g}' is not START_S:END_S with 0 <= START_S < END_S"
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let objective_kind = a.objective;
+    if objective_kind == cli::TuneObjective::Attitude && !outages.is_empty() {
+        return Err(bad_args(
+            "--outage is for --objective dr; attitude is measured with GPS".into(),
+        ));
+    }
+    if objective_kind == cli::TuneObjective::Dr && a.reference.is_some() {
+        return Err(bad_args("--reference is for --objective attitude".into()));
+    }
+    if !(a.dr_windows.is_finite() && a.dr_windows > 0.0) {
+        return Err(bad_args(format!(
+            "--dr-windows {} is not a positive number of seconds",
+            a.dr_windows
+        )));
+    }
+    if !(a.dr_start.is_finite() && a.dr_start >= 0.0) {
+        return Err(bad_args(format!(
+            "--dr-start {} is not a number of seconds >= 0",
+            a.dr_start
+        )));
+    }
+    let reference = match (objective_kind, &a.reference) {
+        (cli::TuneObjective::Attitude, None) => return Err(bad_args(
+            "--objective attitude needs --reference FILE.csv (t_s, roll_deg, pitch_deg, yaw_deg)"
+                .into(),
+        )),
+        (cli::TuneObjective::Attitude, Some(path)) => {
+            Some(tune::Reference::load(path).map_err(|e| bad_args(e.to_string()))?)
+        }
+        _ => None,
+    };
+    let mut check = sans::params::Params::default();
+    for (n, v) in &user {
+        check.set(n, *v).map_err(RunError::from)?;
+    }
+    // Fail on an unwritable --write-params now, not after minutes of tuning.
+    if let Some(path) = &a.write_params {
+        let dir = path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        if !dir.is_dir() {
+            return Err(Failure {
+                code: 1,
+                message: format!(
+                    "cannot write '{}': {} is not a directory",
+                    path.display(),
+                    dir.display()
+                ),
+            });
+        }
+    }
+    let nmea_mounting = config
+        .inputs
+        .iter()
+        .find(|i| i.format == sans::inputs::Format::Nmea)
+        .map(|i| i.mounting.nmea())
+        .unwrap_or_default();
+    let log = sans::replay::read_log(&a.log, &check, nmea_mounting)
+        .map_err(|e| bad_args(e.to_string()))?;
+    let mut start = sans::params::Params::default();
+    for (n, v) in log.params.iter().chain(user.iter()) {
+        start
+            .set(n, *v)
+            .map_err(|e| bad_args(format!("{}: {e}", a.log.display())))?;
+    }
+    eprintln!("sans: {} {}: {}", log.kind, a.log.display(), log.summary);
+    let objective = match reference {
+        Some(reference) => Objective::Attitude {
+            reference,
+            from_s: start.get("SANS_CAL_S"),
+        },
+        None if !outages.is_empty() => Objective::DeadReckoning(DrWindows::Outages(outages)),
+        None => Objective::DeadReckoning(DrWindows::BackToBack {
+            first_s: a.dr_start,
+            length_s: a.dr_windows,
+        }),
+    };
+    let decoded = tune::predecode(&log, &start);
+    let req = tune::TuneRequest {
+        log: &decoded,
+        start: start.clone(),
+        tuned,
+        objective,
+        max_iters: a.max_iters,
+    };
+    use std::io::IsTerminal;
+    let bar = if std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(a.max_iters);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "sans: tuning [{bar:30}] {pos}/{len} iterations, {msg}, {elapsed}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let started = std::time::Instant::now();
+    let result = tune::tune(&req, &bar).map_err(|e| bad_args(e.to_string()))?;
+    let unit = req.objective.unit();
+    let what = match &req.objective {
+        Objective::Attitude { from_s, .. } => format!(
+            "RMS attitude error over {} rows from {from_s} s",
+            result.samples
+        ),
+        Objective::DeadReckoning(DrWindows::Outages(_)) => format!(
+            "mean dead-reckoning error at the first fix after {} outage(s)",
+            result.samples
+        ),
+        Objective::DeadReckoning(DrWindows::BackToBack { first_s, length_s }) => format!(
+            "mean dead-reckoning error at the first fix after {} windows of {length_s} s from {first_s} s",
+            result.samples
+        ),
+    };
+    println!("{:<16} {:>12} {:>12}", "parameter", "before", "after");
+    for (name, before, after) in &result.values {
+        println!("{name:<16} {before:>12} {after:>12}");
+    }
+    println!(
+        "{:<16} {:>12} {:>12}",
+        format!("error, {unit}"),
+        significant(result.error_before),
+        significant(result.error_after)
+    );
+    eprintln!(
+        "sans: {what}: {} -> {} {unit}{}; {} iterations, {} replays in {:.1} s, {}",
+        significant(result.error_before),
+        significant(result.error_after),
+        if result.improved {
+            ""
+        } else {
+            " (no better values found: the starting ones are kept)"
+        },
+        result.iterations,
+        result.evaluations,
+        started.elapsed().as_secs_f64(),
+        result.stopped
+    );
+    if let Some(path) = &a.write_params {
+        let header = format!(
+            "SANS parameters tuned by `sans tune {}` ({what}: {} -> {} {unit}).\nLoad with --config FILE (sans replay, sans sim, sans tune) or as sans run's --param-file.",
+            a.log.display(),
+            significant(result.error_before),
+            significant(result.error_after)
+        );
+        tune::write_params(path, &result, &log.params, &header).map_err(|e| Failure {
+            code: 1,
+            message: format!("cannot write '{}': {e}", path.display()),
+        })?;
+        eprintln!("sans: wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// An error figure to 4 significant digits (0.3349, 12.71, 8.123e-5).
+fn significant(x: f64) -> String {
+    if x != 0.0 && x.abs() < 1e-3 {
+        format!("{x:.3e}")
+    } else {
+        let digits = (3 - x.abs().max(1e-3).log10().floor() as i32).max(0) as usize;
+        format!("{x:.digits$}")
+    }
 }

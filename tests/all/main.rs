@@ -9,3 +9,4 @@ mod kalman;
 mod paper;
 mod replay;
 mod robustness;
+mod tune;
