@@ -50,6 +50,25 @@ const SIMPLEX_STEP: f64 = 0.7;
 /// bounds: the transform cannot start from a bound itself (σ(u) = 0 has no finite u).
 const START_INSET: f64 = 1e-3;
 
+/// Nelder-Mead rounds at most, each from the best point of the one before.
+const MAX_ROUNDS: usize = 5;
+
+/// The first simplex of a round: `u` and one vertex a step from it along each axis, toward
+/// the middle of the range, where there is room.
+fn simplex_around(u: &[f64]) -> Vec<Vec<f64>> {
+    let mut simplex = vec![u.to_vec()];
+    for i in 0..u.len() {
+        let mut v = u.to_vec();
+        v[i] += if u[i] > 0.0 {
+            -SIMPLEX_STEP
+        } else {
+            SIMPLEX_STEP
+        };
+        simplex.push(v);
+    }
+    simplex
+}
+
 /// Tuned values are rounded to this many significant digits before the final evaluation, so
 /// that the figure printed, the values printed and the file written all agree.
 const SIGNIFICANT_DIGITS: i32 = 4;
@@ -444,6 +463,7 @@ fn round_significant(def: &ParamDef, v: f64) -> f64 {
     r.clamp(def.min, def.max)
 }
 
+#[derive(Clone, Copy)]
 struct Problem<'a> {
     req: &'a TuneRequest<'a>,
     replays_per_evaluation: u64,
@@ -481,6 +501,8 @@ impl CostFunction for Problem<'_> {
 struct Progress {
     bar: indicatif::ProgressBar,
     unit: &'static str,
+    /// Iterations of the rounds before this one.
+    done_iters: u64,
 }
 
 impl Observe<IterState<Vec<f64>, (), (), (), (), f64>> for Progress {
@@ -489,7 +511,7 @@ impl Observe<IterState<Vec<f64>, (), (), (), (), f64>> for Progress {
         state: &IterState<Vec<f64>, (), (), (), (), f64>,
         _kv: &KV,
     ) -> Result<(), ArgminError> {
-        self.bar.set_position(state.get_iter());
+        self.bar.set_position(self.done_iters + state.get_iter());
         self.bar
             .set_message(format!("best {:.4} {}", state.get_best_cost(), self.unit));
         Ok(())
@@ -513,17 +535,6 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
         .iter()
         .map(|d| to_u(d, req.start.get(d.name)))
         .collect();
-    let mut simplex = vec![u0.clone()];
-    for i in 0..u0.len() {
-        let mut v = u0.clone();
-        // Step toward the middle of the range, where there is room.
-        v[i] += if u0[i] > 0.0 {
-            -SIMPLEX_STEP
-        } else {
-            SIMPLEX_STEP
-        };
-        simplex.push(v);
-    }
     let problem = Problem {
         req,
         replays_per_evaluation,
@@ -531,35 +542,54 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
     };
     // Converged when the simplex's errors agree to 1e-4 of the starting error.
     let tolerance = (error_before * 1e-4).max(1e-12);
-    let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(tolerance)
-        .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?;
     bar.set_length(req.max_iters);
-    let result = Executor::new(problem, solver)
-        .configure(|s| s.max_iters(req.max_iters))
+    // Nelder-Mead stops when its vertices' errors agree, which can happen by chance with the
+    // simplex still large (two vertices either side of a minimum); so it is started again from
+    // its best point with a fresh simplex, until a round improves by less than the tolerance.
+    let (mut best_u, mut best_cost) = (u0, error_before);
+    let mut iterations = 0;
+    let mut stopped = String::new();
+    for round in 0..MAX_ROUNDS {
+        let result = Executor::new(
+            problem,
+            NelderMead::new(simplex_around(&best_u))
+                .with_sd_tolerance(tolerance)
+                .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?,
+        )
+        .configure(|s| s.max_iters(req.max_iters - iterations))
         .add_observer(
             Progress {
                 bar: bar.clone(),
                 unit: req.objective.unit(),
+                done_iters: iterations,
             },
             ObserverMode::Always,
         )
         .run()
         .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?;
+        let state = result.state();
+        iterations += state.get_iter();
+        let gain = best_cost - state.get_best_cost();
+        if gain > 0.0 {
+            if let Some(u) = state.get_best_param() {
+                best_u = u.clone();
+                best_cost = state.get_best_cost();
+            }
+        }
+        if iterations >= req.max_iters {
+            stopped = format!("stopped at --max-iters {}", req.max_iters);
+            break;
+        }
+        if round > 0 && gain < tolerance {
+            stopped = format!(
+                "converged: {} rounds, the last improving the error by less than {tolerance:.2e}",
+                round + 1
+            );
+            break;
+        }
+        stopped = format!("stopped after {MAX_ROUNDS} rounds");
+    }
     bar.finish_and_clear();
-    let state = result.state();
-    let iterations = state.get_iter();
-    let stopped = match state.get_termination_reason() {
-        Some(argmin::core::TerminationReason::MaxItersReached) => {
-            format!("stopped at --max-iters {}", req.max_iters)
-        }
-        Some(argmin::core::TerminationReason::SolverConverged) => {
-            format!("converged (the simplex's errors within {tolerance:.2e})")
-        }
-        Some(r) => r.to_string(),
-        None => "stopped".into(),
-    };
-    let best_u = state.get_best_param().cloned().unwrap_or(u0);
     let mut candidate = req.start.clone();
     for (def, u) in req.tuned.iter().zip(&best_u) {
         candidate.set(def.name, round_significant(def, from_u(def, *u)))?;
