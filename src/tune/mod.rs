@@ -543,6 +543,7 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
     // Converged when the simplex's errors agree to 1e-4 of the starting error.
     let tolerance = (error_before * 1e-4).max(1e-12);
     bar.set_length(req.max_iters);
+    bar.set_message(format!("start {error_before:.4} {}", req.objective.unit()));
     // Nelder-Mead stops when its vertices' errors agree, which can happen by chance with the
     // simplex still large (two vertices either side of a minimum); so it is started again from
     // its best point with a fresh simplex, until a round improves by less than the tolerance.
