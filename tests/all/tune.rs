@@ -294,3 +294,31 @@ fn bad_arguments_are_refused_with_one_line_naming_them() {
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o.stderr).contains("cannot write '/nonexistent-dir/p.toml'"));
 }
+
+#[test]
+fn the_dr_objective_is_sans_replays_dr_windows_and_decoding_once_changes_nothing() {
+    use sans::tune::{evaluate, predecode, DrWindows, Objective};
+    let path = record(
+        &RunRequest::new("bench-current").duration(500.0),
+        "bench-windows.txt",
+    );
+    let log = read_log(&path, &Params::default(), Default::default()).unwrap();
+    let mut params = Params::default();
+    for (n, v) in &log.params {
+        params.set(n, *v).unwrap();
+    }
+    let objective = Objective::DeadReckoning(DrWindows::BackToBack {
+        first_s: 150.0,
+        length_s: 100.0,
+    });
+    let (raw, n) = evaluate(&log, &params, &objective).unwrap();
+    let decoded = predecode(&log, &params);
+    assert!(decoded.inputs.is_empty());
+    assert_eq!(evaluate(&decoded, &params, &objective).unwrap(), (raw, n));
+    let windows = sans::replay::dr_windows(&log, &params, 150.0, 100.0).unwrap();
+    assert_eq!(n, windows.len());
+    assert_eq!(n, 3, "150-250, 250-350, 350-450 s end before the last fix");
+    let mean = windows.iter().map(|w| w.filter_err_m).sum::<f64>() / n as f64;
+    assert_eq!(raw, mean);
+    assert!(raw.is_finite() && raw > 0.0);
+}
