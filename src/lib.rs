@@ -16,6 +16,7 @@
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically.
 //! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures.
+//! * [`tune`]: `sans tune`, the gains that minimise an error on a log (Nelder–Mead).
 
 pub mod calibrate;
 pub mod compare;
@@ -33,3 +34,4 @@ pub mod replay;
 pub mod run;
 pub mod sensors;
 pub mod sim;
+pub mod tune;

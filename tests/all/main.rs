@@ -11,3 +11,4 @@ mod paper;
 mod plot;
 mod replay;
 mod robustness;
+mod tune;
