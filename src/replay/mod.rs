@@ -271,17 +271,27 @@ impl Runner {
         }
         // The state (positions through WGS-84, live flags) is built only when a row may be due:
         // this runs for every measurement, 100 times a second and more.
-        if m.t_s >= self.next_row_s {
+        if self.row_due(m.t_s) {
             let s = self.filter.state();
             self.maybe_row(&s);
         }
     }
 
+    /// A row is due at `t_s`: at or after the next multiple of the period, give or take the
+    /// rounding of times that are multiples in decimal (0.3 s, 9.1 s) but not in binary.
+    fn row_due(&self, t_s: f64) -> bool {
+        t_s >= self.next_row_s - 1e-6 * self.out_period_s
+    }
+
     fn maybe_row(&mut self, s: &NavState) {
-        if s.t_s < self.next_row_s {
+        if !self.row_due(s.t_s) {
             return;
         }
-        self.next_row_s = ((s.t_s / self.out_period_s).floor() + 1.0) * self.out_period_s;
+        // The next multiple of the period after this time; the 1e-6 keeps a time that is a
+        // multiple in decimal (9.1 s at 0.1 s: 90.99999… periods in binary) from giving a row
+        // at 9.1 s and another a sample later.
+        let periods = (s.t_s / self.out_period_s + 1e-6).floor();
+        self.next_row_s = (periods + 1.0) * self.out_period_s;
         let fix = self.pending_fix.take();
         self.rows.push(Row {
             gps_lat_deg: fix.map(|f| f.lat_deg),
