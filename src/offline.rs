@@ -150,6 +150,9 @@ pub struct Row {
     pub true_depth_m: f64,
     pub true_cur_n_m_s: f64,
     pub true_cur_e_m_s: f64,
+    /// The last compass or magnetometer heading, corrected (true), degrees in [0, 360): the raw
+    /// heading beside the filtered `yaw_deg`; empty before the first.
+    pub compass_deg: Option<f64>,
     /// The logged fix of a replay, on the first row after it.
     pub gps_lat_deg: Option<f64>,
     pub gps_lon_deg: Option<f64>,
@@ -185,6 +188,7 @@ impl Row {
             true_depth_m: nan,
             true_cur_n_m_s: nan,
             true_cur_e_m_s: nan,
+            compass_deg: s.compass_heading_rad.map(|h| wrap_2pi(h).to_degrees()),
             gps_lat_deg: None,
             gps_lon_deg: None,
             err_m: None,
@@ -198,7 +202,7 @@ impl Row {
 }
 
 /// The CSV header, in column order; a replay adds [`GPS_COLUMNS`].
-pub const CSV_HEADER: [&str; 22] = [
+pub const CSV_HEADER: [&str; 23] = [
     "t_s",
     "roll_deg",
     "pitch_deg",
@@ -221,6 +225,7 @@ pub const CSV_HEADER: [&str; 22] = [
     "true_depth_m",
     "true_cur_n_m_s",
     "true_cur_e_m_s",
+    "compass_deg",
 ];
 
 /// The columns a replay of a log with GPS adds.
@@ -498,6 +503,7 @@ impl<W: Write> CsvRows<W> {
             ] {
                 put(w, Some(v), d)?;
             }
+            put(w, r.compass_deg, deg)?;
             if *gps_columns {
                 put(w, r.gps_lat_deg, ll)?;
                 put(w, r.gps_lon_deg, ll)?;

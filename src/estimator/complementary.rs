@@ -115,6 +115,7 @@ pub struct ComplementaryFilter {
     gps_jumps_in_row: u32,
     gps_fixes_used: u64,
     compass_innovation_rad: f64,
+    compass_heading_rad: Option<f64>,
     water_speed_innovation_m_s: f64,
     gps_innovation_ne_m: Vector2<f64>,
     counters: Counters,
@@ -149,6 +150,7 @@ impl ComplementaryFilter {
             gps_jumps_in_row: 0,
             gps_fixes_used: 0,
             compass_innovation_rad: 0.0,
+            compass_heading_rad: None,
             water_speed_innovation_m_s: 0.0,
             gps_innovation_ne_m: Vector2::zeros(),
             counters: Counters::default(),
@@ -436,6 +438,7 @@ impl ComplementaryFilter {
             }
         }
         self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
+        self.compass_heading_rad = Some(psi_c);
         self.compass = Some(Held { t_s, value: held });
     }
 
@@ -625,6 +628,7 @@ impl Estimator for ComplementaryFilter {
             last_gps_t_s: self.last_fix.map(|f| f.0),
             live,
             compass_innovation_rad: self.compass_innovation_rad,
+            compass_heading_rad: self.compass_heading_rad,
             water_speed_innovation_m_s: self.water_speed_innovation_m_s,
             gps_innovation_ne_m: self.gps_innovation_ne_m,
             counters: self.counters,

@@ -200,6 +200,8 @@ struct Core {
     last_fix_t_s: Option<f64>,
     gps_fixes_used: u64,
     compass_innovation_rad: f64,
+    /// The last compass or magnetometer heading, true, rad.
+    compass_heading_rad: Option<f64>,
     water_speed_innovation_m_s: f64,
     gps_innovation_ne_m: Vector2<f64>,
     ratios: Ratios,
@@ -265,6 +267,7 @@ impl KalmanFilter {
             last_fix_t_s: None,
             gps_fixes_used: 0,
             compass_innovation_rad: 0.0,
+            compass_heading_rad: None,
             water_speed_innovation_m_s: 0.0,
             gps_innovation_ne_m: Vector2::zeros(),
             ratios: Ratios::default(),
@@ -613,6 +616,9 @@ impl KalmanFilter {
         sd_rad: f64,
     ) -> Result<(), Rejection> {
         self.core.compass_innovation_rad = nu_rad;
+        if let Some((yaw, _)) = self.yaw_and_jacobian() {
+            self.core.compass_heading_rad = Some(wrap_2pi(yaw + nu_rad));
+        }
         if !self.core.heading_known {
             // The first heading: the yaw is taken from it (the prior is a whole turn).
             self.turn_yaw(nu_rad, sd_rad);
@@ -922,6 +928,7 @@ impl KalmanFilter {
                 let held = resolve_heading(&self.cfg, s);
                 let heading = wrap_2pi(self.core.decl.true_heading_rad(&held));
                 self.core.compass_t_s = Some(m.t_s);
+                self.core.compass_heading_rad = Some(heading);
                 if !self.core.align.done {
                     self.core.align.take_heading(m.t_s, &held);
                     let (roll, pitch, _) = self.core.x.q.euler_angles();
@@ -956,6 +963,8 @@ impl KalmanFilter {
                     let yaw = self.core.align.heading_rad(self.core.decl.rad);
                     self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
                     self.core.compass_t_s = Some(m.t_s);
+                    self.core.compass_heading_rad =
+                        Some(wrap_2pi(self.core.decl.true_heading_rad(&held)));
                     return Ok(());
                 }
                 self.take_magnetometer(m.t_s, s.field_body)
@@ -1186,6 +1195,7 @@ impl Estimator for KalmanFilter {
             last_gps_t_s: c.last_fix_t_s,
             live,
             compass_innovation_rad: c.compass_innovation_rad,
+            compass_heading_rad: c.compass_heading_rad,
             water_speed_innovation_m_s: c.water_speed_innovation_m_s,
             gps_innovation_ne_m: c.gps_innovation_ne_m,
             counters: c.counters,

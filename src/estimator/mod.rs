@@ -344,6 +344,9 @@ pub struct NavState {
     pub last_gps_t_s: Option<f64>,
     /// Which sensors have delivered recently, indexed by [`Sensor`].
     pub live: [bool; 5],
+    /// The last heading the compass or magnetometer gave, corrected for deviation and
+    /// declination (true), rad, in [0, 2π): the raw heading beside the filtered `yaw_rad`.
+    pub compass_heading_rad: Option<f64>,
     /// Last compass innovation (corrected heading − estimate), rad.
     pub compass_innovation_rad: f64,
     /// Last water-speed innovation (measured − estimated speed along x), m/s.

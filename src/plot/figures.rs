@@ -40,6 +40,8 @@ pub const TRUTH: RGBColor = RGBColor(0, 0, 0);
 pub const FIX_FUSED: RGBColor = RGBColor(44, 160, 44);
 pub const FIX_WITHHELD: RGBColor = RGBColor(255, 127, 14);
 pub const EAST: RGBColor = RGBColor(148, 103, 189);
+/// The raw compass heading: grey, under the filtered line.
+pub const RAW: RGBColor = RGBColor(150, 150, 150);
 
 /// How a series is drawn.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -480,11 +482,12 @@ fn heading(t: &Table, ctx: &Context) -> Result<Figure, String> {
         .cols(["t_s", "yaw_deg"])
         .map_err(|c| format!("no {c} column"))?;
     let truth = t.col("true_yaw_deg");
+    let raw = t.col("compass_deg");
     let course = courses(&ctx.fixes);
-    if truth.is_none() && course.is_empty() {
+    if truth.is_none() && raw.is_none() && course.is_empty() {
         return Err(
-            "no reference heading: no true_yaw_deg, no GPS fixes (gps_lat_deg, gps_lon_deg) to \
-             take a course from"
+            "no reference heading: no compass_deg, no true_yaw_deg, no GPS fixes (gps_lat_deg, \
+             gps_lon_deg) to take a course from"
                 .into(),
         );
     }
@@ -513,6 +516,17 @@ fn heading(t: &Table, ctx: &Context) -> Result<Figure, String> {
             .collect()],
     });
     let wraps = !unwrapped;
+    if let Some(raw) = raw {
+        // The compass as read (corrected to true north), under the filtered line: its noise
+        // and spikes are what the filter smooths.
+        let raw = beside_deg(&yaw, raw, unwrapped);
+        p.push(line(
+            "raw compass (compass_deg)",
+            RAW,
+            1,
+            split_lines(time, &raw, wraps),
+        ));
+    }
     p.push(line(
         "filtered (yaw_deg)",
         ESTIMATE,
@@ -525,7 +539,7 @@ fn heading(t: &Table, ctx: &Context) -> Result<Figure, String> {
     }
     Ok(Figure {
         name: "heading",
-        title: "Heading: filtered against the reference".into(),
+        title: "Heading: raw compass and filtered, against the reference".into(),
         size_px: FIGURE_PX,
         panels: vec![p],
     })

@@ -109,6 +109,7 @@ fn sim_writes_the_documented_csv_at_10_hz() {
         "true_depth_m",
         "true_cur_n_m_s",
         "true_cur_e_m_s",
+        "compass_deg",
     ] {
         assert!(header.iter().any(|h| h == col), "column {col} missing");
     }

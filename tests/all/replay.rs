@@ -122,8 +122,11 @@ fn replay_command_withholds_gps_in_its_window_and_writes_the_gps_columns() {
     assert!(err.contains("NMEA 0183 log"), "{err}");
     let mut rdr = csv::Reader::from_path(&csv_path).unwrap();
     let header: Vec<String> = rdr.headers().unwrap().iter().map(String::from).collect();
-    assert_eq!(header.len(), 25);
-    assert_eq!(&header[22..], ["gps_lat_deg", "gps_lon_deg", "err_m"]);
+    assert_eq!(header.len(), 26);
+    assert_eq!(
+        &header[22..],
+        ["compass_deg", "gps_lat_deg", "gps_lon_deg", "err_m"]
+    );
     let col = |name: &str| header.iter().position(|h| h == name).unwrap();
     let (t, used, err_m, true_yaw) = (
         col("t_s"),
@@ -171,6 +174,26 @@ fn replay_command_withholds_gps_in_its_window_and_writes_the_gps_columns() {
         .unwrap();
     // About one fix a second, less the log's skipped seconds.
     assert!((140..=192).contains(&withheld), "{withheld} fixes withheld");
+    // The raw heading beside the filtered one: the log's HDG, corrected, on every row after the
+    // first sentence, and near the filter's heading (which follows it without an IMU).
+    let (yaw, compass) = (col("yaw_deg"), col("compass_deg"));
+    let gaps: Vec<f64> = rows[10..]
+        .iter()
+        .map(|r| {
+            let d = r[compass].parse::<f64>().expect("compass_deg on every row")
+                - r[yaw].parse::<f64>().unwrap();
+            (d + 180.0).rem_euclid(360.0) - 180.0
+        })
+        .collect();
+    let median = {
+        let mut g: Vec<f64> = gaps.iter().map(|d| d.abs()).collect();
+        g.sort_by(f64::total_cmp);
+        g[g.len() / 2]
+    };
+    assert!(
+        median < 2.0,
+        "compass_deg {median:.2}° from yaw_deg (median)"
+    );
 }
 
 /// An input of the given format fed from a [[input]] table.
