@@ -221,7 +221,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             };
             let started = std::time::Instant::now();
             let table = compare::run(&req).map_err(|e| bad_args(e.to_string()))?;
-            print!("{table}");
+            print_out(&table.to_string())?;
             eprintln!(
                 "sans: compared {} scenario(s) over seeds 1..={}{}{} in {:.1} s",
                 req.scenarios.len(),
@@ -271,18 +271,18 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             },
         }),
         Command::Scenarios => {
-            for s in sans::sim::SCENARIOS {
-                println!("{:<14} {}", s.name, s.summary);
-            }
-            Ok(())
+            let list: String = sans::sim::SCENARIOS
+                .iter()
+                .map(|s| format!("{:<14} {}\n", s.name, s.summary))
+                .collect();
+            print_out(&list)
         }
         Command::Params { toml } => {
             if toml {
-                print!("{TomlListing}");
+                print_out(&TomlListing.to_string())
             } else {
-                print!("{Listing}");
+                print_out(&Listing.to_string())
             }
-            Ok(())
         }
     }
 }
@@ -302,9 +302,12 @@ fn plot(csv: &std::path::Path, out: &std::path::Path) -> Result<(), Failure> {
     for (name, why) in &outcome.skipped {
         eprintln!("sans: {name} skipped: {why}");
     }
-    for path in &outcome.written {
-        println!("{}", path.display());
-    }
+    let list: String = outcome
+        .written
+        .iter()
+        .map(|p| format!("{}\n", p.display()))
+        .collect();
+    print_out(&list)?;
     eprintln!(
         "sans: {} figures ({} files) in {}",
         outcome.written.len() / 2,
@@ -470,13 +473,15 @@ fn replay(
     if let Some(length_s) = dr_windows {
         let windows = replay::dr_windows(&log, &params, dr_start, length_s)
             .map_err(|e| bad_args(e.to_string()))?;
-        println!("window_start_s,window_end_s,distance_m,filter_err_m,plain_dr_err_m");
+        let mut table =
+            String::from("window_start_s,window_end_s,distance_m,filter_err_m,plain_dr_err_m\n");
         for w in &windows {
-            println!(
-                "{:.0},{:.0},{:.1},{:.1},{:.1}",
+            table += &format!(
+                "{:.0},{:.0},{:.1},{:.1},{:.1}\n",
                 w.start_s, w.end_s, w.distance_m, w.filter_err_m, w.plain_err_m
             );
         }
+        print_out(&table)?;
         let mean = |f: fn(&replay::Window) -> f64| {
             windows.iter().map(f).sum::<f64>() / windows.len().max(1) as f64
         };
