@@ -9,6 +9,7 @@ mod estimator;
 mod kalman;
 mod paper;
 mod plot;
+mod properties;
 mod replay;
 mod robustness;
 mod tune;
