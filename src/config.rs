@@ -1,8 +1,10 @@
 //! The configuration file (TOML). Its `[params]` table sets parameters of the one registry by
 //! name, exactly as `--set NAME=VALUE` does; each `[[input]]` table declares a real sensor
-//! (see [`crate::inputs`]). Commented examples are in configs/.
+//! (see [`crate::inputs`]). Its `[signing]` table holds the MAVLink 2 signing key, as `key`
+//! (64 hex digits) or `key_file` (a file holding them). Commented examples are in configs/.
 
 use crate::inputs::{InputError, InputSpec};
+use crate::mavlink::signing::SigningKey;
 use crate::params::{ParamError, Params};
 use std::path::Path;
 
@@ -16,7 +18,9 @@ pub enum ConfigError {
     },
     #[error("config '{path}' is not valid TOML: {message}")]
     Syntax { path: String, message: String },
-    #[error("config '{path}': unknown section or key '{key}' (known: [params], [[input]])")]
+    #[error(
+        "config '{path}': unknown section or key '{key}' (known: [params], [[input]], [signing])"
+    )]
     UnknownKey { path: String, key: String },
     #[error("config '{path}': {name} must be a number or true/false")]
     NotANumber { path: String, name: String },
@@ -24,6 +28,8 @@ pub enum ConfigError {
     Param { path: String, source: ParamError },
     #[error("config '{path}': {source}")]
     Input { path: String, source: InputError },
+    #[error("config '{path}': [signing]: {why}")]
+    Signing { path: String, why: String },
 }
 
 /// A loaded configuration: parameter assignments, each already validated (TOML forbids a name
@@ -32,6 +38,8 @@ pub enum ConfigError {
 pub struct Config {
     pub params: Vec<(String, f64)>,
     pub inputs: Vec<InputSpec>,
+    /// The MAVLink 2 signing key; `None`: frames are neither signed nor checked.
+    pub signing_key: Option<SigningKey>,
 }
 
 impl Config {
@@ -70,6 +78,16 @@ impl Config {
                 })?;
                 continue;
             }
+            if key == "signing" {
+                config.signing_key =
+                    Some(
+                        parse_signing(value, path).map_err(|why| ConfigError::Signing {
+                            path: path.to_string(),
+                            why,
+                        })?,
+                    );
+                continue;
+            }
             let Some(params) = (key == "params").then(|| value.as_table()).flatten() else {
                 return Err(ConfigError::UnknownKey {
                     path: path.to_string(),
@@ -101,6 +119,28 @@ impl Config {
     }
 }
 
+/// The `[signing]` table: exactly one of `key` (64 hex digits) and `key_file` (a file holding
+/// them, relative to the config file's directory).
+fn parse_signing(value: &toml::Value, config_path: &str) -> Result<SigningKey, String> {
+    let t = value.as_table().ok_or("write it as a table")?;
+    if let Some(k) = t.keys().find(|k| *k != "key" && *k != "key_file") {
+        return Err(format!("unknown key '{k}' (known: key, key_file)"));
+    }
+    match (t.get("key"), t.get("key_file")) {
+        (Some(toml::Value::String(hex)), None) => SigningKey::from_hex(hex),
+        (None, Some(toml::Value::String(file))) => {
+            let base = Path::new(config_path).parent().unwrap_or(Path::new(""));
+            let file = base.join(file);
+            let text = std::fs::read_to_string(&file)
+                .map_err(|e| format!("cannot read key_file '{}': {e}", file.display()))?;
+            SigningKey::from_hex(&text).map_err(|e| format!("key_file '{}': {e}", file.display()))
+        }
+        (Some(_), Some(_)) => Err("give key or key_file, not both".into()),
+        (None, None) => Err("give key (64 hex digits) or key_file".into()),
+        _ => Err("key and key_file are strings".into()),
+    }
+}
+
 fn parse_inputs(value: &toml::Value) -> Result<Vec<InputSpec>, InputError> {
     let tables = value.as_array().ok_or_else(|| InputError {
         input: "input".into(),
@@ -127,6 +167,26 @@ fn parse_inputs(value: &toml::Value) -> Result<Vec<InputSpec>, InputError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_signing_key_is_read_and_a_bad_one_says_why() {
+        let hex = "00112233445566778899aabbccddeeff".repeat(2);
+        let c = Config::parse(&format!("[signing]\nkey = \"{hex}\"\n"), "t").unwrap();
+        assert_eq!(c.signing_key.unwrap().0[1], 0x11);
+        assert!(Config::default().signing_key.is_none());
+        for (text, says) in [
+            ("[signing]\nkey = \"abcd\"\n", "64 hexadecimal"),
+            ("[signing]\n", "give key"),
+            ("[signing]\nkye = \"x\"\n", "unknown key 'kye'"),
+            (
+                "[signing]\nkey_file = \"/nonexistent/k\"\n",
+                "cannot read key_file",
+            ),
+        ] {
+            let e = Config::parse(text, "t").unwrap_err().to_string();
+            assert!(e.contains(says), "{e}");
+        }
+    }
 
     #[test]
     fn reads_numbers_integers_and_flags() {

@@ -11,7 +11,7 @@
 //! | `serial:DEVICE:BAUD` | a serial port, reopened with backoff when it goes away |
 
 use crate::mavlink::dialect::sans::MavMessage;
-use crate::mavlink::frame::{parse_datagram, Framer};
+use crate::mavlink::frame::{parse_datagram_signed, Framer};
 use mavlink_core::MavHeader;
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -103,6 +103,8 @@ pub struct Incoming {
     pub link: usize,
     pub header: MavHeader,
     pub msg: MavMessage,
+    /// The frame's bytes when it was signed (MAVLink 2 signing checks them).
+    pub signed: Option<Vec<u8>>,
 }
 
 /// Bytes as a sensor input received them, stamped on arrival with the monotonic clock.
@@ -140,7 +142,7 @@ impl Sink {
     /// One datagram, on its own: a bad frame never blocks the next.
     fn datagram(&self, bytes: &[u8]) {
         match self {
-            Sink::Mavlink { link, tx } => deliver(tx, *link, parse_datagram(bytes).0),
+            Sink::Mavlink { link, tx } => deliver(tx, *link, parse_datagram_signed(bytes).0),
             Sink::Raw { input, tx } => raw(tx, *input, bytes, true),
         }
     }
@@ -176,7 +178,7 @@ impl StreamSink {
                 self.framer.push(bytes);
                 let mut msgs = Vec::new();
                 while let Some((h, m, _)) = self.framer.next_message() {
-                    msgs.push((h, m));
+                    msgs.push((h, m, self.framer.last_signed.take()));
                 }
                 deliver(tx, *link, msgs);
             }
@@ -269,10 +271,17 @@ pub async fn open(spec: LinkSpec, sink: Sink) -> Result<Link, LinkError> {
     })
 }
 
-fn deliver(incoming: &mpsc::Sender<Incoming>, link: usize, msgs: Vec<(MavHeader, MavMessage)>) {
-    for (header, msg) in msgs {
+type Received = (MavHeader, MavMessage, Option<Vec<u8>>);
+
+fn deliver(incoming: &mpsc::Sender<Incoming>, link: usize, msgs: Vec<Received>) {
+    for (header, msg, signed) in msgs {
         // The core is never made to wait on a link, nor a link on the core: overflow is dropped.
-        let _ = incoming.try_send(Incoming { link, header, msg });
+        let _ = incoming.try_send(Incoming {
+            link,
+            header,
+            msg,
+            signed,
+        });
     }
 }
 

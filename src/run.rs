@@ -14,6 +14,7 @@ use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
 use crate::mavlink::dialect::sans::{MavMessage, MavSeverity};
 use crate::mavlink::frame::encode;
+use crate::mavlink::signing::{self, Signer, Verdict};
 use crate::measurement::{Measurement, Sample, Sensor};
 use crate::offline::{prepare, RunRequest};
 use crate::param_file::{Loaded, ParamFile};
@@ -56,6 +57,8 @@ pub enum StartError {
     Runtime(std::io::Error),
     #[error("{0}")]
     Input(String),
+    #[error("{0}")]
+    Signing(String),
     #[error("--record and --out need real sensors: declare [[input]] tables in the --config file")]
     NoInputs,
 }
@@ -209,6 +212,20 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     };
     load(&mut component, true);
+    // With a key: our frames signed, the timestamps kept beside the parameter file.
+    let mut signer = match &config.signing_key {
+        Some(key) => Some(
+            Signer::with_file(key.clone(), signing::timestamp_path(&opts.param_file))
+                .map_err(StartError::Signing)?,
+        ),
+        None => None,
+    };
+    let save_signing = |signer: &mut Option<Signer>| {
+        if let Some(Err(e)) = signer.as_mut().map(Signer::save) {
+            eprintln!("sans: cannot save the signing timestamps ({e}); the old file is kept");
+        }
+    };
+    let mut last_signing_save = Instant::now();
 
     let boot = Instant::now();
     let utc_at_start_s = std::time::SystemTime::now()
@@ -368,9 +385,27 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
 
-    let send = |component: &mut Component, links: &[Link], out: Vec<(Dest, MavMessage)>| {
+    let send = |component: &mut Component,
+                links: &[Link],
+                signer: &mut Option<Signer>,
+                out: Vec<(Dest, MavMessage)>| {
         for (dest, msg) in out {
-            let frame: Arc<[u8]> = encode(component.next_header(), &msg).into();
+            let header = component.next_header();
+            if let Some(s) = signer.as_mut() {
+                // Signed per link: the link id is part of the signature.
+                let now = signing::now_timestamp();
+                let targets: Vec<usize> = match dest {
+                    Dest::All => (0..links.len()).collect(),
+                    Dest::Link(i) => vec![i],
+                };
+                for i in targets {
+                    if let Some(l) = links.get(i) {
+                        l.send(s.sign(header, &msg, i as u8, now).into());
+                    }
+                }
+                continue;
+            }
+            let frame: Arc<[u8]> = encode(header, &msg).into();
             match dest {
                 Dest::All => links.iter().for_each(|l| l.send(frame.clone())),
                 Dest::Link(i) => {
@@ -455,7 +490,11 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     Core::Sim { .. } => None,
                 };
                 let out = component.tick(now.as_micros() as u64, &nav);
-                send(&mut component, &links, out);
+                send(&mut component, &links, &mut signer, out);
+                if last_signing_save.elapsed().as_secs() >= signing::SAVE_PERIOD_S {
+                    last_signing_save = Instant::now();
+                    save_signing(&mut signer);
+                }
                 let t_s = match &core {
                     Core::Sim { sim_t_s, .. } => *sim_t_s,
                     Core::Real(_) => now_s,
@@ -475,6 +514,27 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let Some(inc) = incoming else { break };
                 let now_us = boot.elapsed().as_micros() as u64;
                 let now_s = now_us as f64 * 1e-6;
+                if let Some(s) = signer.as_mut() {
+                    let frame = inc.signed.as_deref().unwrap_or(&[]);
+                    match s.admit(frame, &inc.msg, signing::now_timestamp()) {
+                        Err((_, text)) => {
+                            if let Some(t) = text {
+                                eprintln!("sans: {t} (link {}, from {}/{})", inc.link, inc.header.system_id, inc.header.component_id);
+                                component.say(MavSeverity::MAV_SEVERITY_WARNING, t);
+                            }
+                            continue;
+                        }
+                        Ok(Verdict::Good) if signing::is_write(&inc.msg) => {
+                            // At once, so that a crash right after cannot re-open this write
+                            // to a replay.
+                            save_signing(&mut signer);
+                            if matches!(inc.msg, MavMessage::SETUP_SIGNING(_)) {
+                                component.say(MavSeverity::MAV_SEVERITY_WARNING, "SETUP_SIGNING ignored: key is set in config");
+                            }
+                        }
+                        Ok(_) => {}
+                    }
+                }
                 let nav = core.state();
                 let before = component.params.clone();
                 if let Core::Real(r) = &mut core {
@@ -489,7 +549,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     }
                 }
                 let (out, effects) = component.handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
-                send(&mut component, &links, out);
+                send(&mut component, &links, &mut signer, out);
                 for e in effects {
                     match e {
                         Effect::ParamsChanged | Effect::LoadParams => {
@@ -539,6 +599,10 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     }
     save(&param_file, &mut component);
+    save_signing(&mut signer);
+    if let Some(s) = &signer {
+        eprintln!("sans: frames refused by signing {}", s.refused);
+    }
     let c = core.state().counters;
     let dropped: u64 = links
         .iter()

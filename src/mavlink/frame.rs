@@ -20,6 +20,9 @@ pub struct Framer {
     pub skipped_bytes: u64,
     /// Frames that had the right shape but a bad checksum or an unknown message id.
     pub bad_frames: u64,
+    /// The bytes of the frame last returned when it was signed (for the signature check,
+    /// which needs them as received); `None` after an unsigned one.
+    pub last_signed: Option<Vec<u8>>,
 }
 
 impl Framer {
@@ -77,6 +80,8 @@ impl Framer {
             let mut reader = MavlinkReader::new(&self.buf[..total]);
             match reader.read_message::<MavMessage>(version) {
                 Ok((header, msg)) => {
+                    self.last_signed =
+                        (v2 && self.buf[2] & IFLAG_SIGNED != 0).then(|| self.buf[..total].to_vec());
                     self.buf.drain(..total);
                     return Some((header, msg, version));
                 }
@@ -93,11 +98,20 @@ impl Framer {
 
 /// Every valid message of one UDP datagram.
 pub fn parse_datagram(bytes: &[u8]) -> (Vec<(MavHeader, MavMessage)>, Framer) {
+    let (msgs, f) = parse_datagram_signed(bytes);
+    (msgs.into_iter().map(|(h, m, _)| (h, m)).collect(), f)
+}
+
+/// Like [`parse_datagram`], with the bytes of each signed frame ([`Framer::last_signed`]).
+#[allow(clippy::type_complexity)]
+pub fn parse_datagram_signed(
+    bytes: &[u8],
+) -> (Vec<(MavHeader, MavMessage, Option<Vec<u8>>)>, Framer) {
     let mut f = Framer::new();
     f.push(bytes);
     let mut out = Vec::new();
     while let Some((h, m, _)) = f.next_message_in_complete_input() {
-        out.push((h, m));
+        out.push((h, m, f.last_signed.take()));
     }
     (out, f)
 }

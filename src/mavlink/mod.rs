@@ -8,4 +8,5 @@ pub mod autopilot;
 pub mod component;
 pub mod covariance;
 pub mod frame;
+pub mod signing;
 pub mod telemetry;
