@@ -96,15 +96,17 @@ def test_a_frame_replayed_after_a_restart_is_refused(tmp_path, unit_factory):
     recorded = c.mav.param_set_encode(c.target_system, c.target_component, b"SANS_K1", 0.3, REAL32).pack(c.mav)
     c.write(recorded)
     assert abs(wait_param(c, "SANS_K1").param_value - 0.3) < 1e-6
+    param_set(c, 0.25)  # a later signed frame: the saved value is 0.25
+    assert abs(wait_param(c, "SANS_K1").param_value - 0.25) < 1e-6
     err = u.stop()
     assert u.proc.returncode == 0, err
     assert (tmp_path / "params.toml.signing").exists()
 
     u2 = unit_factory("--config", str(cfg), param_file=u.param_file)
     c2 = connect_signed(u2)
-    param_set(c2, 0.25)
-    assert abs(wait_param(c2, "SANS_K1").param_value - 0.25) < 1e-6
-    c2.write(recorded)  # the old frame, byte for byte
+    # The old frame, byte for byte, before anything else signed on its stream: only the saved
+    # timestamps can tell it is old (it is less than a minute old).
+    c2.write(recorded)
     seen = texts(c2, 1.5)
     assert abs(read_k1(c2) - 0.25) < 1e-6, "the replayed PARAM_SET was applied"
     assert any("replayed" in t for t in seen), seen
