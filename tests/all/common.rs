@@ -1,6 +1,11 @@
 //! Helpers shared by the test modules.
 
-use sans::offline::{run, Row, RunOutput, RunRequest};
+use nalgebra::Vector2;
+use sans::estimator::geo::LocalFrame;
+use sans::estimator::{Estimator, NavFilter, NavState};
+use sans::measurement::Measurement;
+use sans::offline::{prepare, run, Row, RunOutput, RunRequest};
+use sans::sim::Truth;
 
 pub const FT: f64 = 0.3048;
 
@@ -49,4 +54,47 @@ pub fn max(v: impl IntoIterator<Item = f64>) -> f64 {
 /// Rows from `t0` on (after the calibration at rest).
 pub fn after(rows: &[Row], t0: f64) -> Vec<Row> {
     rows.iter().filter(|r| r.t_s >= t0).copied().collect()
+}
+
+/// What a run hands to the filter: each measurement, changed or dropped by `edit`.
+pub type Edit<'a> = &'a mut dyn FnMut(&mut Measurement) -> bool;
+/// What a run shows at every tenth IMU tick: the filter (to reconfigure), its state, the true
+/// horizontal position in the filter's frame, and the truth.
+pub type Look<'a> = &'a mut dyn FnMut(&mut NavFilter, &NavState, Vector2<f64>, &Truth);
+
+/// Runs auv-survey (seed 1) through a filter for `seconds`, every measurement through `edit`
+/// (return false to drop it), and calls `look` at every IMU tick with the state and the truth's
+/// horizontal position in the filter's frame.
+pub fn survey(sets: &[(&str, f64)], seconds: f64, edit: Edit, look: Look) {
+    let mut req = RunRequest::new("auv-survey").seed(1).duration(seconds);
+    for (n, v) in sets {
+        req = req.set(n, *v);
+    }
+    let mut prep = prepare(&req).expect("the scenario starts");
+    let mut f = NavFilter::new(prep.filter_config.clone());
+    let ticks = (seconds / prep.sim.dt_s()).round() as u64;
+    let mut buf = Vec::new();
+    for tick in 0..ticks {
+        buf.clear();
+        let truth = prep.sim.step(&mut buf);
+        for m in buf.iter_mut() {
+            if edit(m) {
+                f.handle(m);
+            }
+        }
+        if tick % 10 != 0 {
+            continue;
+        }
+        let s = f.state();
+        let v = truth.vehicle.pos_ned_m;
+        let true_ne = match s.origin {
+            Some(o) => {
+                let g = prep.sim.frame().to_geo([v.x, v.y, v.z]);
+                let p = LocalFrame::new(o).to_ned(&g);
+                Vector2::new(p[0], p[1])
+            }
+            None => Vector2::new(v.x, v.y),
+        };
+        look(&mut f, &s, true_ne, &truth);
+    }
 }

@@ -2,55 +2,12 @@
 //! offset taken through a reset, late fixes fused at their own time, and SANS_FILTER switched
 //! while running without a jump.
 
+use crate::common::survey;
 use nalgebra::Vector2;
-use sans::estimator::geo::LocalFrame;
-use sans::estimator::{Estimator, FilterKind, NavFilter, NavState, Rejection};
+use sans::estimator::NavState;
+use sans::estimator::{Estimator, FilterKind, Rejection};
 use sans::measurement::{Measurement, Sample};
 use sans::offline::{prepare, RunRequest};
-use sans::sim::Truth;
-
-/// What a run hands to the filter: each measurement, changed or dropped by `edit`.
-type Edit<'a> = &'a mut dyn FnMut(&mut Measurement) -> bool;
-/// What a run shows at every tenth IMU tick: the filter (to reconfigure), its state, the true
-/// horizontal position in the filter's frame, and the truth.
-type Look<'a> = &'a mut dyn FnMut(&mut NavFilter, &NavState, Vector2<f64>, &Truth);
-
-/// Runs auv-survey (seed 1) through a filter for `seconds`, every measurement through `edit`
-/// (return false to drop it), and calls `look` at every IMU tick with the state and the truth's
-/// horizontal position in the filter's frame.
-fn survey(sets: &[(&str, f64)], seconds: f64, edit: Edit, look: Look) {
-    let mut req = RunRequest::new("auv-survey").seed(1).duration(seconds);
-    for (n, v) in sets {
-        req = req.set(n, *v);
-    }
-    let mut prep = prepare(&req).expect("the scenario starts");
-    let mut f = NavFilter::new(prep.filter_config.clone());
-    let ticks = (seconds / prep.sim.dt_s()).round() as u64;
-    let mut buf = Vec::new();
-    for tick in 0..ticks {
-        buf.clear();
-        let truth = prep.sim.step(&mut buf);
-        for m in buf.iter_mut() {
-            if edit(m) {
-                f.handle(m);
-            }
-        }
-        if tick % 10 != 0 {
-            continue;
-        }
-        let s = f.state();
-        let v = truth.vehicle.pos_ned_m;
-        let true_ne = match s.origin {
-            Some(o) => {
-                let g = prep.sim.frame().to_geo([v.x, v.y, v.z]);
-                let p = LocalFrame::new(o).to_ned(&g);
-                Vector2::new(p[0], p[1])
-            }
-            None => Vector2::new(v.x, v.y),
-        };
-        look(&mut f, &s, true_ne, &truth);
-    }
-}
 
 fn kalman() -> Vec<(&'static str, f64)> {
     vec![("SANS_FILTER", 1.0)]

@@ -6,6 +6,7 @@ mod cli;
 mod common;
 mod compare;
 mod estimator;
+mod faults;
 mod kalman;
 mod paper;
 mod plot;
