@@ -156,4 +156,33 @@ mod tests {
             other => panic!("{other:?}"),
         }
     }
+
+    #[test]
+    fn a_full_disk_leaves_the_old_file_byte_for_byte() {
+        // The temporary file is a symlink to /dev/full, where every write fails with ENOSPC.
+        let f = ParamFile::new(dir().join("full.toml"));
+        let old = b"[params]\nSANS_K1 = 0.25\n# kept\n";
+        std::fs::write(&f.path, old).unwrap();
+        let _ = std::fs::remove_file(tmp_path(&f.path));
+        std::os::unix::fs::symlink("/dev/full", tmp_path(&f.path)).unwrap();
+        let mut p = Params::default();
+        p.set("SANS_K1", 0.5).unwrap();
+        let e = f.save(&p).unwrap_err();
+        assert_eq!(e.raw_os_error(), Some(28), "{e}"); // ENOSPC
+        assert_eq!(std::fs::read(&f.path).unwrap(), old);
+        assert!(std::fs::symlink_metadata(tmp_path(&f.path)).is_err());
+    }
+
+    #[test]
+    fn a_directory_that_is_a_file_leaves_the_old_file_and_says_why() {
+        // A parent that cannot hold the temporary file (here a regular file: ENOTDIR); a
+        // read-only directory cannot be made for root, who runs these tests.
+        let d = dir().join("ro");
+        std::fs::create_dir_all(&d).unwrap();
+        let f = ParamFile::new(d.join("p.toml"));
+        std::fs::write(&f.path, b"[params]\n").unwrap();
+        let blocked = ParamFile::new(f.path.join("inner.toml"));
+        assert!(blocked.save(&Params::default()).is_err());
+        assert_eq!(std::fs::read(&f.path).unwrap(), b"[params]\n");
+    }
 }

@@ -496,7 +496,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                             if matches!(e, Effect::LoadParams) {
                                 load(&mut component, false);
                             } else {
-                                save(&param_file, &mut component);
+                                let _ = save(&param_file, &mut component);
                             }
                             match &mut core {
                                 Core::Sim { prepared, filter, .. } => filter.set_config(prepared.config_for(&component.params)),
@@ -510,7 +510,9 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                                 }
                             }
                         }
-                        Effect::SaveParams => save(&param_file, &mut component),
+                        Effect::SaveParams => {
+                            let _ = save(&param_file, &mut component);
+                        }
                         Effect::RestartFilter => {
                             match &mut core {
                                 Core::Sim { prepared, filter, .. } => *filter = NavFilter::new(prepared.config_for(&component.params)),
@@ -538,7 +540,11 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
             _ = sigterm.recv() => break,
         }
     }
-    save(&param_file, &mut component);
+    let saved = if save(&param_file, &mut component) {
+        "parameters saved"
+    } else {
+        "parameters NOT saved (the old file is intact)"
+    };
     let c = core.state().counters;
     let dropped: u64 = links
         .iter()
@@ -553,7 +559,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         Core::Real(_) => format!("{:.1} s", boot.elapsed().as_secs_f64()),
     };
     eprintln!(
-        "sans: stopped after {ran}; parameters saved; inputs rejected {}; frames dropped on full link queues {}",
+        "sans: stopped after {ran}; {saved}; inputs rejected {}; frames dropped on full link queues {}",
         c.total_rejected(),
         dropped
     );
@@ -618,8 +624,10 @@ fn log_counts(r: &mut RealSensors, nav: &NavState, all: bool) {
     }
 }
 
-fn save(file: &ParamFile, component: &mut Component) {
-    if let Err(e) = file.save(&component.params) {
+/// Saves the parameters; false (said on the links and the log) if they could not be.
+fn save(file: &ParamFile, component: &mut Component) -> bool {
+    let result = file.save(&component.params);
+    if let Err(e) = &result {
         eprintln!(
             "sans: parameters not saved to {}: {e}; the old file is intact",
             file.path.display()
@@ -629,4 +637,5 @@ fn save(file: &ParamFile, component: &mut Component) {
             "params not saved: old file kept",
         );
     }
+    result.is_ok()
 }

@@ -174,6 +174,33 @@ def test_a_corrupt_parameter_file_is_moved_aside_and_the_defaults_used(unit_fact
     assert any(p.name.startswith("broken.corrupt") for p in tmp_path.iterdir())
 
 
+def test_a_full_disk_keeps_the_old_parameter_file_and_the_unit_says_so(unit_factory, tmp_path):
+    # The disk full: the unit's temporary file is a symlink to /dev/full (ENOSPC on write).
+    pf = tmp_path / "kept.toml"
+    old = b"[params]\nSANS_K1 = 0.25\n"
+    pf.write_bytes(old)
+    (tmp_path / "kept.toml.tmp").symlink_to("/dev/full")
+    u = unit_factory("--speedup", "5", param_file=pf)
+    c = u.connect()
+    c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K1", 0.5, REAL32)
+    text = " ".join(c.texts)
+    deadline = time.time() + 3
+    while time.time() < deadline and "not saved" not in text:
+        m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+        text += m.text if m else ""
+    assert "params not saved: old file kept" in text
+    assert pf.read_bytes() == old
+    # The value is in use even though it could not be kept.
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K1", -1)
+    assert abs(wait_param(c, "SANS_K1").param_value - 0.5) < 1e-6
+    # Once more, at the stop, with the disk still full: the log says so, not "saved".
+    (tmp_path / "kept.toml.tmp").symlink_to("/dev/full")
+    err = u.stop(signal.SIGINT)
+    assert "No space left on device" in err and "the old file is intact" in err, err
+    assert "parameters NOT saved" in err, err
+    assert pf.read_bytes() == old
+
+
 def test_bad_input_leaves_the_unit_running_answering_and_its_parameters_intact(unit_factory):
     u = unit_factory("--speedup", "5")
     c = u.connect()
