@@ -12,7 +12,7 @@ cargo build --release --quiet
 echo "== $(date -u) on $(nproc) cores; load: $(cut -d' ' -f1-3 /proc/loadavg)"
 for r in $(seq "$runs"); do
   echo "== cargo bench, run $r"
-  cargo bench --quiet 2>&1 | grep -E '^[A-Za-z].*time:|thrpt:|^peers:|^mavlink|p50|p99' || true
+  cargo bench 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished))' || true
 done
 nmea=../shared/data/nmea/irene-2014-06-18.nmea
 broad=../shared/data/broad/07_undisturbed_fast_rotation_B.csv
