@@ -255,7 +255,9 @@ fn the_order_of_simultaneous_measurements_does_not_matter() {
         f.state()
     };
     // The complementary filter's steps commute exactly; the Kalman filter's updates are
-    // linearised about the state each finds, so their order moves it by rounding-sized amounts.
+    // linearised about the state each finds, so their order moves it (here, on steady inputs,
+    // by less than 1e-3 m; a heading that turns in the same instant as a water speed moves it
+    // much more: README, "The Kalman filter").
     assert_eq!(
         run(FilterKind::Complementary, false),
         run(FilterKind::Complementary, true)
