@@ -14,6 +14,7 @@ use crate::link::{self, Chunk, Link, LinkSpec, Sink};
 use crate::mavlink::component::{Component, Dest, Effect, Identity};
 use crate::mavlink::dialect::sans::{MavMessage, MavSeverity};
 use crate::mavlink::frame::encode;
+use crate::mavlink::signing::{self, Signer, Verdict};
 use crate::measurement::{Measurement, Sample, Sensor};
 use crate::offline::{prepare, RunRequest};
 use crate::param_file::{Loaded, ParamFile};
@@ -56,6 +57,8 @@ pub enum StartError {
     Runtime(std::io::Error),
     #[error("{0}")]
     Input(String),
+    #[error("{0}")]
+    Signing(String),
     #[error("--record and --out need real sensors: declare [[input]] tables in the --config file")]
     NoInputs,
 }
@@ -209,6 +212,20 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         }
     };
     load(&mut component, true);
+    // With a key: our frames signed, the timestamps kept beside the parameter file.
+    let mut signer = match &config.signing_key {
+        Some(key) => Some(
+            Signer::with_file(key.clone(), signing::timestamp_path(&opts.param_file))
+                .map_err(StartError::Signing)?,
+        ),
+        None => None,
+    };
+    let save_signing = |signer: &mut Option<Signer>| {
+        if let Some(Err(e)) = signer.as_mut().map(Signer::save) {
+            eprintln!("sans: cannot save the signing timestamps ({e}); the old file is kept");
+        }
+    };
+    let mut last_signing_save = Instant::now();
 
     let boot = Instant::now();
     let utc_at_start_s = std::time::SystemTime::now()
@@ -368,9 +385,27 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
 
-    let send = |component: &mut Component, links: &[Link], out: Vec<(Dest, MavMessage)>| {
+    let send = |component: &mut Component,
+                links: &[Link],
+                signer: &mut Option<Signer>,
+                out: Vec<(Dest, MavMessage)>| {
         for (dest, msg) in out {
-            let frame: Arc<[u8]> = encode(component.next_header(), &msg).into();
+            let header = component.next_header();
+            if let Some(s) = signer.as_mut() {
+                // Signed per link: the link id is part of the signature.
+                let now = signing::now_timestamp();
+                let targets: Vec<usize> = match dest {
+                    Dest::All => (0..links.len()).collect(),
+                    Dest::Link(i) => vec![i],
+                };
+                for i in targets {
+                    if let Some(l) = links.get(i) {
+                        l.send(s.sign(header, &msg, i as u8, now).into());
+                    }
+                }
+                continue;
+            }
+            let frame: Arc<[u8]> = encode(header, &msg).into();
             match dest {
                 Dest::All => links.iter().for_each(|l| l.send(frame.clone())),
                 Dest::Link(i) => {
@@ -455,7 +490,11 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     Core::Sim { .. } => None,
                 };
                 let out = component.tick(now.as_micros() as u64, &nav);
-                send(&mut component, &links, out);
+                send(&mut component, &links, &mut signer, out);
+                if last_signing_save.elapsed().as_secs() >= signing::SAVE_PERIOD_S {
+                    last_signing_save = Instant::now();
+                    save_signing(&mut signer);
+                }
                 let t_s = match &core {
                     Core::Sim { sim_t_s, .. } => *sim_t_s,
                     Core::Real(_) => now_s,
@@ -475,6 +514,27 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let Some(inc) = incoming else { break };
                 let now_us = boot.elapsed().as_micros() as u64;
                 let now_s = now_us as f64 * 1e-6;
+                if let Some(s) = signer.as_mut() {
+                    let frame = inc.signed.as_deref().unwrap_or(&[]);
+                    match s.admit(frame, &inc.msg, signing::now_timestamp()) {
+                        Err((_, text)) => {
+                            if let Some(t) = text {
+                                eprintln!("sans: {t} (link {}, from {}/{})", inc.link, inc.header.system_id, inc.header.component_id);
+                                component.say(MavSeverity::MAV_SEVERITY_WARNING, t);
+                            }
+                            continue;
+                        }
+                        Ok(Verdict::Good) if signing::is_write(&inc.msg) => {
+                            // At once, so that a crash right after cannot re-open this write
+                            // to a replay.
+                            save_signing(&mut signer);
+                            if matches!(inc.msg, MavMessage::SETUP_SIGNING(_)) {
+                                component.say(MavSeverity::MAV_SEVERITY_WARNING, "SETUP_SIGNING ignored: key is set in config");
+                            }
+                        }
+                        Ok(_) => {}
+                    }
+                }
                 let nav = core.state();
                 let before = component.params.clone();
                 if let Core::Real(r) = &mut core {
@@ -489,14 +549,14 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     }
                 }
                 let (out, effects) = component.handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
-                send(&mut component, &links, out);
+                send(&mut component, &links, &mut signer, out);
                 for e in effects {
                     match e {
                         Effect::ParamsChanged | Effect::LoadParams => {
                             if matches!(e, Effect::LoadParams) {
                                 load(&mut component, false);
                             } else {
-                                save(&param_file, &mut component);
+                                let _ = save(&param_file, &mut component);
                             }
                             match &mut core {
                                 Core::Sim { prepared, filter, .. } => filter.set_config(prepared.config_for(&component.params)),
@@ -510,7 +570,9 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                                 }
                             }
                         }
-                        Effect::SaveParams => save(&param_file, &mut component),
+                        Effect::SaveParams => {
+                            let _ = save(&param_file, &mut component);
+                        }
                         Effect::RestartFilter => {
                             match &mut core {
                                 Core::Sim { prepared, filter, .. } => *filter = NavFilter::new(prepared.config_for(&component.params)),
@@ -538,7 +600,15 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
             _ = sigterm.recv() => break,
         }
     }
-    save(&param_file, &mut component);
+    let saved = if save(&param_file, &mut component) {
+        "parameters saved"
+    } else {
+        "parameters NOT saved (the old file is intact)"
+    };
+    save_signing(&mut signer);
+    if let Some(s) = &signer {
+        eprintln!("sans: frames refused by signing {}", s.refused);
+    }
     let c = core.state().counters;
     let dropped: u64 = links
         .iter()
@@ -553,7 +623,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         Core::Real(_) => format!("{:.1} s", boot.elapsed().as_secs_f64()),
     };
     eprintln!(
-        "sans: stopped after {ran}; parameters saved; inputs rejected {}; frames dropped on full link queues {}",
+        "sans: stopped after {ran}; {saved}; inputs rejected {}; frames dropped on full link queues {}",
         c.total_rejected(),
         dropped
     );
@@ -618,8 +688,10 @@ fn log_counts(r: &mut RealSensors, nav: &NavState, all: bool) {
     }
 }
 
-fn save(file: &ParamFile, component: &mut Component) {
-    if let Err(e) = file.save(&component.params) {
+/// Saves the parameters; false (said on the links and the log) if they could not be.
+fn save(file: &ParamFile, component: &mut Component) -> bool {
+    let result = file.save(&component.params);
+    if let Err(e) = &result {
         eprintln!(
             "sans: parameters not saved to {}: {e}; the old file is intact",
             file.path.display()
@@ -629,4 +701,5 @@ fn save(file: &ParamFile, component: &mut Component) {
             "params not saved: old file kept",
         );
     }
+    result.is_ok()
 }
