@@ -218,6 +218,11 @@ pub struct KalmanFilter {
     snapshots: VecDeque<Core>,
     /// Every measurement used since the oldest snapshot, in the order used.
     recent: VecDeque<Measurement>,
+    /// The core before the current instant's first measurement that is not an IMU sample,
+    /// and how many measurements of `recent`'s tail it has not seen: what an instant's
+    /// measurements are used again from when one comes out of order (see
+    /// [`KalmanFilter::take_now`]).
+    instant_base: Option<(Core, usize)>,
 }
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -279,6 +284,7 @@ impl KalmanFilter {
             core,
             snapshots: VecDeque::new(),
             recent: VecDeque::new(),
+            instant_base: None,
         };
         f.core.p = f.prior(false, false);
         f
@@ -410,6 +416,7 @@ impl KalmanFilter {
         self.clock.rebased();
         self.snapshots.clear();
         self.recent.clear();
+        self.instant_base = None;
     }
 
     // ----- propagation -----
@@ -1008,7 +1015,7 @@ impl KalmanFilter {
     /// since the oldest one.
     fn remember(&mut self, m: &Measurement) {
         let t = self.core.t_s.unwrap_or(m.t_s);
-        self.snapshot_if_due();
+        self.snapshot_if_due(m.t_s);
         while self.snapshots.len() > 1
             && self.snapshots[1]
                 .t_s
@@ -1037,20 +1044,22 @@ impl KalmanFilter {
         let t_snap = self.snapshots[i].t_s;
         self.core = self.snapshots[i].clone();
         self.snapshots.truncate(i + 1);
-        // `recent` is in time order (late fixes are kept at their own time).
+        self.instant_base = None;
+        // `recent` is in time order (late fixes are kept at their own time, after the other
+        // measurements of that instant: GPS comes last in an instant).
         let first = self
             .recent
             .partition_point(|r| t_snap.is_some_and(|t| r.t_s <= t));
         let fix_at = self.recent.partition_point(|r| r.t_s <= fix.t_s);
         self.recent.insert(fix_at, fix.clone());
+        let again: Vec<Measurement> = self.recent.drain(first..).collect();
         let mut outcome = Ok(());
-        for k in first..self.recent.len() {
-            let m = self.recent[k].clone();
-            let r = self.process_counted(&m);
-            if k == fix_at {
+        for (k, m) in again.into_iter().enumerate() {
+            self.snapshot_if_due(m.t_s);
+            let r = self.use_in_order(m);
+            if first + k == fix_at {
                 outcome = r;
             }
-            self.snapshot_if_due();
         }
         // The measurements taken again were counted once already.
         self.core.counters = counters;
@@ -1060,8 +1069,62 @@ impl KalmanFilter {
         }
     }
 
-    fn snapshot_if_due(&mut self) {
+    /// Uses a measurement at or after the state's time, whatever order the measurements of its
+    /// instant come in: in the order of their sensors ([`Sensor`]'s: IMU, heading, water
+    /// speed, depth, GPS), so that, say, a water speed is taken along the heading of its own
+    /// instant. Those in that order (the usual case) are used as they come; one that should
+    /// have come before some already used takes the instant back to [`Self::instant_base`]
+    /// and its measurements are used again, sorted.
+    fn take_now(&mut self, m: &Measurement) {
+        let rank = m.sample.sensor() as usize;
+        let early = self.core.t_s == Some(m.t_s)
+            && self
+                .recent
+                .back()
+                .is_some_and(|r| r.t_s == m.t_s && r.sample.sensor() as usize > rank);
+        let base = if early {
+            self.instant_base.take()
+        } else {
+            None
+        };
+        let Some((base, n)) = base else {
+            let _ = self.use_in_order(m.clone());
+            return;
+        };
+        self.core = base;
+        let mut again: Vec<Measurement> = self.recent.drain(self.recent.len() - n..).collect();
+        let at = again.partition_point(|r| r.sample.sensor() as usize <= rank);
+        again.insert(at, m.clone());
+        for r in again {
+            let _ = self.use_in_order(r);
+        }
+    }
+
+    /// Uses `m` and keeps it in `recent`; keeps the core in [`Self::instant_base`] before the
+    /// first measurement of an instant that a later one may have to precede.
+    fn use_in_order(&mut self, m: Measurement) -> Result<(), Rejection> {
+        if self.core.t_s != Some(m.t_s) {
+            self.instant_base = None;
+        }
+        match &mut self.instant_base {
+            Some((_, n)) => *n += 1,
+            None if m.sample.sensor() != Sensor::Imu => {
+                self.instant_base = Some((self.core.clone(), 1));
+            }
+            None => {}
+        }
+        let r = self.process_counted(&m);
+        self.recent.push_back(m);
+        r
+    }
+
+    /// Takes a snapshot when one is due, before a measurement at `t_next_s`: only between
+    /// instants, so that a snapshot holds every measurement at or before its time.
+    fn snapshot_if_due(&mut self, t_next_s: f64) {
         let t = self.core.t_s.unwrap_or(0.0);
+        if self.core.t_s == Some(t_next_s) {
+            return;
+        }
         if self
             .snapshots
             .back()
@@ -1156,8 +1219,7 @@ impl Estimator for KalmanFilter {
             return self.fuse_late(m);
         }
         self.remember(m);
-        let _ = self.process_counted(m);
-        self.recent.push_back(m.clone());
+        self.take_now(m);
     }
 
     fn state(&self) -> NavState {
@@ -1207,6 +1269,8 @@ impl Estimator for KalmanFilter {
             self.core.frame = cfg.origin.map(LocalFrame::new);
         }
         self.cfg = cfg;
+        // The core changes here, outside any measurement: an instant is not taken back past it.
+        self.instant_base = None;
         self.core.decl.configure(&self.cfg);
         if self.cfg.kalman.speed_scale_sd <= 0.0 {
             self.core.x.speed_scale = 1.0;
@@ -1217,6 +1281,7 @@ impl Estimator for KalmanFilter {
     }
 
     fn begin_calibration(&mut self) {
+        self.instant_base = None;
         self.core.align = Alignment::default();
     }
 }

@@ -254,22 +254,12 @@ fn the_order_of_simultaneous_measurements_does_not_matter() {
         }
         f.state()
     };
-    // The complementary filter's steps commute exactly; the Kalman filter's updates are
-    // linearised about the state each finds, so their order moves it (here, on steady inputs,
-    // by less than 1e-3 m; a heading that turns in the same instant as a water speed moves it
-    // much more: README, "The Kalman filter").
-    assert_eq!(
-        run(FilterKind::Complementary, false),
-        run(FilterKind::Complementary, true)
-    );
-    let (a, b) = (
-        run(FilterKind::Kalman, false),
-        run(FilterKind::Kalman, true),
-    );
-    assert!((a.pos_ne_m - b.pos_ne_m).norm() < 1e-3, "{a:?} {b:?}");
-    assert!(a.attitude.angle_to(&b.attitude) < 1e-5);
-    assert!((a.vel_ne_m_s - b.vel_ne_m_s).norm() < 1e-4);
-    assert_eq!(a.counters, b.counters);
+    // The complementary filter's steps commute exactly; the Kalman filter sorts an instant's
+    // measurements (its updates are linearised about the state each finds, so they do not
+    // commute): both give the same state, bit for bit, for either order.
+    for kind in [FilterKind::Complementary, FilterKind::Kalman] {
+        assert_eq!(run(kind, false), run(kind, true), "{kind:?}");
+    }
 }
 
 #[test]

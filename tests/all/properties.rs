@@ -250,22 +250,22 @@ proptest! {
         feed(FilterKind::Kalman, &instants, true)?;
     }
 
-    // Fails (found here, not yet fixed): a water speed handled in the same instant as a
-    // compass reading that moves the heading is taken along the old or the new heading by
-    // order, and the velocities differ by metres per second; `--ignored` runs it.
+    // The Kalman filter uses an instant's measurements in one order whatever order they came
+    // in (an out-of-order one takes the instant back and uses them again, sorted): the whole
+    // state, innovations included, is the same bit for bit. Before that, a water speed in the
+    // same instant as a compass reading was taken along the old or the new heading by order,
+    // and the velocities differed by metres per second.
     #[test]
-    #[ignore = "the Kalman filter's speed update depends on the order against a same-instant heading"]
+    fn the_kalman_filter_is_order_free(instants in run()) {
+        let a = feed(FilterKind::Kalman, &instants, false)?;
+        let b = feed(FilterKind::Kalman, &instants, true)?;
+        prop_assert_eq!(a, b);
+    }
+
+    #[test]
     fn the_kalman_filter_is_order_free_on_a_calm_run(instants in calm_run()) {
         let a = feed(FilterKind::Kalman, &instants, false)?;
         let b = feed(FilterKind::Kalman, &instants, true)?;
-        // On the wild inputs of `run` (km of drift in seconds) the order moves the position
-        // by centimetres: second-order in innovations that large. Each update is linearised about the state it finds, so the order moves the
-        // solution by rounding-sized amounts, never more than a micrometre or microradian.
-        prop_assert!((a.pos_ne_m - b.pos_ne_m).norm() < 1e-6, "{:?} {:?}", a.pos_ne_m, b.pos_ne_m);
-        prop_assert!((a.depth_m - b.depth_m).abs() < 1e-6);
-        prop_assert!(a.attitude.angle_to(&b.attitude) < 1e-6);
-        // Velocity, as in estimator.rs's order test, within 0.1 mm/s.
-        prop_assert!((a.vel_ne_m_s - b.vel_ne_m_s).norm() < 1e-4, "{:?} {:?}", a.vel_ne_m_s, b.vel_ne_m_s);
-        prop_assert_eq!(a.counters, b.counters);
+        prop_assert_eq!(a, b);
     }
 }
