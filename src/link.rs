@@ -108,6 +108,9 @@ pub struct Incoming {
 }
 
 /// Bytes as a sensor input received them, stamped on arrival with the monotonic clock.
+///
+/// An empty chunk that is not a datagram says a new byte stream began (a serial port
+/// reopened, a TCP connection made): a line the old one cut off is not glued to the new one's.
 #[derive(Debug, Clone)]
 pub struct Chunk {
     pub input: usize,
@@ -149,6 +152,9 @@ impl Sink {
 
     /// The state of one byte stream (a TCP connection, a serial port opening).
     fn stream(&self) -> StreamSink {
+        if let Sink::Raw { input, tx } = self {
+            raw(tx, *input, &[], false);
+        }
         StreamSink {
             sink: self.clone(),
             framer: Framer::new(),

@@ -513,7 +513,8 @@ impl InputDecoder {
     }
 
     /// Takes bytes received at `arrival_s` and appends the measurements they complete. A
-    /// datagram ends its last line.
+    /// datagram ends its last line; no bytes, not a datagram, is a new stream (see
+    /// [`crate::link::Chunk`]): what the old one left unfinished is dropped, counted malformed.
     pub fn feed(
         &mut self,
         arrival_s: f64,
@@ -523,6 +524,9 @@ impl InputDecoder {
         out: &mut Vec<Measurement>,
     ) {
         self.stats.bytes += bytes.len() as u64;
+        if bytes.is_empty() && !datagram {
+            return self.stream_restarted();
+        }
         let first = out.len();
         if let Parser::Mavlink(framer) = &mut self.parser {
             if datagram {
@@ -579,6 +583,22 @@ impl InputDecoder {
             k += 1;
             k <= first || self.spec.feeds.contains(&m.sample.sensor())
         });
+    }
+
+    /// A line or frame cut off by its device going away is dropped, not glued to the first
+    /// one of the new stream.
+    fn stream_restarted(&mut self) {
+        let cut = match &mut self.parser {
+            Parser::Mavlink(framer) => {
+                let cut = framer.buffered() > 0;
+                **framer = Framer::new();
+                cut
+            }
+            _ => !self.partial.is_empty(),
+        };
+        self.partial.clear();
+        self.overlong = false;
+        self.stats.malformed += u64::from(cut);
     }
 
     fn append_partial(&mut self, bytes: &[u8]) {

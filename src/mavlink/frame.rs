@@ -34,6 +34,11 @@ impl Framer {
         self.buf.extend_from_slice(bytes);
     }
 
+    /// Bytes held that are not yet a whole frame.
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     /// The next complete, valid frame, or `None` until more bytes arrive.
     pub fn next_message(&mut self) -> Option<(MavHeader, MavMessage, MavlinkVersion)> {
         self.next_inner(false)

@@ -9,6 +9,7 @@
 //! input 0 {name = "gps", ...}          each input's [[input]] table, as inline TOML
 //! d 12.345678 0 2447504747412c...      bytes input 0 received at t = 12.345678 s (hex)
 //! u 12.4 1 ...                         the same for one UDP datagram
+//! d 15.0 0                            no bytes: input 0's stream began again (a reconnect)
 //! p 30.1 SANS_K4 0.05                  a parameter set while running
 //! c 41.0 calibrate                     a calibration at rest was started
 //! c 50.0 restart                       the filter was restarted

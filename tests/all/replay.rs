@@ -203,6 +203,33 @@ fn input(toml_text: &str) -> InputSpec {
 }
 
 #[test]
+fn a_line_cut_off_by_a_reconnect_is_dropped_not_glued_to_the_next() {
+    let tuning = Tuning::from_params(&Params::default());
+    let hdg = b"$HCHDG,45.0,,,,*73\r\n";
+    for format in ["nmea", "line"] {
+        let mut d = InputDecoder::new(input(&format!(
+            "url = \"serial:/dev/ttyUSB0:4800\"\nformat = \"{format}\""
+        )));
+        let (line, cut): (&[u8], &[u8]) = if format == "nmea" {
+            (hdg, b"$GPGGA,100000.00,3636.0")
+        } else {
+            (b"SPEED,2.0\n", b"DEPTH,3")
+        };
+        let mut out = Vec::new();
+        d.feed(1.0, line, false, &tuning, &mut out);
+        d.feed(1.1, cut, false, &tuning, &mut out);
+        // The device goes away mid-line and comes back: the link says a new stream began.
+        d.feed(3.0, b"", false, &tuning, &mut out);
+        d.feed(3.1, line, false, &tuning, &mut out);
+        assert_eq!(out.len(), 2, "{format}: {out:?}");
+        assert_eq!((d.stats.used, d.stats.malformed), (2, 1), "{format}");
+        // A new stream with nothing held counts nothing.
+        d.feed(4.0, b"", false, &tuning, &mut out);
+        assert_eq!(d.stats.malformed, 1, "{format}");
+    }
+}
+
+#[test]
 fn inputs_apply_their_mounting_and_calibration() {
     let tuning = Tuning::from_params(&Params::default());
     let mut d = InputDecoder::new(input(

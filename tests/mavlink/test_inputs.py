@@ -549,6 +549,49 @@ def test_serial_gps_unplugged_and_plugged_in_again(tmp_path, unit_factory, stack
     assert all(m.onboard_control_sensors_health & GPS_BIT for _, m in of(msgs, "SYS_STATUS"))
 
 
+def test_a_serial_cable_cut_in_the_middle_of_a_sentence(tmp_path, unit_factory, stack):
+    """The adapter pulled out halfway through a GGA: the half sentence is dropped as one
+    malformed line, and the first sentence after plugging back in is used, not glued to it."""
+    cable, unit_end, test_end = pty_pair(tmp_path, "gps")
+    cables = [cable]
+    stack.callback(lambda: [unplug(c) for c in cables])
+    cfg = write_config(tmp_path, [dict(name="gps", url=f"serial:{unit_end}:4800", format="nmea")])
+    u = unit_factory("--config", str(cfg))
+    u.connect()
+    port = PtyEnd(test_end)
+    stack.callback(port.close)
+    sent = 0
+
+    def headings(n, start_deg):
+        nonlocal sent
+        for k in range(n):
+            port.write(nmea(f"HCHDG,{start_deg + k:.1f},,,,"))
+            sent += 1
+            time.sleep(0.05)
+
+    headings(10, 10.0)
+    port.write(nmea("GPGGA,100000.00,3636.0000,N,12154.0000,W,1,10,0.9,0.0,M,0.0,M,,")[:23])
+    time.sleep(0.5)  # the half sentence has reached the unit
+    unplug(cable)
+    port.close()
+    time.sleep(1.0)
+    assert u.proc.poll() is None, "the unit died with its serial device"
+    cable, _, test_end2 = pty_pair(tmp_path, "gps")
+    cables.append(cable)
+    port.open(test_end2)
+    time.sleep(4.0)  # the unit retries with a backoff of at most 2 s by now
+    headings(10, 50.0)
+    time.sleep(0.5)
+    err = u.stop()
+    counts = input_counts(err).get("gps")
+    assert counts is not None, err
+    assert "open again" in err, err
+    # Every whole sentence used, the half one its own malformed line: glued to the first one
+    # after the replug, that one would have been lost with it (used 19).
+    assert counts["used"] == sent == 20, counts
+    assert counts["malformed"] == 1, counts
+
+
 # ---------------------------------------------------------------------------------------------
 # 3: UDP
 
