@@ -4,10 +4,14 @@
 # Release mode: the scenario tests simulate hours of 100 Hz data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# socat makes the pseudo-terminal pairs of the serial-link tests.
-if ! command -v socat >/dev/null 2>&1; then
+# socat makes the pseudo-terminal pairs of the serial-link tests; libfaketime (the faketime
+# package) moves the unit's wall clock in the clock-jump test.
+missing=""
+command -v socat >/dev/null 2>&1 || missing="$missing socat"
+[ -e /usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1 ] || missing="$missing faketime"
+if [ -n "$missing" ]; then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
-  $sudo apt-get update -qq && $sudo apt-get install -y -qq socat >/dev/null
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq $missing >/dev/null
 fi
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
