@@ -65,24 +65,38 @@ fn navigating_filter(kind: FilterKind) -> (NavFilter, f64) {
 }
 
 fn filter_step(c: &mut Criterion) {
-    for (kind, name) in [
+    for (kind, name, speed_first) in [
         (
             FilterKind::Complementary,
             "complementary filter: one IMU step",
+            false,
         ),
-        (FilterKind::Kalman, "Kalman filter: one IMU step"),
+        (FilterKind::Kalman, "Kalman filter: one IMU step", false),
+        // The Kalman filter sorts an instant's measurements: speed before compass makes it
+        // take every tenth instant back and use it again.
+        (
+            FilterKind::Kalman,
+            "Kalman filter: one IMU step, speed before compass",
+            true,
+        ),
     ] {
         let (mut f, mut t) = navigating_filter(kind);
         let mut k = 0u64;
         c.bench_function(name, |b| {
             b.iter(|| {
-                // Keep the compass and speed live: one of each per 10 IMU steps, as in the unit.
+                // Keep the compass and speed live: one of each per 10 IMU steps, as in the
+                // unit, and in its order (the simulator's, and an NMEA talker's HDG then VHW).
                 t += 0.01;
                 k += 1;
                 f.handle(black_box(&imu(t, k)));
                 if k % 10 == 0 {
-                    f.handle(&speed(t));
-                    f.handle(&compass(t));
+                    if speed_first {
+                        f.handle(&speed(t));
+                        f.handle(&compass(t));
+                    } else {
+                        f.handle(&compass(t));
+                        f.handle(&speed(t));
+                    }
                 }
             })
         });
