@@ -87,6 +87,8 @@ const BASE: &[ParamDef] = &[
       "1 = remove the vehicle's own acceleration (du/dt along x, u*r along y, -u*q along z) from the accelerometer tilt reference"),
     p("SANS_ACC_GATE", 2.0, 0.1, 50.0, Real, "m/s^2",
       "The tilt reference is ignored while the specific force magnitude differs from g by more than this"),
+    p("SANS_HDG_GATE", 30.0, 0.0, 180.0, Real, "deg",
+      "Complementary filter: a compass heading further than this from the filter's is rejected as an outlier until such headings have lasted 3 s; 0 = off (the paper's filter)"),
     p("SANS_DECL_AUTO", 1.0, 0.0, 1.0, Integer, "",
       "1 = magnetic declination from the World Magnetic Model at the unit's position and date; 0 = SANS_DECL_DEG"),
     p("SANS_DECL_DEG", 0.0, -180.0, 180.0, Real, "deg",

@@ -41,6 +41,10 @@ const SCALE_MIN_SPEED_M_S: f64 = 0.5;
 const SPEED_SCALE_MIN: f64 = 0.5;
 const SPEED_SCALE_MAX: f64 = 2.0;
 /// Pitch is kept off ±90°, where T is singular.
+/// How long compass headings must stay beyond `SANS_HDG_GATE` to be believed, s: longer than a
+/// spike (a thruster's field switching, a burst of bad samples), short against the gyro drift
+/// that would make the heading really that far off.
+pub const HEADING_GATE_HOLD_S: f64 = 3.0;
 const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
 /// A sample held from the time it was taken.
@@ -114,6 +118,8 @@ pub struct ComplementaryFilter {
     pos_history: VecDeque<(f64, Vector2<f64>)>,
     gps_jumps_in_row: u32,
     gps_fixes_used: u64,
+    /// Since when compass headings have been beyond the heading gate, s.
+    heading_gated_since: Option<f64>,
     compass_innovation_rad: f64,
     compass_heading_rad: Option<f64>,
     water_speed_innovation_m_s: f64,
@@ -148,6 +154,7 @@ impl ComplementaryFilter {
             last_fix: None,
             pos_history: VecDeque::with_capacity(512),
             gps_jumps_in_row: 0,
+            heading_gated_since: None,
             gps_fixes_used: 0,
             compass_innovation_rad: 0.0,
             compass_heading_rad: None,
@@ -226,6 +233,7 @@ impl ComplementaryFilter {
         self.t_s = Some(t_s);
         self.imu = None;
         self.compass = None;
+        self.heading_gated_since = None;
         self.speed = None;
         self.depth_t_s = None;
         self.clock.rebased();
@@ -418,9 +426,25 @@ impl ComplementaryFilter {
         self.imu = Some(Held { t_s, value: s });
     }
 
-    fn take_compass(&mut self, t_s: f64, s: CompassSample) {
+    fn take_compass(&mut self, t_s: f64, s: CompassSample) -> Result<(), Rejection> {
         let held = resolve_heading(&self.cfg, &s);
         let psi_c = wrap_2pi(self.decl.true_heading_rad(&held));
+        let innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
+        let gate = self.cfg.heading_gate_rad;
+        if self.align.done && self.yaw_initialised && self.live(Sensor::Imu) && gate > 0.0 {
+            // A spike (a motor's field, a bad sample) is far from the gyro-carried heading for
+            // a moment; a heading that stays far is the truth the gyros missed, and is taken.
+            if innovation_rad.abs() > gate {
+                let since = *self.heading_gated_since.get_or_insert(t_s);
+                if t_s - since < HEADING_GATE_HOLD_S {
+                    self.compass_innovation_rad = innovation_rad;
+                    self.compass_heading_rad = Some(psi_c);
+                    return Err(Rejection::Outlier);
+                }
+            } else {
+                self.heading_gated_since = None;
+            }
+        }
         if !self.align.done {
             self.align.take_heading(t_s, &held);
             self.core.euler_rad.z = self.align.heading_rad(self.decl.rad);
@@ -440,6 +464,7 @@ impl ComplementaryFilter {
         self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
         self.compass_heading_rad = Some(psi_c);
         self.compass = Some(Held { t_s, value: held });
+        Ok(())
     }
 
     fn take_speed(&mut self, t_s: f64, u: f64) {
@@ -559,8 +584,11 @@ impl Estimator for ComplementaryFilter {
         self.clock.passed();
         let good = self.core;
         self.propagate_to(m.t_s);
-        match &m.sample {
-            Sample::Imu(s) => self.take_imu(m.t_s, *s),
+        let used = match &m.sample {
+            Sample::Imu(s) => {
+                self.take_imu(m.t_s, *s);
+                Ok(())
+            }
             Sample::Compass(s) => self.take_compass(m.t_s, *s),
             Sample::Magnetometer(s) => {
                 let (roll, pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
@@ -569,18 +597,21 @@ impl Estimator for ComplementaryFilter {
                     None => return self.reject(sensor, Rejection::Absurd),
                 }
             }
-            Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
+            Sample::WaterSpeed(s) => {
+                self.take_speed(m.t_s, s.speed_m_s);
+                Ok(())
+            }
             Sample::Depth(s) => {
                 self.core.depth_m = s.depth_m;
                 self.depth_t_s = Some(m.t_s);
+                Ok(())
             }
-            Sample::Gps(fix) => {
-                if let Err(why) = self.take_gps(m.t_s, fix) {
-                    // The state was still propagated to the fix's time; only the fix is unused.
-                    self.clock.used(sensor, m.t_s);
-                    return self.reject(sensor, why);
-                }
-            }
+            Sample::Gps(fix) => self.take_gps(m.t_s, fix),
+        };
+        if let Err(why) = used {
+            // The state was still propagated to the measurement's time; only it is unused.
+            self.clock.used(sensor, m.t_s);
+            return self.reject(sensor, why);
         }
         if !self.core.is_finite() {
             // Cannot happen with validated inputs; if it ever does, the state is never NaN.

@@ -97,6 +97,10 @@ pub struct FilterConfig {
     pub accel_compensation: bool,
     /// Ignore the tilt reference while | |f| − g | exceeds this, m/s².
     pub accel_gate_m_s2: f64,
+    /// Complementary filter: a compass heading further than this from the filter's (rad) is
+    /// an outlier until such headings have lasted [`complementary::HEADING_GATE_HOLD_S`];
+    /// 0 = no gate.
+    pub heading_gate_rad: f64,
     pub declination: Declination,
     /// `None` when the table is disabled.
     pub deviation: Option<DeviationTable>,
@@ -147,6 +151,7 @@ impl FilterConfig {
             calibration_s: p.get("SANS_CAL_S"),
             accel_compensation: p.get("SANS_ACC_COMP") != 0.0,
             accel_gate_m_s2: p.get("SANS_ACC_GATE"),
+            heading_gate_rad: p.get("SANS_HDG_GATE").to_radians(),
             declination: if p.get("SANS_DECL_AUTO") != 0.0 {
                 Declination::Auto {
                     fallback_rad: decl_rad,

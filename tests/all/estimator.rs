@@ -143,6 +143,41 @@ fn heading_wraps_across_north() {
 }
 
 #[test]
+fn complementary_a_compass_step_of_45_degrees_is_gated_for_3_s_then_followed() {
+    use sans::estimator::ComplementaryFilter;
+    let mut f = ComplementaryFilter::new(fixed_declination());
+    at_rest(&mut f, |_| 100.0, 40);
+    let rejected = |f: &ComplementaryFilter| f.state().counters.of(Sensor::Compass).rejected;
+    assert_eq!(rejected(&f), 0);
+    // The compass now says 145° for good (a new magnetic environment, or the truth).
+    let mut yaw_at_2_9 = 0.0;
+    for k in 0..6000u32 {
+        let t = 40.0 + k as f64 * 0.01;
+        f.handle(&imu(t));
+        if k % 10 == 0 {
+            f.handle(&compass(t, 145.0));
+        }
+        if k == 290 {
+            yaw_at_2_9 = f.state().yaw_rad.to_degrees();
+        }
+    }
+    // Gated for 3 s at 10 Hz (30 samples), then taken; the heading untouched meanwhile.
+    assert_eq!(rejected(&f), 30);
+    assert!((yaw_at_2_9 - 100.0).abs() < 0.1, "{yaw_at_2_9}");
+    let yaw = f.state().yaw_rad.to_degrees();
+    assert!((yaw - 145.0).abs() < 0.5, "yaw {yaw} after 57 s of 145°");
+    // With SANS_HDG_GATE = 0 (the paper's filter) nothing is gated.
+    let mut p = sans::params::Params::default();
+    p.set("SANS_DECL_AUTO", 0.0).unwrap();
+    p.set("SANS_HDG_GATE", 0.0).unwrap();
+    let mut f = ComplementaryFilter::new(FilterConfig::from_params(&p));
+    at_rest(&mut f, |_| 100.0, 40);
+    f.handle(&imu(40.0));
+    f.handle(&compass(40.0, 145.0));
+    assert_eq!(rejected(&f), 0);
+}
+
+#[test]
 fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
     for mut f in filters(fixed_declination()) {
         at_rest(&mut f, |_| 90.0, 40);

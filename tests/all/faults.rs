@@ -177,11 +177,10 @@ fn compass_spikes_leave_the_heading_of_both_filters() {
         let (spiked, worst) = run(true);
         eprintln!("spikes {name}: {spiked} worst yaw {worst:.2} base {base:.2}");
         assert!(spiked >= 30, "{name}: {spiked}");
-        // The Kalman filter gates every spike; the complementary filter has no gate and is
-        // pulled (5.45° against 1.15° without spikes, measured), then recovers.
-        let allowed = if kind == 1.0 { base + 1.0 } else { 7.0 };
+        // Both filters gate the spikes (the Kalman filter at SANS_KF_GATE σ, the complementary
+        // filter beyond SANS_HDG_GATE = 30°, which without its gate was pulled to 5.45°).
         assert!(
-            worst < allowed,
+            worst < base + 1.0,
             "{name}: heading within {worst:.2}°, {base:.2}° without spikes"
         );
     }
