@@ -14,10 +14,11 @@
 //! * [`compare`]: both filters side by side on the scenarios, a real NMEA log and BROAD;
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
-//! * [`param_file`]: the parameters persisted atomically.
+//! * [`param_file`]: the parameters persisted atomically ([`atomic_file`]).
 //! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures.
 //! * [`tune`]: `sans tune`, the gains that minimise an error on a log (Nelder–Mead).
 
+pub mod atomic_file;
 pub mod calibrate;
 pub mod compare;
 pub mod config;

@@ -741,12 +741,10 @@ fn record_simulation(req: &RunRequest, path: &std::path::Path) -> Result<(), Fai
         code: 1,
         message: format!("cannot write '{}': {e}", path.display()),
     };
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let file = std::fs::File::create(&tmp).map_err(cannot)?;
-    let written = sans::tune::sim_record::record(req, std::io::BufWriter::new(file))?;
-    let done = written.and_then(|d| std::fs::rename(&tmp, path).map(|_| d));
+    use sans::tune::sim_record;
+    let prepared = sans::offline::prepare(req)?;
+    let done =
+        sans::atomic_file::write_with(path, |w| sim_record::write_recording(req, prepared, w));
     match done {
         Ok(d) => {
             eprintln!(
@@ -760,10 +758,7 @@ fn record_simulation(req: &RunRequest, path: &std::path::Path) -> Result<(), Fai
             );
             Ok(())
         }
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(cannot(e))
-        }
+        Err(e) => Err(cannot(e)),
     }
 }
 

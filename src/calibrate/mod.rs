@@ -18,7 +18,6 @@ use crate::inputs::{InputDecoder, Tuning};
 use crate::measurement::Measurement;
 use crate::params::Params;
 use crate::replay::{Event, Log};
-use std::io::Write;
 use std::path::Path;
 
 /// Why a calibration was refused. Every message says what was wrong and, where it can, what to
@@ -133,22 +132,7 @@ pub fn parse_csv(text: &str, path: &str, columns: &[&[&str]]) -> Result<Table, C
 /// Writes `text` to `path` atomically: a temporary file beside it, flushed, renamed over it;
 /// on any error the previous file is untouched and the temporary file removed.
 pub fn write_atomic(path: &Path, text: &str) -> Result<(), CalibError> {
-    let mut tmp_name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(text.as_bytes())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(|source| CalibError::Write {
+    crate::atomic_file::write(path, text.as_bytes()).map_err(|source| CalibError::Write {
         path: path.display().to_string(),
         source,
     })

@@ -9,7 +9,6 @@
 use super::dialect::sans::MavMessage;
 use mavlink_core::{MAVLinkV2MessageRaw, MavHeader};
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// A 32-byte secret key. Its Debug never shows the bytes (configs get logged).
@@ -213,26 +212,9 @@ impl Signer {
         if !self.dirty {
             return Ok(());
         }
-        let mut tmp = path.clone().into_os_string();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(self.state_text().as_bytes())?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)?;
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::File::open(dir)?.sync_all()?;
-            }
-            Ok(())
-        })();
-        match result {
-            Ok(()) => self.dirty = false,
-            Err(_) => {
-                let _ = std::fs::remove_file(&tmp);
-            }
-        }
-        result
+        crate::atomic_file::write(path, self.state_text().as_bytes())?;
+        self.dirty = false;
+        Ok(())
     }
 
     /// Checks the signature of one received frame (its bytes as received) at `now` (signing

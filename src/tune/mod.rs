@@ -640,7 +640,6 @@ pub fn write_params(
     log_params: &[(String, f64)],
     header: &str,
 ) -> std::io::Result<()> {
-    use std::io::Write;
     let mut text = String::new();
     for line in header.lines() {
         text.push_str(&format!("# {line}\n"));
@@ -660,19 +659,7 @@ pub fn write_params(
             text.push_str(&format!("{} = {}\n", def.name, toml_value(v)));
         }
     }
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(text.as_bytes())?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    crate::atomic_file::write(path, text.as_bytes())
 }
 
 #[cfg(test)]

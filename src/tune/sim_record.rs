@@ -147,7 +147,9 @@ pub fn record<W: Write>(req: &RunRequest, out: W) -> Result<std::io::Result<Reco
     Ok(write_recording(req, prepared, out))
 }
 
-fn write_recording<W: Write>(
+/// Writes the simulation [`prepare`]d from `req` (a bad request fails there, before anything
+/// is written) as a recording to `out`.
+pub fn write_recording<W: Write>(
     req: &RunRequest,
     prepared: crate::offline::Prepared,
     out: W,
