@@ -64,7 +64,10 @@ mod tests {
         assert!(r.is_err());
         assert_eq!(std::fs::read(&path).unwrap(), b"old");
         assert!(!tmp_path(&path).exists());
-        assert_eq!(write_with(&path, |w| w.write_all(b"new").map(|_| 7)).unwrap(), 7);
+        assert_eq!(
+            write_with(&path, |w| w.write_all(b"new").map(|_| 7)).unwrap(),
+            7
+        );
         assert_eq!(std::fs::read(&path).unwrap(), b"new");
         std::fs::remove_dir_all(&dir).unwrap();
     }

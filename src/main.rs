@@ -686,10 +686,10 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
         cli::Calibrate::Gyro { log, config } => {
             let (_, params) = load_params(&config)?;
             let head = std::fs::read(&log).map_err(|source| {
-                fail(CalibError::Io {
+                fail(CalibError::from(sans::replay::LogError::Io {
                     path: log.display().to_string(),
                     source,
-                })
+                }))
             })?;
             let first_line = String::from_utf8_lossy(&head[..head.len().min(4096)])
                 .lines()
@@ -882,7 +882,7 @@ fn tune_command(a: TuneArgs) -> Result<(), Failure> {
             length_s: a.dr_windows,
         }),
     };
-    let decoded = tune::predecode(&log, &start);
+    let decoded = sans::replay::predecode(&log, &start);
     let req = tune::TuneRequest {
         log: &decoded,
         start: start.clone(),

@@ -14,7 +14,7 @@
 use super::CalibError;
 use crate::measurement::Sample;
 use crate::params::Params;
-use crate::replay::Log;
+use crate::replay::{Log, LogError};
 use nalgebra::Vector3;
 
 /// Blocks the recording is cut into for the standard error.
@@ -228,10 +228,10 @@ pub fn from_csv(path: &std::path::Path) -> Result<RestData, CalibError> {
             .collect();
     }
     if d.t_s.windows(2).any(|w| w[1] < w[0]) {
-        return Err(CalibError::Content {
+        return Err(CalibError::from(LogError::Content {
             path: path.display().to_string(),
             why: "t_s goes backwards".into(),
-        });
+        }));
     }
     Ok(d)
 }

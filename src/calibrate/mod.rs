@@ -14,29 +14,19 @@ pub mod gyro;
 pub mod mag;
 
 use crate::config::Config;
-use crate::inputs::{InputDecoder, Tuning};
 use crate::measurement::Measurement;
 use crate::params::Params;
-use crate::replay::{Event, Log};
+use crate::replay::{Event, Log, LogError};
 use std::path::Path;
 
 /// Why a calibration was refused. Every message says what was wrong and, where it can, what to
 /// do about it.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibError {
-    #[error("cannot read '{path}': {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("'{path}' line {line}: {why}")]
-    Line {
-        path: String,
-        line: usize,
-        why: String,
-    },
-    #[error("'{path}': {why}")]
-    Content { path: String, why: String },
+    /// The file cannot be read, or what is in it is not what was asked for (the same errors,
+    /// and words, as `sans replay`'s).
+    #[error(transparent)]
+    Read(#[from] LogError),
     /// The data were read but cannot give a trustworthy calibration.
     #[error("{0}")]
     Data(String),
@@ -62,18 +52,22 @@ pub struct Table {
 /// skipped row (a half-read swing would fit silently worse).
 pub fn read_csv(path: &Path, columns: &[&[&str]]) -> Result<Table, CalibError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io {
-        path: shown.clone(),
-        source,
+    let text = std::fs::read_to_string(path).map_err(|source| {
+        CalibError::from(LogError::Io {
+            path: shown.clone(),
+            source,
+        })
     })?;
     parse_csv(&text, &shown, columns)
 }
 
 /// [`read_csv`] on text; `path` is only for messages.
 pub fn parse_csv(text: &str, path: &str, columns: &[&[&str]]) -> Result<Table, CalibError> {
-    let content = |why: String| CalibError::Content {
-        path: path.to_string(),
-        why,
+    let content = |why: String| {
+        CalibError::from(LogError::Content {
+            path: path.to_string(),
+            why,
+        })
     };
     let mut lines = text
         .lines()
@@ -108,19 +102,23 @@ pub fn parse_csv(text: &str, path: &str, columns: &[&[&str]]) -> Result<Table, C
         let cells: Vec<&str> = l.split(',').map(str::trim).collect();
         let mut row = Vec::with_capacity(index.len());
         for (&i, name) in index.iter().zip(&names) {
-            let cell = cells.get(i).ok_or_else(|| CalibError::Line {
-                path: path.to_string(),
-                line,
-                why: format!("{} cells, the header has {}", cells.len(), header.len()),
+            let cell = cells.get(i).ok_or_else(|| {
+                CalibError::from(LogError::Line {
+                    path: path.to_string(),
+                    line,
+                    why: format!("{} cells, the header has {}", cells.len(), header.len()),
+                })
             })?;
             let v: f64 = cell
                 .parse()
                 .ok()
                 .filter(|v: &f64| v.is_finite())
-                .ok_or_else(|| CalibError::Line {
-                    path: path.to_string(),
-                    line,
-                    why: format!("{name} '{cell}' is not a finite number"),
+                .ok_or_else(|| {
+                    CalibError::from(LogError::Line {
+                        path: path.to_string(),
+                        line,
+                        why: format!("{name} '{cell}' is not a finite number"),
+                    })
                 })?;
             row.push(v);
         }
@@ -141,27 +139,14 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<(), CalibError> {
 /// Every measurement of a log `sans replay` reads, in the log's order: a recording's bytes
 /// through its inputs' decoders (with their mounting and calibration), a raw log's as read.
 pub fn log_measurements(log: &Log, params: &Params) -> Vec<Measurement> {
-    let tuning = Tuning::from_params(params);
-    let mut decoders: Vec<InputDecoder> =
-        log.inputs.iter().cloned().map(InputDecoder::new).collect();
-    let mut out = Vec::new();
-    for e in &log.events {
-        match e {
-            Event::Bytes {
-                t_s,
-                input,
-                bytes,
-                datagram,
-            } => {
-                if let Some(d) = decoders.get_mut(*input) {
-                    d.feed(*t_s, bytes, *datagram, &tuning, &mut out);
-                }
-            }
-            Event::Measurement(m) => out.push(m.clone()),
-            _ => {}
-        }
-    }
-    out
+    crate::replay::predecode(log, params)
+        .events
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::Measurement(m) => Some(m),
+            _ => None,
+        })
+        .collect()
 }
 
 /// Writes parameters in the `[params]` format `--config` loads. A file that exists must already
@@ -173,32 +158,35 @@ pub fn write_params(path: &Path, values: &[(String, f64)], header: &str) -> Resu
     let shown = path.display().to_string();
     let mut table = match std::fs::read_to_string(path) {
         Ok(text) => {
-            Config::parse(&text, &shown).map_err(|e| CalibError::Content {
-                path: shown.clone(),
-                why: format!("not overwritten, it is not a config the unit loads: {e}"),
+            Config::parse(&text, &shown).map_err(|e| {
+                CalibError::from(LogError::Content {
+                    path: shown.clone(),
+                    why: format!("not overwritten, it is not a config the unit loads: {e}"),
+                })
             })?;
-            text.parse::<toml::Table>()
-                .map_err(|e| CalibError::Content {
+            text.parse::<toml::Table>().map_err(|e| {
+                CalibError::from(LogError::Content {
                     path: shown.clone(),
                     why: e.to_string(),
-                })?
+                })
+            })?
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => toml::Table::new(),
         Err(source) => {
-            return Err(CalibError::Io {
+            return Err(CalibError::from(LogError::Io {
                 path: shown,
                 source,
-            })
+            }))
         }
     };
     let params = table
         .entry("params")
         .or_insert_with(|| toml::Value::Table(toml::Table::new()));
     let toml::Value::Table(params) = params else {
-        return Err(CalibError::Content {
+        return Err(CalibError::from(LogError::Content {
             path: shown,
             why: "[params] is not a table".into(),
-        });
+        }));
     };
     for (name, v) in values {
         params.insert(name.clone(), toml::Value::Float(*v));

@@ -453,3 +453,48 @@ pub fn dr_windows(
     }
     Ok(windows)
 }
+
+/// The log with every input's bytes decoded into measurements, once: the decoders do not
+/// depend on the filter's parameters (only on the tuning's `DECODING_PARAMS`, which `sans tune` does not tune), so
+/// every evaluation then runs the filter alone. Parameter events stay in place (the filter
+/// takes them) and also change the decoders' values from their time on, as in a replay.
+pub fn predecode(log: &Log, params: &Params) -> Log {
+    if log.inputs.is_empty() {
+        return log.clone();
+    }
+    let mut decoders: Vec<InputDecoder> =
+        log.inputs.iter().cloned().map(InputDecoder::new).collect();
+    let mut current = params.clone();
+    let mut tuning = Tuning::from_params(&current);
+    let mut events = Vec::with_capacity(log.events.len());
+    let mut out = Vec::new();
+    for e in &log.events {
+        match e {
+            Event::Bytes {
+                t_s,
+                input,
+                bytes,
+                datagram,
+            } => {
+                out.clear();
+                if let Some(d) = decoders.get_mut(*input) {
+                    d.feed(*t_s, bytes, *datagram, &tuning, &mut out);
+                }
+                events.extend(out.drain(..).map(Event::Measurement));
+            }
+            Event::Param { name, value, .. } => {
+                // An invalid set is left for the replay to refuse, as `sans replay` does.
+                if current.set(name, *value).is_ok() {
+                    tuning = Tuning::from_params(&current);
+                }
+                events.push(e.clone());
+            }
+            other => events.push(other.clone()),
+        }
+    }
+    Log {
+        events,
+        inputs: Vec::new(),
+        ..log.clone()
+    }
+}

@@ -26,7 +26,7 @@ pub mod sim_record;
 use crate::estimator::angles::wrap_pi;
 use crate::offline::{Outage, Row};
 use crate::params::{index_of, registry, ParamDef, ParamError, ParamKind, Params};
-use crate::replay::{self, Event, Log};
+use crate::replay::{self, Log};
 use argmin::core::observers::{Observe, ObserverMode};
 use argmin::core::{CostFunction, Error as ArgminError, Executor, IterState, State, KV};
 use argmin::solver::neldermead::NelderMead;
@@ -355,58 +355,9 @@ pub fn resolve_names(names: &[String]) -> Result<Vec<&'static ParamDef>, TuneErr
     Ok(out)
 }
 
-/// The log with every input's bytes decoded into measurements, once: the decoders do not
-/// depend on the filter's parameters (only on [`DECODING_PARAMS`], which are not tuned), so
-/// every evaluation then runs the filter alone. Parameter events stay in place (the filter
-/// takes them) and also change the decoders' values from their time on, as in a replay.
-pub fn predecode(log: &Log, params: &Params) -> Log {
-    if log.inputs.is_empty() {
-        return log.clone();
-    }
-    let mut decoders: Vec<crate::inputs::InputDecoder> = log
-        .inputs
-        .iter()
-        .cloned()
-        .map(crate::inputs::InputDecoder::new)
-        .collect();
-    let mut current = params.clone();
-    let mut tuning = crate::inputs::Tuning::from_params(&current);
-    let mut events = Vec::with_capacity(log.events.len());
-    let mut out = Vec::new();
-    for e in &log.events {
-        match e {
-            Event::Bytes {
-                t_s,
-                input,
-                bytes,
-                datagram,
-            } => {
-                out.clear();
-                if let Some(d) = decoders.get_mut(*input) {
-                    d.feed(*t_s, bytes, *datagram, &tuning, &mut out);
-                }
-                events.extend(out.drain(..).map(Event::Measurement));
-            }
-            Event::Param { name, value, .. } => {
-                // An invalid set is left for the replay to refuse, as `sans replay` does.
-                if current.set(name, *value).is_ok() {
-                    tuning = crate::inputs::Tuning::from_params(&current);
-                }
-                events.push(e.clone());
-            }
-            other => events.push(other.clone()),
-        }
-    }
-    Log {
-        events,
-        inputs: Vec::new(),
-        ..log.clone()
-    }
-}
-
 /// What to tune.
 pub struct TuneRequest<'a> {
-    /// The log, as [`predecode`] leaves it (or raw: the same result, slower).
+    /// The log, as [`crate::replay::predecode`] leaves it (or raw: the same result, slower).
     pub log: &'a Log,
     /// Every parameter as the tuning starts: the log's own, then --config and --set.
     pub start: Params,

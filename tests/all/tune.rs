@@ -297,7 +297,8 @@ fn bad_arguments_are_refused_with_one_line_naming_them() {
 
 #[test]
 fn the_dr_objective_is_sans_replays_dr_windows_and_decoding_once_changes_nothing() {
-    use sans::tune::{evaluate, predecode, DrWindows, Objective};
+    use sans::replay::predecode;
+    use sans::tune::{evaluate, DrWindows, Objective};
     let path = record(
         &RunRequest::new("bench-current").duration(500.0),
         "bench-windows.txt",
