@@ -60,6 +60,9 @@ class Checker:
         self.synced_at = None  # when the unit was sent our TIMESYNC answer (monotonic s)
         self.origin_sets = 0
         self.last_global = None  # the unit's GLOBAL_POSITION_INT (fused)
+        # ODOMETRY's reset_counter when that GLOBAL_POSITION_INT came: a position sent after a
+        # reset (a fix after a dive moves it metres at once) is not compared with one before.
+        self.reset_at_global = None
         self.raw_fixes = []  # the unit's GPS_RAW_INT (raw) lat/lon, 1e7
         self.position_checks = 0
         self.max_position_diff_m = 0.0
@@ -155,7 +158,7 @@ class Checker:
             self.fail("estimator_type is a MAV_ESTIMATOR_TYPE", f"{m.estimator_type}")
         self.check_time("ODOMETRY", m.time_usec)
         # The position is the unit's own, relative to our origin.
-        if self.origin is not None and self.last_global is not None:
+        if self.origin is not None and self.last_global is not None and m.reset_counter == self.reset_at_global:
             lat, lon = self.ned_to_latlon(m.x, m.y)
             glat, glon = self.last_global.lat * 1e-7, self.last_global.lon * 1e-7
             d = math.hypot((lat - glat) * math.radians(1) * R_EARTH_M, (lon - glon) * math.radians(1) * R_EARTH_M * math.cos(math.radians(lat)))
@@ -322,6 +325,7 @@ def main():
             ck.global_position_sensor(m)
         elif t == "GLOBAL_POSITION_INT":
             ck.last_global = m
+            ck.reset_at_global = ck.last_reset
         elif t == "GPS_RAW_INT":
             ck.raw_fixes.append((m.lat, m.lon))
 
