@@ -4,15 +4,18 @@
 # latency p50/p99, the published peers Madgwick, Mahony and VQF), then whole-process figures:
 # `sans replay` of the 64-minute NMEA log and of a BROAD trial (wall time, peak RSS, samples/s),
 # `sans run` at the default rates (tools/bench_run.sh) and on a 100 Hz and a 1 kHz line-protocol
-# IMU (tools/bench_inputs.sh). Usage: tools/bench_all.sh [SECONDS_PER_RUN] [RUNS]
+# IMU (tools/bench_inputs.sh). Usage: tools/bench_all.sh [SECONDS_PER_RUN] [RUNS] [whole]
+# (`whole`: the whole-process figures only, without cargo bench).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-secs="${1:-60}"; runs="${2:-3}"
+secs="${1:-60}"; runs="${2:-3}"; only="${3:-}"
 cargo build --release --quiet
 echo "== $(date -u) on $(nproc) cores; load: $(cut -d' ' -f1-3 /proc/loadavg)"
 for r in $(seq "$runs"); do
+  [ "$only" = whole ] && break
   echo "== cargo bench, run $r"
-  cargo bench 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished))' || true
+  # Without the progress lines, and the library's tests that cargo bench lists as ignored.
+  cargo bench 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished)|test .* ignored$|running [0-9]+ tests|test result:)' | grep -v '^$' || true
 done
 nmea=../shared/data/nmea/irene-2014-06-18.nmea
 broad=../shared/data/broad/07_undisturbed_fast_rotation_B.csv
@@ -21,7 +24,9 @@ for r in $(seq "$runs"); do
   echo "== whole process, run $r"
   for f in "$nmea" "$broad"; do
     [ -f "$f" ] || { echo "$f missing, skipped"; continue; }
-    /usr/bin/time -o "$tmp/t" -f "%e %M" ./target/release/sans replay "$f" --out "$tmp/out.csv" >/dev/null 2>&1
+    format=(); [ "$f" = "$broad" ] && format=(--format broad)
+    /usr/bin/time -o "$tmp/t" -f "%e %M" ./target/release/sans replay "$f" "${format[@]}" --out "$tmp/out.csv" >/dev/null 2>"$tmp/err" \
+      || { echo "sans replay $f failed:"; cat "$tmp/err"; exit 1; }
     read -r wall rss <<<"$(tail -1 "$tmp/t")"
     lines=$(($(wc -l <"$f") - 1))
     awk -v w="$wall" -v m="$rss" -v n="$lines" -v f="$(basename "$f")" 'BEGIN {
