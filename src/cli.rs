@@ -220,57 +220,7 @@ pub enum Command {
     /// with Nelder-Mead: the dead-reckoning error with GPS withheld, or the attitude error
     /// against a reference. Prints the gains and the error before and after.
     #[command(after_long_help = TUNE_HELP)]
-    Tune {
-        /// The log, as `sans replay` reads it.
-        log: std::path::PathBuf,
-        /// What to minimise: `dr`, the mean dead-reckoning error (m) at the first fix after
-        /// each window without GPS; `attitude`, the RMS total attitude error (deg) against
-        /// --reference.
-        #[arg(long, value_enum, default_value_t = TuneObjective::Dr)]
-        objective: TuneObjective,
-        /// Withhold GPS in this window, START_S:END_S, s on the log's clock (repeatable; all in
-        /// one replay). Without it, --dr-windows.
-        #[arg(long = "outage", value_name = "START_S:END_S")]
-        outages: Vec<String>,
-        /// Without --outage: back-to-back windows of this many seconds, each replayed on its
-        /// own, as `sans replay --dr-windows`.
-        #[arg(
-            long,
-            value_name = "SECONDS",
-            default_value_t = 192.0,
-            allow_negative_numbers = true
-        )]
-        dr_windows: f64,
-        /// Where the first window starts, s on the log's clock (an NMEA log's from its first fix).
-        #[arg(
-            long,
-            value_name = "SECONDS",
-            default_value_t = 300.0,
-            allow_negative_numbers = true
-        )]
-        dr_start: f64,
-        /// The reference attitude of --objective attitude: a CSV with t_s and roll_deg,
-        /// pitch_deg, yaw_deg (or the true_* columns of a `sans sim --out` CSV).
-        #[arg(long, value_name = "FILE.csv")]
-        reference: Option<std::path::PathBuf>,
-        /// The parameters to tune, comma-separated registry names (K1 is short for SANS_K1).
-        /// Default: K3,K4 for dr (the paper's bench gains), K1,K2 for attitude (the tilt table's
-        /// and the compass's).
-        #[arg(long, value_delimiter = ',', value_name = "K1,K2,...")]
-        tune: Vec<String>,
-        /// Nelder-Mead iterations at most (each replays the log once to three times).
-        #[arg(long, default_value_t = sans::tune::DEFAULT_MAX_ITERS)]
-        max_iters: u64,
-        /// Write the tuned parameters to this file in the [params] format of --config.
-        #[arg(long, value_name = "FILE")]
-        write_params: Option<std::path::PathBuf>,
-        /// A TOML configuration whose [params] apply after the log's own, before --set.
-        #[arg(long)]
-        config: Option<std::path::PathBuf>,
-        /// Set a parameter, NAME=VALUE (repeatable): the tuning starts from these values.
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-    },
+    Tune(TuneArgs),
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.
@@ -279,6 +229,60 @@ pub enum Command {
         #[arg(long)]
         toml: bool,
     },
+}
+
+/// `sans tune`'s arguments.
+#[derive(Debug, Args)]
+pub struct TuneArgs {
+    /// The log, as `sans replay` reads it.
+    pub log: std::path::PathBuf,
+    /// What to minimise: `dr`, the mean dead-reckoning error (m) at the first fix after
+    /// each window without GPS; `attitude`, the RMS total attitude error (deg) against
+    /// --reference.
+    #[arg(long, value_enum, default_value_t = TuneObjective::Dr)]
+    pub objective: TuneObjective,
+    /// Withhold GPS in this window, START_S:END_S, s on the log's clock (repeatable; all in
+    /// one replay). Without it, --dr-windows.
+    #[arg(long = "outage", value_name = "START_S:END_S")]
+    pub outages: Vec<String>,
+    /// Without --outage: back-to-back windows of this many seconds, each replayed on its
+    /// own, as `sans replay --dr-windows`.
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 192.0,
+        allow_negative_numbers = true
+    )]
+    pub dr_windows: f64,
+    /// Where the first window starts, s on the log's clock (an NMEA log's from its first fix).
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 300.0,
+        allow_negative_numbers = true
+    )]
+    pub dr_start: f64,
+    /// The reference attitude of --objective attitude: a CSV with t_s and roll_deg,
+    /// pitch_deg, yaw_deg (or the true_* columns of a `sans sim --out` CSV).
+    #[arg(long, value_name = "FILE.csv")]
+    pub reference: Option<std::path::PathBuf>,
+    /// The parameters to tune, comma-separated registry names (K1 is short for SANS_K1).
+    /// Default: K3,K4 for dr (the paper's bench gains), K1,K2 for attitude (the tilt table's
+    /// and the compass's).
+    #[arg(long, value_delimiter = ',', value_name = "K1,K2,...")]
+    pub tune: Vec<String>,
+    /// Nelder-Mead iterations at most (each replays the log once to three times).
+    #[arg(long, default_value_t = sans::tune::DEFAULT_MAX_ITERS)]
+    pub max_iters: u64,
+    /// Write the tuned parameters to this file in the [params] format of --config.
+    #[arg(long, value_name = "FILE")]
+    pub write_params: Option<std::path::PathBuf>,
+    /// A TOML configuration whose [params] apply after the log's own, before --set.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Set a parameter, NAME=VALUE (repeatable): the tuning starts from these values.
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub sets: Vec<String>,
 }
 
 /// What `sans calibrate` calibrates.

@@ -242,34 +242,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
         }
         Command::Calibrate { what } => calibrate(what),
         Command::Plot { csv, out } => plot(&csv, &out),
-        Command::Tune {
-            log,
-            objective,
-            outages,
-            dr_windows,
-            dr_start,
-            reference,
-            tune,
-            max_iters,
-            write_params,
-            config,
-            sets,
-        } => tune_command(TuneArgs {
-            log,
-            objective,
-            outages,
-            dr_windows,
-            dr_start,
-            reference,
-            tune,
-            max_iters,
-            write_params,
-            overrides: cli::Overrides {
-                config,
-                sets,
-                gps_outages: Vec::new(),
-            },
-        }),
+        Command::Tune(a) => tune_command(a),
         Command::Scenarios => {
             let list: String = sans::sim::SCENARIOS
                 .iter()
@@ -762,25 +735,16 @@ fn record_simulation(req: &RunRequest, path: &std::path::Path) -> Result<(), Fai
     }
 }
 
-struct TuneArgs {
-    log: std::path::PathBuf,
-    objective: cli::TuneObjective,
-    outages: Vec<String>,
-    dr_windows: f64,
-    dr_start: f64,
-    reference: Option<std::path::PathBuf>,
-    tune: Vec<String>,
-    max_iters: u64,
-    write_params: Option<std::path::PathBuf>,
-    overrides: cli::Overrides,
-}
-
 /// `sans tune`: every argument checked before the log is read, then the search.
-fn tune_command(a: TuneArgs) -> Result<(), Failure> {
+fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
     use sans::tune::{self, DrWindows, Objective};
     let Read {
         sets: user, config, ..
-    } = read_overrides(&a.overrides)?;
+    } = read_overrides(&cli::Overrides {
+        config: a.config.clone(),
+        sets: a.sets.clone(),
+        gps_outages: Vec::new(),
+    })?;
     let names = if a.tune.is_empty() {
         match a.objective {
             cli::TuneObjective::Dr => vec!["SANS_K3".to_string(), "SANS_K4".to_string()],
