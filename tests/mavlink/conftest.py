@@ -52,14 +52,21 @@ def free_port() -> int:
 
 
 class Unit:
-    """A running `sans run` listening on udpin:127.0.0.1:PORT."""
+    """A running `sans run` listening on udpin:127.0.0.1:PORT (or on `link`)."""
 
     def __init__(
-        self, tmp_path: Path, *args: str, param_file: Path | None = None, port: int | None = None, env: dict | None = None
+        self,
+        tmp_path: Path,
+        *args: str,
+        param_file: Path | None = None,
+        port: int | None = None,
+        env: dict | None = None,
+        link: str | None = None,
     ):
         self.port = port or free_port()
         self.param_file = param_file or (tmp_path / "params.toml")
-        self.args = ["run", "--link", f"udpin:127.0.0.1:{self.port}", "--param-file", str(self.param_file), *args]
+        link = link or f"udpin:127.0.0.1:{self.port}"
+        self.args = ["run", "--link", link, "--param-file", str(self.param_file), *args]
         self.proc = subprocess.Popen(
             [str(BIN), *self.args], stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})}
         )

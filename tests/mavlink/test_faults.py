@@ -2,11 +2,10 @@
 under a signed link, a UDP peer that disappears, a ground station that goes away and comes
 back. The faults inside the filter are in tests/all/faults.rs."""
 
-import subprocess
 import time
 from pathlib import Path
 
-from conftest import BIN, free_port, mavutil, wait_param
+from conftest import free_port, mavutil, wait_param
 from test_signing import KEY, param_set, signed_config
 
 LIBFAKETIME = Path("/usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1")
@@ -119,40 +118,29 @@ def test_a_udpin_peer_that_disappears_leaves_the_others_served(unit_factory):
     assert u.proc.poll() is None
 
 
-def test_a_ground_station_that_goes_away_and_comes_back_on_udpout(tmp_path):
+def test_a_ground_station_that_goes_away_and_comes_back_on_udpout(unit_factory):
     """The unit sends to a fixed address (udpout, QGroundControl's 14550 style) where nobody
     listens at first, then a ground station comes, goes (its port closed: the kernel answers
     with ICMP port unreachable) and comes back on the same port: each time it listens it gets
     HEARTBEATs within 2 s, and the unit never stops."""
     port = free_port()
-    unit = subprocess.Popen(
-        [str(BIN), "run", "--link", f"udpout:127.0.0.1:{port}", "--param-file", str(tmp_path / "p.toml")],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        time.sleep(2.0)  # nobody there
-        for visit in range(2):
-            assert unit.poll() is None, "the unit stopped while nobody listened"
-            gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
-            t0 = time.monotonic()
-            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)
-            assert hb is not None, f"visit {visit}: no HEARTBEAT in 5 s"
-            assert time.monotonic() - t0 < 2.0, f"visit {visit}: first HEARTBEAT after {time.monotonic() - t0:.1f} s"
-            gcs.target_system, gcs.target_component = hb.get_srcSystem(), hb.get_srcComponent()
-            param_set(gcs, 0.3 + 0.1 * visit)
-            m = wait_param(gcs, "SANS_K1")
-            assert m is not None and abs(m.param_value - (0.3 + 0.1 * visit)) < 1e-6
-            gcs.close()
-            # Gone: a few seconds of datagrams to a closed port.
-            time.sleep(3.0)
-        assert unit.poll() is None
-    finally:
-        unit.send_signal(2)
-        try:
-            _, err = unit.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            unit.kill()
-            _, err = unit.communicate()
-    assert unit.returncode == 0, err
+    u = unit_factory(link=f"udpout:127.0.0.1:{port}")
+    time.sleep(2.0)  # nobody there
+    for visit in range(2):
+        assert u.proc.poll() is None, "the unit stopped while nobody listened"
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+        t0 = time.monotonic()
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)
+        assert hb is not None, f"visit {visit}: no HEARTBEAT in 5 s"
+        assert time.monotonic() - t0 < 2.0, f"visit {visit}: first HEARTBEAT after {time.monotonic() - t0:.1f} s"
+        gcs.target_system, gcs.target_component = hb.get_srcSystem(), hb.get_srcComponent()
+        param_set(gcs, 0.3 + 0.1 * visit)
+        m = wait_param(gcs, "SANS_K1")
+        assert m is not None and abs(m.param_value - (0.3 + 0.1 * visit)) < 1e-6
+        gcs.close()
+        # Gone: a few seconds of datagrams to a closed port.
+        time.sleep(3.0)
+    assert u.proc.poll() is None
+    err = u.stop()
+    assert u.proc.returncode == 0, err
     assert "frames dropped on full link queues 0" in err, err
