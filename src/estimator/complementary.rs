@@ -40,11 +40,11 @@ const SCALE_MIN_SPEED_M_S: f64 = 0.5;
 /// Bounds of the learnt water-speed scale.
 const SPEED_SCALE_MIN: f64 = 0.5;
 const SPEED_SCALE_MAX: f64 = 2.0;
-/// Pitch is kept off ±90°, where T is singular.
 /// How long compass headings must stay beyond `SANS_HDG_GATE` to be believed, s: longer than a
 /// spike (a thruster's field switching, a burst of bad samples), short against the gyro drift
 /// that would make the heading really that far off.
 pub const HEADING_GATE_HOLD_S: f64 = 3.0;
+/// Pitch is kept off ±90°, where T is singular.
 const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
 /// A sample held from the time it was taken.
