@@ -19,6 +19,9 @@ fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tools/requirements.txt
 cargo build --release
 cargo test --release --all-targets
+# The fuzz targets (their own crate, outside the workspace) still build against the library;
+# running them needs nightly and cargo-fuzz (README, "Fuzzing and property tests").
+cargo check --quiet --manifest-path fuzz/Cargo.toml --target-dir target/fuzz-check
 # The real-client tests: pymavlink, MAVProxy and MAVSDK against `sans run` on loopback, and a
 # serial link through socat's pseudo-terminals.
 PATH="$PWD/.venv/bin:$PATH" .venv/bin/pytest -q tests/mavlink
