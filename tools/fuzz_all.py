@@ -101,7 +101,12 @@ def run(target: str, plateau_s: float, max_s: float) -> dict:
         assert p.stderr is not None
         # libFuzzer can be silent for minutes when it finds nothing: read on a thread, so the
         # plateau is checked every second.
-        threading.Thread(target=lambda: [lines.put(x) for x in p.stderr] + [lines.put(None)], daemon=True).start()
+        def read_all(stream=p.stderr):
+            for x in stream:
+                lines.put(x)
+            lines.put(None)  # the end
+
+        threading.Thread(target=read_all, daemon=True).start()
         stopped = None
         while True:
             try:
