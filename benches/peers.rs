@@ -26,26 +26,8 @@ fn enu_from_nwu(q: &Uq34<f64>) -> Quat {
     [q.w, q.i, q.j, q.k]
 }
 
-fn madgwick(trial: &Trial) -> Vec<Quat> {
-    use ahrs::Ahrs;
-    let mut f = ahrs::Madgwick::new(SAMPLE_PERIOD_S, 0.1);
-    (0..trial.t_s.len())
-        .map(|i| {
-            let q = *f
-                .update(
-                    &v34(&trial.gyro_s_rad_s[i]),
-                    &v34(&trial.accel_s_m_s2[i]),
-                    &v34(&trial.mag_s_ut[i]),
-                )
-                .unwrap_or(&Uq34::identity());
-            enu_from_nwu(&q)
-        })
-        .collect()
-}
-
-fn mahony(trial: &Trial) -> Vec<Quat> {
-    use ahrs::Ahrs;
-    let mut f = ahrs::Mahony::new(SAMPLE_PERIOD_S, 0.5, 0.0);
+/// Runs one of the `ahrs` crate's filters (Madgwick, Mahony) over the trial.
+fn ahrs_run(mut f: impl ahrs::Ahrs<f64>, trial: &Trial) -> Vec<Quat> {
     (0..trial.t_s.len())
         .map(|i| {
             let q = *f
@@ -105,8 +87,14 @@ fn peers(c: &mut Criterion) {
             "SANS Kalman (BROAD defaults)",
             broad::replay(&trial, &sans_params(1.0)),
         ),
-        ("ahrs Madgwick (beta 0.1)", madgwick(&trial)),
-        ("ahrs Mahony (kp 0.5, ki 0)", mahony(&trial)),
+        (
+            "ahrs Madgwick (beta 0.1)",
+            ahrs_run(ahrs::Madgwick::new(SAMPLE_PERIOD_S, 0.1), &trial),
+        ),
+        (
+            "ahrs Mahony (kp 0.5, ki 0)",
+            ahrs_run(ahrs::Mahony::new(SAMPLE_PERIOD_S, 0.5, 0.0), &trial),
+        ),
         ("vqf-rs VQF (defaults)", vqf(&trial)),
     ] {
         match trial.rmse(&q) {
@@ -122,29 +110,20 @@ fn peers(c: &mut Criterion) {
         i = (i + 1) % n;
         i
     };
-    {
-        use ahrs::Ahrs;
-        let mut f = ahrs::Madgwick::new(SAMPLE_PERIOD_S, 0.1);
-        c.bench_function("peer ahrs Madgwick: one 9-axis update", |b| {
-            b.iter(|| {
-                let k = next();
-                let g = v34(&trial.gyro_s_rad_s[k]);
-                let a = v34(&trial.accel_s_m_s2[k]);
-                let m = v34(&trial.mag_s_ut[k]);
-                black_box(f.update(&g, &a, &m).ok().copied())
-            })
-        });
-        let mut f = ahrs::Mahony::new(SAMPLE_PERIOD_S, 0.5, 0.0);
-        c.bench_function("peer ahrs Mahony: one 9-axis update", |b| {
-            b.iter(|| {
-                let k = next();
-                let g = v34(&trial.gyro_s_rad_s[k]);
-                let a = v34(&trial.accel_s_m_s2[k]);
-                let m = v34(&trial.mag_s_ut[k]);
-                black_box(f.update(&g, &a, &m).ok().copied())
-            })
-        });
-    }
+    bench_ahrs(
+        c,
+        "peer ahrs Madgwick: one 9-axis update",
+        ahrs::Madgwick::new(SAMPLE_PERIOD_S, 0.1),
+        &trial,
+        &mut next,
+    );
+    bench_ahrs(
+        c,
+        "peer ahrs Mahony: one 9-axis update",
+        ahrs::Mahony::new(SAMPLE_PERIOD_S, 0.5, 0.0),
+        &trial,
+        &mut next,
+    );
     let mut f = vqf_rs::VQF::new(SAMPLE_PERIOD_S, None, None, None);
     c.bench_function("peer vqf-rs VQF: one 9-axis update", |b| {
         b.iter(|| {
@@ -155,6 +134,25 @@ fn peers(c: &mut Criterion) {
                 Some(arr(&trial.mag_s_ut[k])),
             );
             black_box(f.quat_9d().0)
+        })
+    });
+}
+
+/// Times one update of an `ahrs` filter on the trial's sample `next()` gives.
+fn bench_ahrs(
+    c: &mut Criterion,
+    name: &str,
+    mut f: impl ahrs::Ahrs<f64>,
+    trial: &Trial,
+    next: &mut impl FnMut() -> usize,
+) {
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            let k = next();
+            let g = v34(&trial.gyro_s_rad_s[k]);
+            let a = v34(&trial.accel_s_m_s2[k]);
+            let m = v34(&trial.mag_s_ut[k]);
+            black_box(f.update(&g, &a, &m).ok().copied())
         })
     });
 }

@@ -9,11 +9,16 @@ use std::path::{Path, PathBuf};
 
 /// The temporary file `path` is written as first: `NAME.tmp` beside it.
 pub fn tmp_path(path: &Path) -> PathBuf {
+    sibling(path, ".tmp")
+}
+
+/// The file beside `path` whose name is `path`'s with `suffix` added (`NAME.tmp`).
+pub fn sibling(path: &Path, suffix: &str) -> PathBuf {
     let mut name = path
         .file_name()
         .map(|n| n.to_os_string())
         .unwrap_or_default();
-    name.push(".tmp");
+    name.push(suffix);
     path.with_file_name(name)
 }
 

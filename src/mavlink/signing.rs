@@ -116,12 +116,7 @@ pub fn now_timestamp() -> u64 {
 
 /// The timestamp file of a parameter file: beside it, `NAME.signing`.
 pub fn timestamp_path(param_file: &Path) -> PathBuf {
-    let mut name = param_file
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".signing");
-    param_file.with_file_name(name)
+    crate::atomic_file::sibling(param_file, ".signing")
 }
 
 impl Signer {

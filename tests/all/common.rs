@@ -9,6 +9,55 @@ use sans::sim::Truth;
 
 pub const FT: f64 = 0.3048;
 
+/// What is wrong with a solution, if anything: a NaN or infinite value anywhere in it (the
+/// uncertainty and the positions included), or an angle out of its documented range.
+pub fn state_problem(s: &NavState) -> Option<String> {
+    use std::f64::consts::{FRAC_PI_2, PI, TAU};
+    let mut v = vec![
+        s.t_s,
+        s.roll_rad,
+        s.pitch_rad,
+        s.yaw_rad,
+        s.depth_m,
+        s.speed_scale,
+        s.declination_rad,
+        s.compass_innovation_rad,
+        s.water_speed_innovation_m_s,
+    ];
+    v.extend(s.attitude.coords.iter());
+    v.extend(s.rates_rad_s.iter());
+    v.extend(s.vel_ne_m_s.iter());
+    v.extend(s.pos_ne_m.iter());
+    v.extend(s.current_ne_m_s.iter());
+    v.extend(s.gyro_bias_rad_s.iter());
+    v.extend(s.gps_innovation_ne_m.iter());
+    v.extend(s.compass_heading_rad);
+    if let Some(u) = &s.uncertainty {
+        v.extend(u.pose.iter());
+        v.extend(u.vel_ned.iter());
+        v.extend(u.current_ne.iter());
+        v.extend(u.gyro_bias.iter());
+        v.extend([u.gps_ratio, u.heading_ratio, u.speed_ratio, u.depth_ratio]);
+    }
+    for p in [s.origin, s.position].into_iter().flatten() {
+        v.extend([p.lat_deg, p.lon_deg, p.alt_m]);
+    }
+    let in_range = |x: f64, ok: bool, what: &str| (!ok).then(|| format!("{what} {x}"));
+    if !v.iter().all(|x| x.is_finite()) {
+        return Some(format!("not finite: {s:?}"));
+    }
+    in_range(s.roll_rad, s.roll_rad > -PI && s.roll_rad <= PI, "roll")
+        .or_else(|| {
+            let p = s.pitch_rad;
+            in_range(p, (-FRAC_PI_2..=FRAC_PI_2).contains(&p), "pitch")
+        })
+        .or_else(|| in_range(s.yaw_rad, (0.0..TAU).contains(&s.yaw_rad), "yaw"))
+        .or_else(|| {
+            let h = s.compass_heading_rad?;
+            in_range(h, (0.0..TAU).contains(&h), "compass heading")
+        })
+}
+
 pub fn go(req: RunRequest) -> RunOutput {
     run(&req).expect("the run starts")
 }

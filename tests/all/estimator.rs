@@ -1,9 +1,10 @@
 //! The estimator on hand-made inputs: bad readings rejected and counted, angles wrapped, the
 //! state never NaN, the order of simultaneous measurements irrelevant.
 
+use crate::common::state_problem;
 use nalgebra::Vector3;
 use sans::estimator::{
-    ComplementaryFilter, Estimator, FilterConfig, FilterKind, NavFilter, NavState, Rejection,
+    ComplementaryFilter, Estimator, FilterConfig, FilterKind, NavFilter, Rejection,
 };
 use sans::measurement::*;
 
@@ -93,25 +94,6 @@ fn at_rest(f: &mut impl Estimator, heading: impl Fn(u32) -> f64, seconds: u32) {
             f.handle(&gps(t, 36.6, -121.9));
         }
     }
-}
-
-fn assert_finite(s: &NavState) {
-    let v = [
-        s.roll_rad,
-        s.pitch_rad,
-        s.yaw_rad,
-        s.vel_ne_m_s.x,
-        s.vel_ne_m_s.y,
-        s.pos_ne_m.x,
-        s.pos_ne_m.y,
-        s.depth_m,
-        s.current_ne_m_s.x,
-        s.current_ne_m_s.y,
-        s.gyro_bias_rad_s.x,
-        s.gyro_bias_rad_s.y,
-        s.gyro_bias_rad_s.z,
-    ];
-    assert!(v.iter().all(|x| x.is_finite()), "{s:?}");
 }
 
 #[test]
@@ -215,7 +197,7 @@ fn bad_inputs_are_rejected_counted_per_sensor_and_leave_the_state_finite() {
             f.handle(&m);
         }
         let s = f.state();
-        assert_finite(&s);
+        assert_eq!(state_problem(&s), None);
         let rejected =
             |sensor: Sensor| s.counters.of(sensor).rejected - before.counters.of(sensor).rejected;
         assert_eq!(rejected(Sensor::Imu), 4);
@@ -313,7 +295,7 @@ fn a_clock_that_jumps_back_for_good_is_followed_after_fifty_samples() {
         assert_eq!(taken_before, 49);
         assert_eq!(s.counters.time_rebases, 1);
         assert!((s.t_s - (5.0 + 199.0 * 0.01)).abs() < 1e-9);
-        assert_finite(&s);
+        assert_eq!(state_problem(&s), None);
     }
 }
 

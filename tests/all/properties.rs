@@ -2,6 +2,7 @@
 //! state stays finite with its angles in range, and the order of simultaneous measurements
 //! does not change the result.
 
+use crate::common::state_problem;
 use nalgebra::Vector3;
 use proptest::prelude::*;
 use sans::estimator::{Estimator, FilterConfig, FilterKind, NavFilter, NavState};
@@ -182,47 +183,10 @@ fn feed(kind: FilterKind, instants: &[Instant], shuffle: bool) -> Result<NavStat
 
 /// Every number in the state finite, and each angle in its documented range.
 fn check_state(s: &NavState) -> Result<(), TestCaseError> {
-    let mut v = vec![
-        s.t_s,
-        s.roll_rad,
-        s.pitch_rad,
-        s.yaw_rad,
-        s.depth_m,
-        s.speed_scale,
-        s.declination_rad,
-        s.compass_innovation_rad,
-        s.water_speed_innovation_m_s,
-    ];
-    v.extend(s.attitude.coords.iter());
-    v.extend(s.rates_rad_s.iter());
-    v.extend(s.vel_ne_m_s.iter());
-    v.extend(s.pos_ne_m.iter());
-    v.extend(s.current_ne_m_s.iter());
-    v.extend(s.gyro_bias_rad_s.iter());
-    v.extend(s.gps_innovation_ne_m.iter());
-    v.extend(s.compass_heading_rad);
-    if let Some(u) = &s.uncertainty {
-        v.extend(u.pose.iter());
-        v.extend(u.vel_ned.iter());
-        v.extend(u.current_ne.iter());
-        v.extend(u.gyro_bias.iter());
-        v.extend([u.gps_ratio, u.heading_ratio, u.speed_ratio, u.depth_ratio]);
+    match state_problem(s) {
+        Some(why) => Err(TestCaseError::fail(why)),
+        None => Ok(()),
     }
-    for p in [s.origin, s.position].into_iter().flatten() {
-        v.extend([p.lat_deg, p.lon_deg, p.alt_m]);
-    }
-    prop_assert!(v.iter().all(|x| x.is_finite()), "not finite: {s:?}");
-    prop_assert!(s.roll_rad > -PI && s.roll_rad <= PI, "roll {}", s.roll_rad);
-    prop_assert!(
-        (-FRAC_PI_2..=FRAC_PI_2).contains(&s.pitch_rad),
-        "pitch {}",
-        s.pitch_rad
-    );
-    prop_assert!((0.0..TAU).contains(&s.yaw_rad), "yaw {}", s.yaw_rad);
-    if let Some(h) = s.compass_heading_rad {
-        prop_assert!((0.0..TAU).contains(&h), "compass heading {h}");
-    }
-    Ok(())
 }
 
 proptest! {
