@@ -418,6 +418,8 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     };
     let end_s = opts.duration_s.unwrap_or(f64::INFINITY);
     let mut inputs_open = real;
+    // The water-speed log was judged stuck at the last tick (said once when it changes).
+    let mut log_stuck = false;
 
     loop {
         tokio::select! {
@@ -483,6 +485,15 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                         nav
                     }
                 };
+                if nav.speed_log_stuck_m_s.is_some() != log_stuck {
+                    log_stuck = !log_stuck;
+                    let (sev, text) = match nav.speed_log_stuck_m_s {
+                        Some((stuck, held)) => (MavSeverity::MAV_SEVERITY_WARNING, format!("water speed log stuck at {stuck:.2} m/s, using {held:.2} m/s")),
+                        None => (MavSeverity::MAV_SEVERITY_INFO, "water speed log turning again".to_string()),
+                    };
+                    eprintln!("sans: {text}");
+                    component.say(sev, text);
+                }
                 // With real sensors the state is valid at its last measurement's arrival; the
                 // simulation is stepped up to now.
                 component.state_valid_us = match &core {

@@ -343,3 +343,128 @@ pub fn tilt_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
     let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
     (roll, pitch)
 }
+
+/// What to do with a water-speed reading, from [`StuckLog::check`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LogVerdict {
+    /// A live reading: use it.
+    Use,
+    /// The log has stopped (or this reading is a spike): dead-reckon on `hold_m_s`, the last
+    /// reading believed, instead of this one.
+    Frozen { hold_m_s: f64 },
+}
+
+/// Watches the water-speed log for the way a paddle wheel fouled by weed, or a sensor whose
+/// output froze, fails: at its next sample the reading drops to a value the accelerometers did
+/// not see the vehicle slow to, and then stays there exactly. Readings are quantised, so an
+/// exactly repeated value is normal at a steady speed; it is the drop below the filter's own
+/// inertial prediction, on time, that marks a stuck log. A rise is never judged (a log starting
+/// up, a typed speed switched on), nor a zero that comes late, as a wheel's "no pulse for 2 s"
+/// does when the vehicle stops. While it stays stuck the filter dead-reckons on the last reading
+/// it believed: a survey vehicle holds its thrust, and the next GPS fix corrects what a change
+/// of speed meanwhile did. The first reading that differs from the stuck value is believed again
+/// (the wheel turns), so a single spike is held out for one sample only.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StuckLog {
+    /// The last reading believed, with its time (s).
+    good: Option<(f64, f64)>,
+    /// The time between the last two readings believed, s.
+    interval_s: Option<f64>,
+    /// The value the log is stuck on.
+    stuck_m_s: Option<f64>,
+}
+
+impl StuckLog {
+    /// Judges `reading_m_s` at `t_s` against the filter's prediction of it (`predicted_m_s`,
+    /// the reading the filter's velocity and current imply). `jump_m_s` is SANS_LOG_JUMP (0 =
+    /// never judged stuck); `aligned`: the prediction means something.
+    pub fn check(
+        &mut self,
+        t_s: f64,
+        reading_m_s: f64,
+        predicted_m_s: f64,
+        jump_m_s: f64,
+        aligned: bool,
+    ) -> LogVerdict {
+        if let Some((t_good_s, hold_m_s)) = self.good {
+            let still_stuck = self.stuck_m_s == Some(reading_m_s);
+            // On time: no later than half an interval after the reading was due.
+            let on_time = self
+                .interval_s
+                .is_some_and(|dt| t_s - t_good_s <= 1.5 * dt.min(SPEED_TIMEOUT_S));
+            let dropped = self.stuck_m_s.is_none()
+                && aligned
+                && jump_m_s > 0.0
+                && on_time
+                && predicted_m_s - reading_m_s > jump_m_s;
+            if still_stuck || dropped {
+                self.stuck_m_s = Some(reading_m_s);
+                return LogVerdict::Frozen { hold_m_s };
+            }
+        }
+        self.stuck_m_s = None;
+        self.interval_s = self.good.map(|(t, _)| t_s - t);
+        self.good = Some((t_s, reading_m_s));
+        LogVerdict::Use
+    }
+
+    /// The log is judged stuck.
+    pub fn stuck(&self) -> bool {
+        self.stuck_m_s.is_some()
+    }
+
+    /// While the log is judged stuck: the value it is stuck on and the speed dead-reckoned
+    /// on instead, m/s.
+    pub fn held(&self) -> Option<(f64, f64)> {
+        self.stuck_m_s.zip(self.good.map(|(_, u)| u))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{LogVerdict, StuckLog};
+
+    const JUMP: f64 = 0.5;
+
+    /// Feeds readings at 1 Hz against a prediction of 1.5 m/s; the verdicts.
+    fn verdicts(readings: &[f64]) -> Vec<LogVerdict> {
+        let mut log = StuckLog::default();
+        (readings.iter().enumerate())
+            .map(|(i, &u)| log.check(i as f64, u, 1.5, JUMP, true))
+            .collect()
+    }
+
+    #[test]
+    fn a_log_that_drops_to_zero_and_stays_is_held_at_its_last_speed_until_it_turns() {
+        let v = verdicts(&[1.5, 1.52, 0.0, 0.0, 0.0, 1.49]);
+        let held = LogVerdict::Frozen { hold_m_s: 1.52 };
+        // Judged from the second reading on (the first interval is known then).
+        assert_eq!(v[..2], [LogVerdict::Use, LogVerdict::Use]);
+        assert_eq!(v[2..5], [held, held, held]);
+        assert_eq!(v[5], LogVerdict::Use);
+    }
+
+    #[test]
+    fn a_spike_is_held_out_for_one_sample_and_a_steady_quantised_log_never() {
+        // A spike: the next reading differs from it, so it is believed.
+        let v = verdicts(&[1.5, 1.5, 0.0, 1.5]);
+        assert_eq!(v[2], LogVerdict::Frozen { hold_m_s: 1.5 });
+        assert_eq!(v[3], LogVerdict::Use);
+        // A log that repeats its value exactly at a steady speed (a 0.1 kn step) is fine.
+        assert!(verdicts(&[1.5; 20]).iter().all(|v| *v == LogVerdict::Use));
+        // A rise is not judged (a log starting up, a typed speed switched on).
+        assert!(verdicts(&[1.5, 2.5, 2.5])
+            .iter()
+            .all(|v| *v == LogVerdict::Use));
+        // Nor a zero that comes late: a wheel's "no pulse for 2 s" at a stop.
+        let mut log = StuckLog::default();
+        for (t, u) in [(0.0, 1.5), (0.5, 1.5), (1.0, 1.5), (3.0, 0.0)] {
+            assert_eq!(log.check(t, u, 1.5, JUMP, true), LogVerdict::Use, "t {t}");
+        }
+        // Nor while calibrating, nor with SANS_LOG_JUMP = 0.
+        assert_eq!(log.check(3.5, 3.0, 1.5, JUMP, true), LogVerdict::Use);
+        assert_eq!(log.check(4.0, 0.0, 3.0, JUMP, false), LogVerdict::Use);
+        assert_eq!(log.check(4.5, 3.0, 3.0, JUMP, true), LogVerdict::Use);
+        assert_eq!(log.check(5.0, 0.0, 3.0, 0.0, true), LogVerdict::Use);
+    }
+}

@@ -17,8 +17,8 @@
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
     resolve_heading, tilt_from_specific_force, validate, Admission, Alignment, Clock, CompassHeld,
-    MagneticDeclination, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S,
-    GRAVITY_M_S2, IMU_HOLD_S, SPEED_TIMEOUT_S,
+    LogVerdict, MagneticDeclination, StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S,
+    GPS_LIVE_S, GRAVITY_M_S2, IMU_HOLD_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
@@ -103,7 +103,9 @@ pub struct ComplementaryFilter {
     t_s: Option<f64>,
     imu: Option<Held<ImuSample>>,
     compass: Option<Held<CompassHeld>>,
+    /// The water speed dead-reckoned on: the last reading, or the held one of a stuck log.
     speed: Option<Held<f64>>,
+    log: StuckLog,
     /// Low-passed d(speed)/dt, m/s².
     speed_rate_m_s2: f64,
     depth_t_s: Option<f64>,
@@ -144,6 +146,7 @@ impl ComplementaryFilter {
             imu: None,
             compass: None,
             speed: None,
+            log: StuckLog::default(),
             speed_rate_m_s2: 0.0,
             depth_t_s: None,
             clock: Clock::default(),
@@ -235,6 +238,7 @@ impl ComplementaryFilter {
         self.compass = None;
         self.heading_gated_since = None;
         self.speed = None;
+        self.log = StuckLog::default();
         self.depth_t_s = None;
         self.clock.rebased();
         if let Some((t, p)) = self.last_fix {
@@ -467,7 +471,22 @@ impl ComplementaryFilter {
         Ok(())
     }
 
-    fn take_speed(&mut self, t_s: f64, u: f64) {
+    fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
+        let cp = self.core.euler_rad.y.cos();
+        let (sy, cy) = self.core.euler_rad.z.sin_cos();
+        let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
+        self.water_speed_innovation_m_s = reading_m_s * self.core.speed_scale - along;
+        let verdict = self.log.check(
+            t_s,
+            reading_m_s,
+            along / self.core.speed_scale,
+            self.cfg.log_jump_m_s,
+            self.align.done,
+        );
+        let u = match verdict {
+            LogVerdict::Use => reading_m_s,
+            LogVerdict::Frozen { hold_m_s } => hold_m_s,
+        };
         self.speed_rate_m_s2 = match self.speed {
             Some(prev) if t_s - prev.t_s > 0.0 && t_s - prev.t_s <= SPEED_TIMEOUT_S => {
                 let dt = t_s - prev.t_s;
@@ -477,11 +496,11 @@ impl ComplementaryFilter {
             }
             _ => 0.0,
         };
-        let cp = self.core.euler_rad.y.cos();
-        let (sy, cy) = self.core.euler_rad.z.sin_cos();
-        let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
-        self.water_speed_innovation_m_s = u * self.core.speed_scale - along;
         self.speed = Some(Held { t_s, value: u });
+        match verdict {
+            LogVerdict::Use => Ok(()),
+            LogVerdict::Frozen { .. } => Err(Rejection::Stuck),
+        }
     }
 
     fn take_gps(&mut self, t_s: f64, fix: &GpsFix) -> Result<(), Rejection> {
@@ -563,7 +582,9 @@ impl ComplementaryFilter {
         match sensor {
             Sensor::Imu => age(self.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
             Sensor::Compass => age(self.compass.map(|h| h.t_s), COMPASS_TIMEOUT_S),
-            Sensor::WaterSpeed => age(self.speed.map(|h| h.t_s), SPEED_TIMEOUT_S),
+            Sensor::WaterSpeed => {
+                age(self.speed.map(|h| h.t_s), SPEED_TIMEOUT_S) && !self.log.stuck()
+            }
             Sensor::Depth => age(self.depth_t_s, DEPTH_TIMEOUT_S),
             Sensor::Gps => age(self.last_fix.map(|f| f.0), GPS_LIVE_S),
         }
@@ -597,10 +618,7 @@ impl Estimator for ComplementaryFilter {
                     None => return self.reject(sensor, Rejection::Absurd),
                 }
             }
-            Sample::WaterSpeed(s) => {
-                self.take_speed(m.t_s, s.speed_m_s);
-                Ok(())
-            }
+            Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
             Sample::Depth(s) => {
                 self.core.depth_m = s.depth_m;
                 self.depth_t_s = Some(m.t_s);
@@ -661,6 +679,7 @@ impl Estimator for ComplementaryFilter {
             compass_innovation_rad: self.compass_innovation_rad,
             compass_heading_rad: self.compass_heading_rad,
             water_speed_innovation_m_s: self.water_speed_innovation_m_s,
+            speed_log_stuck_m_s: self.log.held(),
             gps_innovation_ne_m: self.gps_innovation_ne_m,
             counters: self.counters,
         }

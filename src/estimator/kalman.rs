@@ -33,8 +33,9 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    resolve_heading, validate, Admission, Alignment, Clock, MagneticDeclination, COMPASS_TIMEOUT_S,
-    DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S, SPEED_TIMEOUT_S,
+    resolve_heading, validate, Admission, Alignment, Clock, LogVerdict, MagneticDeclination,
+    StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S,
+    SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
@@ -177,7 +178,9 @@ struct Core {
     still_t_s: Option<f64>,
     /// A water-speed sample has been seen: the unit has a log, and is not a stationary platform.
     speed_seen: bool,
+    /// The water speed dead-reckoned on: the last reading, or the held one of a stuck log.
     speed: Option<Held<f64>>,
+    log: StuckLog,
     compass_t_s: Option<f64>,
     depth_t_s: Option<f64>,
     align: Alignment,
@@ -255,6 +258,7 @@ impl KalmanFilter {
             still_t_s: None,
             speed_seen: false,
             speed: None,
+            log: StuckLog::default(),
             compass_t_s: None,
             depth_t_s: None,
             align: Alignment::default(),
@@ -390,7 +394,7 @@ impl KalmanFilter {
         match sensor {
             Sensor::Imu => age(c.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
             Sensor::Compass => age(c.compass_t_s, COMPASS_TIMEOUT_S),
-            Sensor::WaterSpeed => age(c.speed.map(|h| h.t_s), SPEED_TIMEOUT_S),
+            Sensor::WaterSpeed => age(c.speed.map(|h| h.t_s), SPEED_TIMEOUT_S) && !c.log.stuck(),
             Sensor::Depth => age(c.depth_t_s, DEPTH_TIMEOUT_S),
             Sensor::Gps => age(c.last_fix_t_s, GPS_LIVE_S),
         }
@@ -403,6 +407,7 @@ impl KalmanFilter {
         c.t_s = Some(t_s);
         c.imu = None;
         c.speed = None;
+        c.log = StuckLog::default();
         c.compass_t_s = None;
         c.depth_t_s = None;
         c.last_fix_t_s = c.last_fix_t_s.map(|t| t + shift);
@@ -741,10 +746,16 @@ impl KalmanFilter {
         Ok(())
     }
 
-    fn take_speed(&mut self, t_s: f64, u: f64) -> Result<(), Rejection> {
-        self.core.speed = Some(Held { t_s, value: u });
+    fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
+        self.core.speed = Some(Held {
+            t_s,
+            value: reading_m_s,
+        });
         self.core.speed_seen = true;
+        let jump_m_s = self.cfg.log_jump_m_s;
         if !self.core.align.done {
+            let u = reading_m_s;
+            self.core.log.check(t_s, u, u, jump_m_s, false);
             // Calibrating: the water speed along the heading is the velocity.
             let (_, _, yaw) = self.core.x.q.euler_angles();
             self.core.x.vel_ne_m_s = Vector2::new(yaw.cos(), yaw.sin()) * u;
@@ -762,8 +773,17 @@ impl KalmanFilter {
         let s = x.speed_scale;
         let k = s * cos_pitch;
         let u_pred = d.dot(&w) / k;
+        self.core.water_speed_innovation_m_s = (reading_m_s - u_pred) * s;
+        let verdict = self
+            .core
+            .log
+            .check(t_s, reading_m_s, u_pred, jump_m_s, true);
+        let u = match verdict {
+            LogVerdict::Use => reading_m_s,
+            LogVerdict::Frozen { hold_m_s } => hold_m_s,
+        };
+        self.core.speed = Some(Held { t_s, value: u });
         let nu = SVector::<f64, 2>::new(u - u_pred, -d_perp.dot(&w));
-        self.core.water_speed_innovation_m_s = (u - u_pred) * s;
         let mut h = SMatrix::<f64, 2, N>::zeros();
         for i in 0..2 {
             h[(0, VEL + i)] = d[i] / k;
@@ -782,15 +802,12 @@ impl KalmanFilter {
             kf.speed_sd_m_s
         };
         let r = Matrix2::new(along * along, 0.0, 0.0, kf.slip_sd_m_s * kf.slip_sd_m_s);
-        match self.fuse(nu, h, r, true) {
-            Ok(ratio) => {
-                self.core.ratios.speed = ratio;
-                Ok(())
-            }
-            Err(ratio) => {
-                self.core.ratios.speed = ratio;
-                Err(Rejection::Outlier)
-            }
+        let fused = self.fuse(nu, h, r, true);
+        self.core.ratios.speed = fused.unwrap_or_else(|ratio| ratio);
+        match (verdict, fused) {
+            (LogVerdict::Frozen { .. }, _) => Err(Rejection::Stuck),
+            (LogVerdict::Use, Ok(_)) => Ok(()),
+            (LogVerdict::Use, Err(_)) => Err(Rejection::Outlier),
         }
     }
 
@@ -1259,6 +1276,7 @@ impl Estimator for KalmanFilter {
             compass_innovation_rad: c.compass_innovation_rad,
             compass_heading_rad: c.compass_heading_rad,
             water_speed_innovation_m_s: c.water_speed_innovation_m_s,
+            speed_log_stuck_m_s: c.log.held(),
             gps_innovation_ne_m: c.gps_innovation_ne_m,
             counters: c.counters,
         }

@@ -101,6 +101,9 @@ pub struct FilterConfig {
     /// an outlier until such headings have lasted [`complementary::HEADING_GATE_HOLD_S`];
     /// 0 = no gate.
     pub heading_gate_rad: f64,
+    /// Both filters: a water speed further than this from the filter's prediction, m/s, that
+    /// then repeats exactly, is a stuck log ([`common::StuckLog`]); 0 = never judged stuck.
+    pub log_jump_m_s: f64,
     pub declination: Declination,
     /// `None` when the table is disabled.
     pub deviation: Option<DeviationTable>,
@@ -152,6 +155,7 @@ impl FilterConfig {
             accel_compensation: p.get("SANS_ACC_COMP") != 0.0,
             accel_gate_m_s2: p.get("SANS_ACC_GATE"),
             heading_gate_rad: p.get("SANS_HDG_GATE").to_radians(),
+            log_jump_m_s: p.get("SANS_LOG_JUMP"),
             declination: if p.get("SANS_DECL_AUTO") != 0.0 {
                 Declination::Auto {
                     fallback_rad: decl_rad,
@@ -205,16 +209,20 @@ pub enum Rejection {
     /// Further from the prediction than the Kalman filter's innovation gate (a GPS glitch, a
     /// compass or water-speed spike).
     Outlier,
+    /// A water speed from a log judged stuck (see [`common::StuckLog`]): the filter
+    /// dead-reckons on the last speed it believed instead.
+    Stuck,
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 6] = [
+    pub const ALL: [Rejection; 7] = [
         Rejection::NotFinite,
         Rejection::Stale,
         Rejection::Absurd,
         Rejection::Jump,
         Rejection::Quality,
         Rejection::Outlier,
+        Rejection::Stuck,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -224,6 +232,7 @@ impl Rejection {
             Rejection::Jump => "jump",
             Rejection::Quality => "quality",
             Rejection::Outlier => "outlier",
+            Rejection::Stuck => "stuck",
         }
     }
 }
@@ -241,7 +250,7 @@ pub struct Counters {
     /// Indexed by [`Sensor`] as usize.
     pub sensors: [SensorCounters; 5],
     /// Rejections by reason, indexed by [`Rejection`] as usize, all sensors together.
-    pub reasons: [u64; 6],
+    pub reasons: [u64; 7],
     /// The state held a non-finite value and was restored from its last good copy.
     pub state_restores: u64,
     /// The input clock went backwards for good and the filter re-based its time.
@@ -356,6 +365,9 @@ pub struct NavState {
     pub compass_innovation_rad: f64,
     /// Last water-speed innovation (measured − estimated speed along x), m/s.
     pub water_speed_innovation_m_s: f64,
+    /// While the water-speed log is judged stuck: (the reading it is stuck on, the speed
+    /// dead-reckoned on instead), m/s (see [`common::StuckLog`]).
+    pub speed_log_stuck_m_s: Option<(f64, f64)>,
     /// Last GPS innovation (fix − predicted position), north and east, m.
     pub gps_innovation_ne_m: Vector2<f64>,
     pub counters: Counters,

@@ -3,27 +3,12 @@
 //! stuck at zero. The clock jumping backwards is estimator.rs's
 //! `a_clock_that_jumps_back_for_good_is_followed_after_fifty_samples`.
 
-use crate::common::{survey, wrap_deg};
+use crate::common::{state_problem, survey, wrap_deg};
 use sans::estimator::NavState;
 use sans::measurement::Sample;
 use sans::sim::Truth;
 
 const FILTERS: [(&str, f64); 2] = [("complementary", 0.0), ("kalman", 1.0)];
-
-fn finite(s: &NavState) -> bool {
-    [
-        s.roll_rad,
-        s.pitch_rad,
-        s.yaw_rad,
-        s.vel_ne_m_s.x,
-        s.vel_ne_m_s.y,
-        s.pos_ne_m.x,
-        s.pos_ne_m.y,
-        s.depth_m,
-    ]
-    .iter()
-    .all(|v| v.is_finite())
-}
 
 /// The largest of the roll, pitch and yaw errors, degrees.
 fn attitude_err_deg(s: &NavState, t: &Truth) -> f64 {
@@ -104,7 +89,7 @@ fn two_hours_without_gps_report_a_position_every_row_with_a_growing_finite_accur
                 }
                 rows += 1;
                 let sd = s.horizontal_sd_m();
-                if !(finite(s) && sd.is_finite() && s.position.is_some()) {
+                if !(state_problem(s).is_none() && sd.is_finite() && s.position.is_some()) {
                     bad += 1;
                 }
                 if sd_start.is_nan() {
@@ -200,7 +185,7 @@ fn an_imu_that_stalls_and_resumes_leaves_no_nan_and_attitude_comes_back() {
                 to_s + 120.0,
                 &mut |m| !(matches!(m.sample, Sample::Imu(_)) && (from_s..to_s).contains(&m.t_s)),
                 &mut |_, s, _, truth| {
-                    if !finite(s) {
+                    if state_problem(s).is_some() {
                         bad += 1;
                     }
                     let e = attitude_err_deg(s, truth);
@@ -227,13 +212,17 @@ fn an_imu_that_stalls_and_resumes_leaves_no_nan_and_attitude_comes_back() {
 }
 
 #[test]
-fn water_speed_stuck_at_zero_for_five_minutes_is_bounded() {
+fn water_speed_stuck_at_zero_for_five_minutes_is_detected_and_dead_reckoned_through() {
+    use sans::estimator::Rejection;
+    use sans::measurement::Sensor;
     for (name, kind) in FILTERS {
-        let run = |stuck: bool| {
+        // (worst error over 900–1500 s, m; stuck rejections; epochs with the log shown
+        // healthy while stuck; non-finite states)
+        let run = |stuck: bool, jump_m_s: f64| {
             let mut worst = 0.0f64;
-            let mut bad = 0;
+            let (mut stuck_n, mut shown_healthy, mut bad) = (0, 0, 0);
             survey(
-                &[("SANS_FILTER", kind)],
+                &[("SANS_FILTER", kind), ("SANS_LOG_JUMP", jump_m_s)],
                 1500.0,
                 &mut |m| {
                     if let Sample::WaterSpeed(w) = &mut m.sample {
@@ -244,24 +233,49 @@ fn water_speed_stuck_at_zero_for_five_minutes_is_bounded() {
                     true
                 },
                 &mut |_, s, truth_ne, _| {
-                    if !finite(s) {
+                    if state_problem(s).is_some() {
                         bad += 1;
                     }
                     if s.t_s >= 900.0 {
                         worst = worst.max((s.pos_ne_m - truth_ne).norm());
                     }
+                    if (901.0..1199.0).contains(&s.t_s) && s.live[Sensor::WaterSpeed as usize] {
+                        shown_healthy += 1;
+                    }
+                    stuck_n = s.counters.reasons[Rejection::Stuck as usize];
                 },
             );
-            (worst, bad)
+            (worst, stuck_n, shown_healthy, bad)
         };
-        let (base, _) = run(false);
-        let (stuck, bad) = run(true);
-        eprintln!("stuck {name}: worst {stuck:.1} base {base:.1} bad {bad}");
-        assert_eq!(bad, 0, "{name}: non-finite states");
-        // Measured: worst 87 m (complementary), 199 m (Kalman, which takes the zeros as
-        // plausible) against 12 m and 9 m with a working log; GPS at the next surfacing
-        // brings it back (the worst is over 900–1500 s).
-        assert!(stuck > 3.0 * base, "{name}: a stuck log changes nothing?");
-        assert!(stuck < 300.0, "{name}: {stuck:.0} m with the log stuck");
+        let (base, base_stuck, _, _) = run(false, 0.5);
+        let (held, held_stuck, held_healthy, bad) = run(true, 0.5);
+        let (off, off_stuck, _, off_bad) = run(true, 0.0);
+        eprintln!(
+            "stuck {name}: worst {held:.1} m ({held_stuck} readings held out, healthy {held_healthy}) \
+             with the detector, {off:.1} m without, {base:.1} m with a working log \
+             ({base_stuck} held out)"
+        );
+        assert_eq!(bad + off_bad, 0, "{name}: non-finite states");
+        // A working log is never judged stuck.
+        assert_eq!(base_stuck, 0, "{name}: a working log judged stuck");
+        // The log reports at 5 Hz in auv-survey: 1500 readings of 0, every one held out, and
+        // none after it turns again.
+        assert!(
+            (1499..=1501).contains(&held_stuck),
+            "{name}: {held_stuck} readings held out"
+        );
+        assert_eq!(held_healthy, 0, "{name}: a stuck log shown healthy");
+        // Measured: 13.4 m (complementary) and 10.4 m (Kalman) against 11.5 m and 9.0 m with
+        // a working log; without the detector (SANS_LOG_JUMP = 0) the zeros are believed:
+        // 86.8 m and 198.6 m.
+        assert!(held < base + 5.0, "{name}: {held:.1} m with the log stuck");
+        assert!(
+            off > 3.0 * base,
+            "{name}: without the detector the zeros change nothing?"
+        );
+        assert_eq!(
+            off_stuck, 0,
+            "{name}: SANS_LOG_JUMP = 0 judged the log stuck"
+        );
     }
 }

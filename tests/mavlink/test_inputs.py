@@ -121,6 +121,7 @@ class NmeaFeeder:
         self.gps = True  # send the fix sentences
         self.freeze = False  # repeat the last fix, its time not advancing
         self.jump_next = False  # the next fix 500 m north of the truth
+        self.log_stuck = False  # the log wheel reads 0 (fouled), the vehicle going on as before
         self.jumps = 0
         self.fixes = []  # (t, lat, lon) as the sentences say them
         self.headings = []  # (t, heading deg)
@@ -175,7 +176,7 @@ class NmeaFeeder:
             kn = self.SPEED * 3600.0 / 1852.0
             sentences.append(nmea(f"GPRMC,{utc},A,{lat_s},{ns},{lon_s},{ew},{kn:.2f},{h:.1f},010625,,,A"))
             fix = (flat, flon, f"GPGGA,{utc},{lat_s},{ns},{lon_s},{ew},1,10,0.9,0.0,M,0.0,M,,")
-        kn = self.SPEED * 3600.0 / 1852.0
+        kn = 0.0 if self.log_stuck else self.SPEED * 3600.0 / 1852.0
         sentences.append(nmea(f"HCHDG,{h:.1f},,,,"))
         sentences.append(nmea(f"IIVHW,{h:.1f},T,{h:.1f},M,{kn:.2f},N,{kn * 1.852:.2f},K"))
         if fix is not None:
@@ -621,6 +622,48 @@ def test_nmea_over_udp_positions_follow_and_a_frozen_gps_is_announced(tmp_path, 
     assert "gps: GPS time advancing again" in texts(msgs), texts(msgs)
     gpis = [(t, m) for t, m in of(watch(c, 1.0), "GLOBAL_POSITION_INT") if t > t_thaw + 0.3]
     assert_follows(gpis, feeder, "after the GPS thawed", at_least=5)
+
+
+def test_a_water_speed_log_stuck_at_zero_is_announced_and_dead_reckoned_through(tmp_path, unit_factory, stack):
+    """A log wheel that stops at once while the vehicle goes on, GPS lost at the same moment (a
+    dive): announced, shown unhealthy in SYS_STATUS, and the position goes on at the last speed
+    believed; the first reading that moves again is believed."""
+    speed_bit = M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
+    port = free_port()
+    cfg = write_config(tmp_path, [dict(name="nav", url=f"udpin:127.0.0.1:{port}", format="nmea")])
+    u = unit_factory("--config", str(cfg))
+    c = u.connect()
+    out = UdpOut(port)
+    stack.callback(out.close)
+    feeder = nmea_feeder(stack, out.write)
+    first_position(c)
+    healthy = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
+    assert healthy and all(m.onboard_control_sensors_health & speed_bit for m in healthy)
+
+    feeder.gps = False
+    feeder.log_stuck = True
+    msgs = watch(c, 3.0)
+    assert "water speed log stuck at 0.00 m/s, using 3.00 m/s" in texts(msgs), texts(msgs)
+    t_said = next(t for t, m in of(msgs, "STATUSTEXT") if "stuck" in m.text)
+    later = [m for t, m in msgs if t > t_said + 0.1]
+    stat = [m for m in later if m.get_type() == "SYS_STATUS"]
+    assert len(stat) >= 5 and not any(m.onboard_control_sensors_health & speed_bit for m in stat)
+    # Dead-reckoning on 3 m/s along the heading (no GPS, no current learnt): the ground speed
+    # the unit reports, and how far it has gone, agree with the vehicle's.
+    gpis = [m for m in later if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert len(gpis) >= 10
+    speeds = [math.hypot(m.vx, m.vy) / 100.0 for m in gpis]
+    assert min(speeds) > 2.8 and max(speeds) < 3.2, speeds
+    # The fix came last before the dive; every epoch since, the truth moved 0.6 m.
+    gone_m = dist_m(gpis[0].lat / 1e7, gpis[0].lon / 1e7, gpis[-1].lat / 1e7, gpis[-1].lon / 1e7)
+    gone_s = (gpis[-1].time_boot_ms - gpis[0].time_boot_ms) / 1000.0
+    assert gone_m == pytest.approx(3.0 * gone_s, rel=0.15), (gone_m, gone_s)
+
+    feeder.log_stuck = False
+    msgs = watch(c, 3.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "turning" in m.text)
+    assert "water speed log turning again" in texts(msgs), texts(msgs)
+    stat = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
+    assert stat and all(m.onboard_control_sensors_health & speed_bit for m in stat)
 
 
 def test_nmea_datagrams_without_line_ends_survive_an_overlong_datagram(tmp_path, unit_factory, stack):
