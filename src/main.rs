@@ -64,20 +64,37 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 return Ok(());
             };
             let out = out.unwrap_or_default();
-            let result = offline::run(&req)?;
-            offline::write_csv(&result.rows, false, std::io::BufWriter::new(sink)).map_err(
-                |e| Failure {
-                    code: 1,
-                    message: format!("cannot write '{out}': {e}"),
-                },
-            )?;
+            let cannot_write = |e: std::io::Error| Failure {
+                code: 1,
+                message: format!("cannot write '{out}': {e}"),
+            };
+            // Rows are written as they come, not kept: a day's simulation at 10 Hz is 864 000.
+            let mut csv = offline::CsvRows::new(std::io::BufWriter::new(sink), false)
+                .map_err(cannot_write)?;
+            let mut failed = None;
+            let (mut n, mut sum_sq_m2, mut last_row) = (0u64, 0.0, None);
+            let result = offline::run_each(&req, |row| {
+                if let Err(e) = csv.write(std::slice::from_ref(&row)) {
+                    failed = Some(e);
+                    return false;
+                }
+                n += 1;
+                sum_sq_m2 += row.horizontal_error_m().powi(2);
+                last_row = Some((row.t_s, row.horizontal_error_m()));
+                true
+            })?;
+            if let Some(e) = failed {
+                return Err(cannot_write(e));
+            }
+            csv.flush().map_err(cannot_write)?;
             let c = &result.counters;
+            let (last_t_s, last_err_m) = last_row.unwrap_or((0.0, 0.0));
             eprintln!(
                 "sans: {} rows, {:.0} s simulated; horizontal error RMS {:.2} m, final {:.2} m; GPS fixes fused {}, withheld {}; inputs rejected {}",
-                result.rows.len(),
-                result.rows.last().map_or(0.0, |r| r.t_s),
-                result.horizontal_rms_m(0.0),
-                result.rows.last().map_or(0.0, |r| r.horizontal_error_m()),
+                n,
+                last_t_s,
+                (sum_sq_m2 / n.max(1) as f64).sqrt(),
+                last_err_m,
                 result.last.gps_fixes_used,
                 result.gps_withheld,
                 c.total_rejected(),

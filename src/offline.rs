@@ -328,6 +328,22 @@ pub fn prepare(req: &RunRequest) -> Result<Prepared, RunError> {
 
 /// Runs a scenario through the complementary filter.
 pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
+    let mut rows = Vec::new();
+    let mut out = run_each(req, |row| {
+        rows.push(row);
+        true
+    })?;
+    out.rows = rows;
+    Ok(out)
+}
+
+/// [`run`], handing each row to `each` as it is made instead of keeping them, so that a long
+/// simulation needs no memory for its rows; `each` returns false to stop the run there. The
+/// output's `rows` is empty.
+pub fn run_each(
+    req: &RunRequest,
+    mut each: impl FnMut(Row) -> bool,
+) -> Result<RunOutput, RunError> {
     let Prepared {
         mut sim,
         params,
@@ -339,7 +355,6 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
     let dt_s = sim.dt_s();
     let ticks = (duration_s / dt_s).round() as u64;
     let out_every = ((1.0 / params.get("SANS_OUT_HZ")) / dt_s).round().max(1.0) as u64;
-    let mut rows = Vec::with_capacity((ticks / out_every + 1) as usize);
     let mut buf = Vec::with_capacity(8);
     let mut gps_withheld = 0;
     let mut fixes_at_last_row = 0;
@@ -364,19 +379,22 @@ pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
             if frame_cache.map(|f| f.origin) != s.origin {
                 frame_cache = s.origin.map(LocalFrame::new);
             }
-            rows.push(make_row(
+            let row = make_row(
                 &s,
                 &truth,
                 &sim,
                 frame_cache.as_ref(),
                 s.gps_fixes_used > fixes_at_last_row,
-            ));
+            );
             fixes_at_last_row = s.gps_fixes_used;
+            if !each(row) {
+                break;
+            }
         }
     }
     let last = filter.state();
     Ok(RunOutput {
-        rows,
+        rows: Vec::new(),
         params,
         counters: last.counters,
         last,

@@ -197,6 +197,11 @@ fn bad_arguments_get_a_one_line_error_naming_the_problem_and_a_nonzero_exit() {
             vec!["sim", "golf-cart", "--out", "/nonexistent-dir/x.csv"],
             "cannot write '/nonexistent-dir/x.csv'",
         ),
+        // Rows are written as they come: a disk that fills mid-run stops it with the error.
+        (
+            vec!["sim", "golf-cart", "--out", "/dev/full"],
+            "cannot write '/dev/full': No space left on device",
+        ),
     ] {
         let o = sans(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
