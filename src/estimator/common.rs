@@ -461,7 +461,7 @@ mod tests {
         for (t, u) in [(0.0, 1.5), (0.5, 1.5), (1.0, 1.5), (3.0, 0.0)] {
             assert_eq!(log.check(t, u, 1.5, JUMP, true), LogVerdict::Use, "t {t}");
         }
-        // Nor while calibrating, nor with SANS_LOG_JUMP = 0.
+        // Nor a drop while calibrating, nor with SANS_LOG_JUMP = 0 (each after a rise to 3 m/s).
         assert_eq!(log.check(3.5, 3.0, 1.5, JUMP, true), LogVerdict::Use);
         assert_eq!(log.check(4.0, 0.0, 3.0, JUMP, false), LogVerdict::Use);
         assert_eq!(log.check(4.5, 3.0, 3.0, JUMP, true), LogVerdict::Use);

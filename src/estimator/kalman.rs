@@ -755,6 +755,7 @@ impl KalmanFilter {
         let jump_m_s = self.cfg.log_jump_m_s;
         if !self.core.align.done {
             let u = reading_m_s;
+            // Not judged, but remembered as believed.
             self.core.log.check(t_s, u, u, jump_m_s, false);
             // Calibrating: the water speed along the heading is the velocity.
             let (_, _, yaw) = self.core.x.q.euler_angles();
