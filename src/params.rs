@@ -90,7 +90,7 @@ const BASE: &[ParamDef] = &[
     p("SANS_HDG_GATE", 30.0, 0.0, 180.0, Real, "deg",
       "Complementary filter: a compass heading further than this from the filter's is rejected as an outlier until such headings have lasted 3 s; 0 = off (the paper's filter)"),
     p("SANS_LOG_JUMP", 0.5, 0.0, 10.0, Real, "m/s",
-      "A water speed that drops this far below the filter's prediction at its next sample and then repeats exactly is a stuck log: the filter dead-reckons on the last speed it believed until the reading changes; 0 = off"),
+      "A water speed that drops at its next sample this far below the last one, and below it plus the accelerometers' speed change since, and then repeats exactly, is a stuck log: the filter dead-reckons on the last speed it believed until the reading changes; 0 = off"),
     p("SANS_DECL_AUTO", 1.0, 0.0, 1.0, Integer, "",
       "1 = magnetic declination from the World Magnetic Model at the unit's position and date; 0 = SANS_DECL_DEG"),
     p("SANS_DECL_DEG", 0.0, -180.0, 180.0, Real, "deg",

@@ -344,6 +344,11 @@ pub fn tilt_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
     (roll, pitch)
 }
 
+/// A log judged for being stuck reports at least this often (s): water-speed logs report at
+/// 1–10 Hz (with some jitter). Longer intervals are a wheel's slow revolutions as the vehicle
+/// stops, and the zero that follows them its "no pulse" timeout, not a fouled log.
+const LOG_INTERVAL_MAX_S: f64 = 1.25;
+
 /// What to do with a water-speed reading, from [`StuckLog::check`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LogVerdict {
@@ -357,46 +362,63 @@ pub enum LogVerdict {
 /// Watches the water-speed log for the way a paddle wheel fouled by weed, or a sensor whose
 /// output froze, fails: at its next sample the reading drops to a value the accelerometers did
 /// not see the vehicle slow to, and then stays there exactly. Readings are quantised, so an
-/// exactly repeated value is normal at a steady speed; it is the drop below the filter's own
-/// inertial prediction, on time, that marks a stuck log. A rise is never judged (a log starting
-/// up, a typed speed switched on), nor a zero that comes late, as a wheel's "no pulse for 2 s"
-/// does when the vehicle stops. While it stays stuck the filter dead-reckons on the last reading
-/// it believed: a survey vehicle holds its thrust, and the next GPS fix corrects what a change
-/// of speed meanwhile did. The first reading that differs from the stuck value is believed again
-/// (the wheel turns), so a single spike is held out for one sample only.
+/// exactly repeated value is normal at a steady speed; it is the drop, on time, below the last
+/// reading and below that reading plus the speed change the accelerometers measured since
+/// (along the heading), that marks a stuck log. A rise is never judged (a log starting up, a typed speed switched on),
+/// nor a zero that comes late, as a wheel's "no pulse for 2 s" does when the vehicle stops.
+/// While it stays stuck the filter dead-reckons on the last reading it believed: a survey
+/// vehicle holds its thrust, and the next GPS fix corrects what a change of speed meanwhile
+/// did. The first reading that differs from the stuck value is believed again (the wheel
+/// turns), so a single spike is held out for one sample only.
+///
+/// The filter's own velocity is not the reference: a complementary filter pulls it toward the
+/// last reading (K3), which hides the braking the accelerometers saw.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StuckLog {
     /// The last reading believed, with its time (s).
     good: Option<(f64, f64)>,
     /// The time between the last two readings believed, s.
     interval_s: Option<f64>,
+    /// Speed change along the heading since the last reading believed, from the
+    /// accelerometers, m/s (true speed, not reading units).
+    dv_m_s: f64,
     /// The value the log is stuck on.
     stuck_m_s: Option<f64>,
 }
 
 impl StuckLog {
-    /// Judges `reading_m_s` at `t_s` against the filter's prediction of it (`predicted_m_s`,
-    /// the reading the filter's velocity and current imply). `jump_m_s` is SANS_LOG_JUMP (0 =
-    /// never judged stuck); `aligned`: the prediction means something.
+    /// Adds the accelerometers' speed change along the heading over one IMU step, m/s.
+    #[inline]
+    pub fn carry(&mut self, dv_along_m_s: f64) {
+        self.dv_m_s += dv_along_m_s;
+    }
+
+    /// Judges `reading_m_s` at `t_s`. `speed_scale`: true speed = scale · reading;
+    /// `jump_m_s` is SANS_LOG_JUMP (0 = never judged stuck); `aligned`: the attitude, and so
+    /// the accelerometers' speed change, means something.
     pub fn check(
         &mut self,
         t_s: f64,
         reading_m_s: f64,
-        predicted_m_s: f64,
+        speed_scale: f64,
         jump_m_s: f64,
         aligned: bool,
     ) -> LogVerdict {
         if let Some((t_good_s, hold_m_s)) = self.good {
             let still_stuck = self.stuck_m_s == Some(reading_m_s);
-            // On time: no later than half an interval after the reading was due.
+            // On time: a log reporting at 1 Hz or faster, no later than half an interval
+            // after the reading was due.
             let on_time = self
                 .interval_s
-                .is_some_and(|dt| t_s - t_good_s <= 1.5 * dt.min(SPEED_TIMEOUT_S));
+                .is_some_and(|dt| dt <= LOG_INTERVAL_MAX_S && t_s - t_good_s <= 1.5 * dt);
+            // Below the last reading, and below what the accelerometers made of it since (a
+            // wheel that has not turned yet as the vehicle sets off has not dropped).
+            let predicted_m_s = hold_m_s + self.dv_m_s / speed_scale;
             let dropped = self.stuck_m_s.is_none()
                 && aligned
                 && jump_m_s > 0.0
                 && on_time
-                && predicted_m_s - reading_m_s > jump_m_s;
+                && hold_m_s.min(predicted_m_s) - reading_m_s > jump_m_s;
             if still_stuck || dropped {
                 self.stuck_m_s = Some(reading_m_s);
                 return LogVerdict::Frozen { hold_m_s };
@@ -405,6 +427,7 @@ impl StuckLog {
         self.stuck_m_s = None;
         self.interval_s = self.good.map(|(t, _)| t_s - t);
         self.good = Some((t_s, reading_m_s));
+        self.dv_m_s = 0.0;
         LogVerdict::Use
     }
 
@@ -426,11 +449,11 @@ mod tests {
 
     const JUMP: f64 = 0.5;
 
-    /// Feeds readings at 1 Hz against a prediction of 1.5 m/s; the verdicts.
+    /// Feeds readings at 1 Hz with no acceleration between them; the verdicts.
     fn verdicts(readings: &[f64]) -> Vec<LogVerdict> {
         let mut log = StuckLog::default();
         (readings.iter().enumerate())
-            .map(|(i, &u)| log.check(i as f64, u, 1.5, JUMP, true))
+            .map(|(i, &u)| log.check(i as f64, u, 1.0, JUMP, true))
             .collect()
     }
 
@@ -459,12 +482,44 @@ mod tests {
         // Nor a zero that comes late: a wheel's "no pulse for 2 s" at a stop.
         let mut log = StuckLog::default();
         for (t, u) in [(0.0, 1.5), (0.5, 1.5), (1.0, 1.5), (3.0, 0.0)] {
-            assert_eq!(log.check(t, u, 1.5, JUMP, true), LogVerdict::Use, "t {t}");
+            assert_eq!(log.check(t, u, 1.0, JUMP, true), LogVerdict::Use, "t {t}");
+        }
+        // Nor one after slow readings (a wheel's revolutions as the vehicle stops).
+        for (t, u) in [(4.5, 1.5), (6.0, 1.5), (7.0, 0.0)] {
+            assert_eq!(log.check(t, u, 1.0, JUMP, true), LogVerdict::Use, "t {t}");
         }
         // Nor a drop while calibrating, nor with SANS_LOG_JUMP = 0 (each after a rise to 3 m/s).
-        assert_eq!(log.check(3.5, 3.0, 1.5, JUMP, true), LogVerdict::Use);
-        assert_eq!(log.check(4.0, 0.0, 3.0, JUMP, false), LogVerdict::Use);
-        assert_eq!(log.check(4.5, 3.0, 3.0, JUMP, true), LogVerdict::Use);
-        assert_eq!(log.check(5.0, 0.0, 3.0, 0.0, true), LogVerdict::Use);
+        assert_eq!(log.check(7.5, 3.0, 1.0, JUMP, true), LogVerdict::Use);
+        assert_eq!(log.check(8.0, 0.0, 1.0, JUMP, false), LogVerdict::Use);
+        assert_eq!(log.check(8.5, 3.0, 1.0, JUMP, true), LogVerdict::Use);
+        assert_eq!(log.check(9.0, 0.0, 1.0, 0.0, true), LogVerdict::Use);
+    }
+
+    #[test]
+    fn braking_the_accelerometers_saw_is_believed_and_the_same_drop_without_it_is_not() {
+        let run = |dv_m_s: f64| {
+            let mut log = StuckLog::default();
+            log.check(0.0, 3.0, 1.0, JUMP, true);
+            log.check(0.5, 3.0, 1.0, JUMP, true);
+            // dv over 0.5 s in 50 IMU steps (-1.0: 2 m/s² of braking).
+            for _ in 0..50 {
+                log.carry(dv_m_s / 50.0);
+            }
+            log.check(1.0, 2.0, 1.0, JUMP, true)
+        };
+        assert_eq!(run(-0.2), LogVerdict::Frozen { hold_m_s: 3.0 });
+        assert_eq!(run(-1.0), LogVerdict::Use);
+        // A log still at 0 as the vehicle sets off has not dropped.
+        let mut log = StuckLog::default();
+        log.check(0.0, 0.0, 1.0, JUMP, true);
+        log.check(1.0, 0.0, 1.0, JUMP, true);
+        log.carry(1.3);
+        assert_eq!(log.check(2.0, 0.0, 1.0, JUMP, true), LogVerdict::Use);
+        // In reading units: a log reading 2× the true speed, its 1 m/s drop is 0.5 m/s true.
+        let mut log = StuckLog::default();
+        log.check(0.0, 6.0, 0.5, JUMP, true);
+        log.check(0.5, 6.0, 0.5, JUMP, true);
+        log.carry(-0.5);
+        assert_eq!(log.check(1.0, 5.0, 0.5, JUMP, true), LogVerdict::Use);
     }
 }

@@ -368,6 +368,8 @@ impl ComplementaryFilter {
             let ax = f.x - GRAVITY_M_S2 * sp;
             let ay = f.y + GRAVITY_M_S2 * sr * cp;
             let az = f.z + GRAVITY_M_S2 * cr * cp;
+            // Along x, the axis the log measures: what the stuck-log check expects of it.
+            self.log.carry(ax * imu_dt);
             let a_n = cy * cp * ax + (cy * sp * sr - sy * cr) * ay + (cy * sp * cr + sy * sr) * az;
             let a_e = sy * cp * ax + (sy * sp * sr + cy * cr) * ay + (sy * sp * cr - cy * sr) * az;
             c.vel_water_ne_m_s += Vector2::new(a_n, a_e) * imu_dt;
@@ -479,7 +481,7 @@ impl ComplementaryFilter {
         let verdict = self.log.check(
             t_s,
             reading_m_s,
-            along / self.core.speed_scale,
+            self.core.speed_scale,
             self.cfg.log_jump_m_s,
             self.align.done,
         );

@@ -457,6 +457,12 @@ impl KalmanFilter {
             // added back: the vehicle's acceleration (filter.md's accelerometer input).
             let f_n = c.x.q * imu.accel_m_s2;
             let a_ne = Vector2::new(f_n.x, f_n.y);
+            // Along the heading, the axis the log measures: what the stuck-log check expects.
+            let fwd = c.x.q * Vector3::x();
+            let fwd_ne = Vector2::new(fwd.x, fwd.y);
+            if fwd_ne.norm() > 0.1 {
+                c.log.carry(a_ne.dot(&fwd_ne) / fwd_ne.norm() * imu_dt);
+            }
             c.x.q *= rotation(&(w * imu_dt));
             c.x.pos_ne_m += (c.x.vel_ne_m_s + 0.5 * a_ne * imu_dt) * imu_dt;
             c.x.vel_ne_m_s += a_ne * imu_dt;
@@ -756,7 +762,8 @@ impl KalmanFilter {
         if !self.core.align.done {
             let u = reading_m_s;
             // Not judged, but remembered as believed.
-            self.core.log.check(t_s, u, u, jump_m_s, false);
+            let scale = self.core.x.speed_scale;
+            self.core.log.check(t_s, u, scale, jump_m_s, false);
             // Calibrating: the water speed along the heading is the velocity.
             let (_, _, yaw) = self.core.x.q.euler_angles();
             self.core.x.vel_ne_m_s = Vector2::new(yaw.cos(), yaw.sin()) * u;
@@ -775,10 +782,7 @@ impl KalmanFilter {
         let k = s * cos_pitch;
         let u_pred = d.dot(&w) / k;
         self.core.water_speed_innovation_m_s = (reading_m_s - u_pred) * s;
-        let verdict = self
-            .core
-            .log
-            .check(t_s, reading_m_s, u_pred, jump_m_s, true);
+        let verdict = self.core.log.check(t_s, reading_m_s, s, jump_m_s, true);
         let u = match verdict {
             LogVerdict::Use => reading_m_s,
             LogVerdict::Frozen { hold_m_s } => hold_m_s,

@@ -101,9 +101,9 @@ pub struct FilterConfig {
     /// an outlier until such headings have lasted [`complementary::HEADING_GATE_HOLD_S`];
     /// 0 = no gate.
     pub heading_gate_rad: f64,
-    /// Both filters: a water speed that drops more than this below the filter's prediction,
-    /// m/s, at its next sample and then repeats exactly is a stuck log
-    /// ([`common::StuckLog`]); 0 = never judged stuck.
+    /// Both filters: a water speed that drops at its next sample more than this (m/s) below
+    /// the last one, and below it plus the accelerometers' speed change since, and then
+    /// repeats exactly, is a stuck log ([`common::StuckLog`]); 0 = never judged stuck.
     pub log_jump_m_s: f64,
     pub declination: Declination,
     /// `None` when the table is disabled.

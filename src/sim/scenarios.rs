@@ -268,6 +268,10 @@ fn golf_cart() -> ScenarioSpec {
             // filter takes it as the guess it is, and the "current" as what makes up the rest.
             let mut p = paper_gains(0.5, 0.01);
             p.extend([("SANS_KF_SPD_SD", 2.0), ("SANS_KF_CUR_SD", 1.0)]);
+            // A typed speed is not a log: set back to 0 by hand as the cart starts to brake,
+            // it drops faster than any wheel and then repeats exactly, which the stuck-log
+            // detector would take for a fouled log and dead-reckon through the stop.
+            p.push(("SANS_LOG_JUMP", 0.0));
             p
         },
         calibrated_compass: false,

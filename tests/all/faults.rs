@@ -279,3 +279,45 @@ fn water_speed_stuck_at_zero_for_five_minutes_is_detected_and_dead_reckoned_thro
         );
     }
 }
+
+#[test]
+fn a_working_log_is_never_judged_stuck_in_any_scenario_nor_the_sailing_log() {
+    use sans::estimator::Rejection;
+    use sans::offline::{run, RunRequest};
+    use sans::sim::SCENARIOS;
+    let stuck = |sc: &str, kind: f64, seed: u64, sets: &[(&str, f64)]| {
+        let mut req = RunRequest::new(sc).seed(seed).set("SANS_FILTER", kind);
+        for (n, v) in sets {
+            req = req.set(n, *v);
+        }
+        run(&req).expect("the scenario runs").counters.reasons[Rejection::Stuck as usize]
+    };
+    for sc in SCENARIOS {
+        for (name, kind) in FILTERS {
+            for seed in 1..=3 {
+                // golf-cart-dr's wheel brakes to a stop at the end, one reading a revolution:
+                // the drops are those the accelerometers saw.
+                assert_eq!(
+                    stuck(sc.name, kind, seed, &[]),
+                    0,
+                    "{} {name} seed {seed}",
+                    sc.name
+                );
+            }
+        }
+    }
+    // golf-cart's speed is typed, set back to 0 by hand as the cart brakes: that the detector
+    // would take for a stuck log, which is why the scenario turns it off.
+    let typed = stuck("golf-cart", 0.0, 1, &[("SANS_LOG_JUMP", 0.5)]);
+    assert!(typed > 0, "the typed speed's drop to 0 not judged");
+    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/nmea/irene-2014-06-18.nmea");
+    for (name, kind) in FILTERS {
+        let mut p = sans::params::Params::default();
+        p.set("SANS_FILTER", kind).unwrap();
+        let log = sans::replay::read_log(&log, &p, Default::default()).expect("the sailing log");
+        let out = sans::replay::replay(&log, &p, &[]).expect("it replays");
+        let n = out.last.counters.reasons[Rejection::Stuck as usize];
+        assert_eq!(n, 0, "sailing log, {name}");
+    }
+}
