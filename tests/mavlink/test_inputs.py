@@ -597,15 +597,22 @@ def test_a_serial_cable_cut_in_the_middle_of_a_sentence(tmp_path, unit_factory, 
 # 3: UDP
 
 
-def test_nmea_over_udp_positions_follow_and_a_frozen_gps_is_announced(tmp_path, unit_factory, stack):
+def nmea_over_udp(tmp_path, unit_factory, stack, **feeder_kw):
+    """A unit on one NMEA input `gps` over UDP, fed by an NmeaFeeder(`feeder_kw`), once its first
+    position is out: (the unit, its connection, the feeder, the UDP sender)."""
     port = free_port()
     cfg = write_config(tmp_path, [dict(name="gps", url=f"udpin:127.0.0.1:{port}", format="nmea")])
     u = unit_factory("--config", str(cfg))
     c = u.connect()
     out = UdpOut(port)
     stack.callback(out.close)
-    feeder = nmea_feeder(stack, out.write)
+    feeder = nmea_feeder(stack, out.write, **feeder_kw)
     first_position(c)
+    return u, c, feeder, out
+
+
+def test_nmea_over_udp_positions_follow_and_a_frozen_gps_is_announced(tmp_path, unit_factory, stack):
+    _, c, feeder, _ = nmea_over_udp(tmp_path, unit_factory, stack)
     msgs = watch(c, 2.0)
     gpis = of(msgs, "GLOBAL_POSITION_INT")
     assert_follows(gpis, feeder, "UDP NMEA", at_least=12)
@@ -629,14 +636,7 @@ def test_a_water_speed_log_stuck_at_zero_is_announced_and_dead_reckoned_through(
     dive): announced, shown unhealthy in SYS_STATUS, and the position goes on at the last speed
     believed; the first reading that moves again is believed."""
     speed_bit = M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
-    port = free_port()
-    cfg = write_config(tmp_path, [dict(name="nav", url=f"udpin:127.0.0.1:{port}", format="nmea")])
-    u = unit_factory("--config", str(cfg))
-    c = u.connect()
-    out = UdpOut(port)
-    stack.callback(out.close)
-    feeder = nmea_feeder(stack, out.write)
-    first_position(c)
+    _, c, feeder, _ = nmea_over_udp(tmp_path, unit_factory, stack)
     healthy = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
     assert healthy and all(m.onboard_control_sensors_health & speed_bit for m in healthy)
 
@@ -669,14 +669,7 @@ def test_a_water_speed_log_stuck_at_zero_is_announced_and_dead_reckoned_through(
 def test_nmea_datagrams_without_line_ends_survive_an_overlong_datagram(tmp_path, unit_factory, stack):
     """One sentence per datagram and no CR LF (the unit takes a datagram's end as its last line's
     end): a datagram of more than 512 bytes of garbage must cost that datagram only."""
-    port = free_port()
-    cfg = write_config(tmp_path, [dict(name="gps", url=f"udpin:127.0.0.1:{port}", format="nmea")])
-    u = unit_factory("--config", str(cfg))
-    c = u.connect()
-    out = UdpOut(port)
-    stack.callback(out.close)
-    feeder = nmea_feeder(stack, out.write, per_sentence=True, eol=b"")
-    first_position(c)
+    u, c, feeder, out = nmea_over_udp(tmp_path, unit_factory, stack, per_sentence=True, eol=b"")
     assert_follows(of(watch(c, 1.5), "GLOBAL_POSITION_INT"), feeder, "datagrams without line ends")
 
     out.write(b"$" + b"X" * 700)  # a runaway line, no line end
