@@ -78,9 +78,10 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                     failed = Some(e);
                     return false;
                 }
+                let err_m = row.horizontal_error_m();
                 n += 1;
-                sum_sq_m2 += row.horizontal_error_m().powi(2);
-                last_row = Some((row.t_s, row.horizontal_error_m()));
+                sum_sq_m2 += err_m * err_m;
+                last_row = Some((row.t_s, err_m));
                 true
             })?;
             if let Some(e) = failed {

@@ -326,7 +326,7 @@ pub fn prepare(req: &RunRequest) -> Result<Prepared, RunError> {
     })
 }
 
-/// Runs a scenario through the complementary filter.
+/// Runs a scenario through the filter its parameters choose (SANS_FILTER), keeping every row.
 pub fn run(req: &RunRequest) -> Result<RunOutput, RunError> {
     let mut rows = Vec::new();
     let mut out = run_each(req, |row| {
