@@ -35,6 +35,7 @@ fn main() {
             time_boot_ms: k as u32,
             nav: &nav,
             last_gps: None,
+            received_dropped: 0,
         };
         let header = mavlink_core::MavHeader {
             system_id: 1,

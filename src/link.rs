@@ -15,6 +15,7 @@ use crate::mavlink::frame::{parse_datagram_signed, Framer};
 use mavlink_core::MavHeader;
 use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -127,6 +128,8 @@ pub enum Sink {
     Mavlink {
         link: usize,
         tx: mpsc::Sender<Incoming>,
+        /// The link's counters, shared with its [`Link`] ([`open`] hands this one on).
+        stats: Arc<LinkStats>,
     },
     Raw {
         input: usize,
@@ -145,7 +148,11 @@ impl Sink {
     /// One datagram, on its own: a bad frame never blocks the next.
     fn datagram(&self, bytes: &[u8]) {
         match self {
-            Sink::Mavlink { link, tx } => deliver(tx, *link, parse_datagram_signed(bytes).0),
+            Sink::Mavlink { link, tx, stats } => {
+                let (msgs, mut framer) = parse_datagram_signed(bytes);
+                stats.undecodable(framer.take_undecodable());
+                deliver(tx, stats, *link, msgs)
+            }
             Sink::Raw { input, tx } => raw(tx, *input, bytes, true),
         }
     }
@@ -180,13 +187,14 @@ struct StreamSink {
 impl StreamSink {
     fn bytes(&mut self, bytes: &[u8]) {
         match &self.sink {
-            Sink::Mavlink { link, tx } => {
+            Sink::Mavlink { link, tx, stats } => {
                 self.framer.push(bytes);
                 let mut msgs = Vec::new();
                 while let Some((h, m, _)) = self.framer.next_message() {
                     msgs.push((h, m, self.framer.last_signed.take()));
                 }
-                deliver(tx, *link, msgs);
+                stats.undecodable(self.framer.take_undecodable());
+                deliver(tx, stats, *link, msgs);
             }
             Sink::Raw { input, tx } => raw(tx, *input, bytes, false),
         }
@@ -196,7 +204,32 @@ impl StreamSink {
 /// Counters a link keeps.
 #[derive(Debug, Default)]
 pub struct LinkStats {
-    pub dropped_frames: std::sync::atomic::AtomicU64,
+    /// Outbound frames dropped because the link's queue was full (a slow or absent peer).
+    pub dropped_frames: AtomicU64,
+    /// Received frames dropped because the core's queue was full.
+    pub dropped_in: AtomicU64,
+    /// Received frames with a right checksum that the dialect cannot decode (an enum value it
+    /// does not list), dropped.
+    pub undecodable: AtomicU64,
+    /// The newest of those, described (message, sender, enum and value), for the log.
+    pub last_undecodable: std::sync::Mutex<Option<String>>,
+}
+
+impl LinkStats {
+    fn undecodable(&self, frames: Vec<crate::mavlink::frame::Undecodable>) {
+        if let Some(last) = frames.last() {
+            self.undecodable
+                .fetch_add(frames.len() as u64, Ordering::Relaxed);
+            if let Ok(mut l) = self.last_undecodable.lock() {
+                *l = Some(last.to_string());
+            }
+        }
+    }
+
+    /// Frames received and dropped, for whatever reason (SYS_STATUS `errors_comm`).
+    pub fn dropped_received(&self) -> u64 {
+        self.undecodable.load(Ordering::Relaxed) + self.dropped_in.load(Ordering::Relaxed)
+    }
 }
 
 /// The core's side of a link.
@@ -227,6 +260,10 @@ const BACKOFF_MAX: Duration = Duration::from_secs(5);
 /// does not parse, a port in use) come back at once; a device or peer that is absent is retried.
 pub async fn open(spec: LinkSpec, sink: Sink) -> Result<Link, LinkError> {
     let (tx, rx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
+    let stats = match &sink {
+        Sink::Mavlink { stats, .. } => stats.clone(),
+        Sink::Raw { .. } => Arc::default(),
+    };
     let url = spec.to_string();
     let fail = |why: String| LinkError {
         url: url.clone(),
@@ -270,24 +307,24 @@ pub async fn open(spec: LinkSpec, sink: Sink) -> Result<Link, LinkError> {
             spawn_serial(device.clone(), *baud, sink, rx);
         }
     }
-    Ok(Link {
-        spec,
-        tx,
-        stats: Arc::new(LinkStats::default()),
-    })
+    Ok(Link { spec, tx, stats })
 }
 
 type Received = (MavHeader, MavMessage, Option<Vec<u8>>);
 
-fn deliver(incoming: &mpsc::Sender<Incoming>, link: usize, msgs: Vec<Received>) {
+fn deliver(incoming: &mpsc::Sender<Incoming>, stats: &LinkStats, link: usize, msgs: Vec<Received>) {
     for (header, msg, signed) in msgs {
-        // The core is never made to wait on a link, nor a link on the core: overflow is dropped.
-        let _ = incoming.try_send(Incoming {
+        // The core is never made to wait on a link, nor a link on the core: overflow is dropped,
+        // and counted.
+        let sent = incoming.try_send(Incoming {
             link,
             header,
             msg,
             signed,
         });
+        if let Err(mpsc::error::TrySendError::Full(_)) = sent {
+            stats.dropped_in.fetch_add(1, Ordering::Relaxed);
+        }
     }
 }
 

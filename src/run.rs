@@ -22,6 +22,7 @@ use crate::params::Params;
 use crate::replay::record::Recorder;
 use crate::replay::{Event, Runner};
 use std::path::PathBuf;
+use std::sync::atomic::Ordering::Relaxed;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
@@ -241,6 +242,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 Sink::Mavlink {
                     link: i,
                     tx: in_tx.clone(),
+                    stats: Default::default(),
                 },
             )
             .await?,
@@ -418,6 +420,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     };
     let end_s = opts.duration_s.unwrap_or(f64::INFINITY);
     let mut inputs_open = real;
+    let mut drops = DropReport::default();
     // The water-speed log was judged stuck at the last tick (said once when it changes).
     let mut log_stuck = false;
 
@@ -500,6 +503,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     Core::Real(_) => Some((nav.t_s.max(0.0) * 1e6) as u64),
                     Core::Sim { .. } => None,
                 };
+                drops.report(&links, &mut component);
                 let out = component.tick(now.as_micros() as u64, &nav);
                 send(&mut component, &links, &mut signer, out);
                 if last_signing_save.elapsed().as_secs() >= signing::SAVE_PERIOD_S {
@@ -621,22 +625,18 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         eprintln!("sans: frames refused by signing {}", s.refused);
     }
     let c = core.state().counters;
-    let dropped: u64 = links
-        .iter()
-        .map(|l| {
-            l.stats
-                .dropped_frames
-                .load(std::sync::atomic::Ordering::Relaxed)
-        })
-        .sum();
+    let count = |f: fn(&link::LinkStats) -> u64| links.iter().map(|l| f(&l.stats)).sum::<u64>();
+    let dropped = count(|s| s.dropped_frames.load(Relaxed));
+    let undecodable = count(|s| s.undecodable.load(Relaxed));
+    let dropped_in = count(|s| s.dropped_in.load(Relaxed));
     let ran = match &core {
         Core::Sim { sim_t_s, .. } => format!("{sim_t_s:.1} s simulated"),
         Core::Real(_) => format!("{:.1} s", boot.elapsed().as_secs_f64()),
     };
     eprintln!(
-        "sans: stopped after {ran}; {saved}; inputs rejected {}; frames dropped on full link queues {}",
+        "sans: stopped after {ran}; {saved}; inputs rejected {}; frames dropped on full link queues {dropped}; \
+         received frames dropped: {undecodable} undecodable (a value the dialect lacks), {dropped_in} on a full queue",
         c.total_rejected(),
-        dropped
     );
     if let Core::Real(mut r) = core {
         let nav = r.runner.state();
@@ -659,6 +659,59 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     }
     drop(inputs);
     Ok(())
+}
+
+/// Frames the links received and dropped, reported on the log and as STATUSTEXT when their
+/// counts change: the first time at once, then at most every [`LOG_EVERY`].
+#[derive(Default)]
+struct DropReport {
+    /// Per link: undecodable and queue-full counts as last reported.
+    shown: Vec<(u64, u64)>,
+    last: Option<Instant>,
+}
+
+impl DropReport {
+    fn report(&mut self, links: &[Link], component: &mut Component) {
+        component.received_dropped = links.iter().map(|l| l.stats.dropped_received()).sum();
+        if self.last.is_some_and(|t| t.elapsed() < LOG_EVERY) {
+            return;
+        }
+        self.shown.resize(links.len(), (0, 0));
+        for (i, l) in links.iter().enumerate() {
+            let now = (
+                l.stats.undecodable.load(Relaxed),
+                l.stats.dropped_in.load(Relaxed),
+            );
+            if now == self.shown[i] {
+                continue;
+            }
+            self.last = Some(Instant::now());
+            if now.0 != self.shown[i].0 {
+                let newest = l
+                    .stats
+                    .last_undecodable
+                    .lock()
+                    .ok()
+                    .and_then(|d| d.clone())
+                    .unwrap_or_default();
+                eprintln!(
+                    "sans: link {i} ({}): {} undecodable frames dropped so far; newest: {newest}",
+                    l.spec, now.0
+                );
+                component.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!("dropped {newest}"),
+                );
+            }
+            if now.1 != self.shown[i].1 {
+                eprintln!(
+                    "sans: link {i} ({}): {} received frames dropped on a full queue so far",
+                    l.spec, now.1
+                );
+            }
+            self.shown[i] = now;
+        }
+    }
 }
 
 /// How often `sans run` logs its inputs' counts when they change.

@@ -10,3 +10,9 @@
 )]
 
 include!(concat!(env!("OUT_DIR"), "/mod.rs"));
+
+/// The MAV_CMD a raw command id names, `None` for an id this dialect does not list (a user-range
+/// id, another dialect's command). The command fields are plain `u16` (build.rs says why).
+pub fn mav_cmd(id: u16) -> Option<sans::MavCmd> {
+    num_traits::FromPrimitive::from_u16(id)
+}

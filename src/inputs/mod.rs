@@ -540,9 +540,11 @@ impl InputDecoder {
             while let Some((_, msg, _)) = framer.next_message() {
                 frames.push(msg);
             }
-            // A run of garbage counts once, as a bad line does; each bad frame (checksum) once.
-            self.stats.malformed +=
-                (framer.bad_frames - bad) + u64::from(framer.skipped_bytes > skipped);
+            // A run of garbage counts once, as a bad line does; each bad frame (checksum) once,
+            // and each frame whose fields this dialect cannot decode once.
+            self.stats.malformed += (framer.bad_frames - bad)
+                + u64::from(framer.skipped_bytes > skipped)
+                + framer.take_undecodable().len() as u64;
             for msg in frames {
                 let mut readings = mavlink_in::decode(&msg, &self.spec.mounting.raw_imu);
                 if let Some(kind) = imu_message_name(&msg) {

@@ -385,8 +385,8 @@ impl Feed {
                 Flavour::ArduPilot => out.push(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
                     target_system: sysid,
                     target_component: 1,
-                    frame: MavFrame::MAV_FRAME_GLOBAL,
-                    command: MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE,
+                    frame: MavFrame::MAV_FRAME_GLOBAL as u8,
+                    command: MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE as u16,
                     // Seconds of the sender's clock, wrapped at 250 s as the message asks.
                     param1: ((stamp as f64 * 1e-6) % 250.0) as f32,
                     param2: 0.0,
@@ -438,7 +438,7 @@ fn request_origin(sysid: u8) -> MavMessage {
     MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         target_system: sysid,
         target_component: 1,
-        command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        command: MavCmd::MAV_CMD_REQUEST_MESSAGE as u16,
         param1: 49.0, // GPS_GLOBAL_ORIGIN
         ..Default::default()
     })
@@ -832,7 +832,7 @@ mod tests {
         let MavMessage::COMMAND_INT(c) = &b[1] else {
             panic!()
         };
-        assert_eq!(c.command, MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE);
+        assert_eq!(c.command, MavCmd::MAV_CMD_EXTERNAL_POSITION_ESTIMATE as u16);
         assert_eq!(
             (c.x, c.y, c.target_system),
             (366_000_000, -1_219_000_000, 7)

@@ -118,6 +118,9 @@ pub struct Component {
     /// When the state handed to `tick` was valid, on the unit's clock, µs (the caller knows);
     /// `None`: at the tick's time.
     pub state_valid_us: Option<u64>,
+    /// Frames received on the links and dropped (undecodable, or a full queue), since the
+    /// start; the caller counts them (SYS_STATUS `errors_comm`).
+    pub received_dropped: u64,
 }
 
 /// An autopilot counts as present for this long after its last heartbeat, µs ...
@@ -168,6 +171,7 @@ impl Component {
             autopilot_seen_us: None,
             feed_queue: Vec::new(),
             state_valid_us: None,
+            received_dropped: 0,
         }
     }
 
@@ -301,7 +305,8 @@ impl Component {
         })
     }
 
-    fn ack(&self, command: MavCmd, result: MavResult, h: &MavHeader) -> MavMessage {
+    /// `command` is the raw id as received, echoed whether or not the dialect knows it.
+    fn ack(&self, command: u16, result: MavResult, h: &MavHeader) -> MavMessage {
         MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
             command,
             result,
@@ -360,7 +365,7 @@ impl Component {
     #[allow(deprecated, clippy::too_many_arguments)]
     fn command(
         &mut self,
-        command: MavCmd,
+        command: u16,
         p: [f32; 7],
         h: &MavHeader,
         link: usize,
@@ -372,8 +377,9 @@ impl Component {
         let reply = Dest::Link(link);
         let mut result = MavResult::MAV_RESULT_ACCEPTED;
         let mut after = Vec::new();
-        match command {
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => match p[0] as u32 {
+        // An id the dialect lacks is answered like a known one we do not implement.
+        match crate::mavlink::dialect::mav_cmd(command) {
+            Some(MavCmd::MAV_CMD_REQUEST_MESSAGE) => match p[0] as u32 {
                 148 => after.push(self.autopilot_version()),
                 396 => after.push(self.component_information_basic(time_boot_ms)),
                 0 => after.push(self.heartbeat(nav)),
@@ -385,8 +391,10 @@ impl Component {
                     None => result = MavResult::MAV_RESULT_UNSUPPORTED,
                 },
             },
-            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => after.push(self.autopilot_version()),
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+            Some(MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) => {
+                after.push(self.autopilot_version())
+            }
+            Some(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL) => {
                 let id = p[0] as u32;
                 let us = p[1];
                 let known = self.schedules.iter().any(|s| s.stream.message_id() == id);
@@ -403,7 +411,7 @@ impl Component {
                     result = MavResult::MAV_RESULT_DENIED;
                 }
             }
-            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+            Some(MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL) => {
                 let id = p[0] as u32;
                 let interval_us = match Stream::from_message_id(id) {
                     Some(s) => self.interval_us(s).map_or(-1, |us| us as i32),
@@ -415,7 +423,7 @@ impl Component {
                     message_id: id as u16,
                 }));
             }
-            MavCmd::MAV_CMD_PREFLIGHT_STORAGE => match p[0] as i32 {
+            Some(MavCmd::MAV_CMD_PREFLIGHT_STORAGE) => match p[0] as i32 {
                 0 => effects.push(Effect::LoadParams),
                 1 => effects.push(Effect::SaveParams),
                 2 => {
@@ -428,12 +436,12 @@ impl Component {
                 }
                 _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
             },
-            MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN => match p[0] as i32 {
+            Some(MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) => match p[0] as i32 {
                 0 => {}
                 1 => effects.push(Effect::RestartFilter),
                 _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
             },
-            MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION => {
+            Some(MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION) => {
                 if p[0] == 1.0 && p[1..6].iter().all(|v| *v == 0.0) {
                     effects.push(Effect::CalibrateGyros);
                 } else {
@@ -492,6 +500,7 @@ impl Component {
             time_boot_ms,
             nav,
             last_gps: self.last_gps.as_ref().map(|(f, t)| (f, nav.t_s - t)),
+            received_dropped: self.received_dropped,
         }
     }
 
@@ -830,5 +839,67 @@ mod tests {
             fixed.handle(&h, &m, 0, t * 1_000_000, &nav());
         }
         assert_eq!(fixed.id.system_id, 3, "a configured system id is kept");
+    }
+
+    #[test]
+    fn every_command_for_us_is_acked_with_its_raw_id() {
+        let mut c = Component::new(Identity::peripheral(Some(1), 200), Params::default());
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        for (command, target_component, result) in [
+            (42428, 200, Some(MavResult::MAV_RESULT_UNSUPPORTED)),
+            (31999, 0, Some(MavResult::MAV_RESULT_UNSUPPORTED)),
+            (
+                MavCmd::MAV_CMD_NAV_WAYPOINT as u16,
+                200,
+                Some(MavResult::MAV_RESULT_UNSUPPORTED),
+            ),
+            (
+                MavCmd::MAV_CMD_REQUEST_MESSAGE as u16,
+                200,
+                Some(MavResult::MAV_RESULT_ACCEPTED),
+            ),
+            (42428, 201, None), // another component's
+        ] {
+            let long = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                target_system: 1,
+                target_component,
+                command,
+                param1: 148.0,
+                ..Default::default()
+            });
+            let int = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+                target_system: 1,
+                target_component,
+                command,
+                frame: 200, // no MAV_FRAME either
+                param1: 148.0,
+                ..Default::default()
+            });
+            for m in [long, int] {
+                let (out, _) = c.handle(&gcs, &m, 0, 1_000_000, &nav());
+                let acks: Vec<_> = out
+                    .iter()
+                    .filter_map(|(_, m)| match m {
+                        MavMessage::COMMAND_ACK(a) => Some(a),
+                        _ => None,
+                    })
+                    .collect();
+                match result {
+                    None => assert!(acks.is_empty(), "{command}"),
+                    Some(r) => {
+                        assert_eq!(acks.len(), 1, "{command}");
+                        assert_eq!((acks[0].command, acks[0].result), (command, r));
+                        assert_eq!(
+                            (acks[0].target_system, acks[0].target_component),
+                            (255, 190)
+                        );
+                    }
+                }
+            }
+        }
     }
 }

@@ -5,7 +5,8 @@
 //! frame, frames with a bad checksum and frames of unknown messages are skipped and counted.
 
 use super::dialect::sans::MavMessage;
-use mavlink_core::{MavHeader, MavlinkReader, MavlinkVersion};
+use mavlink_core::error::ParserError;
+use mavlink_core::{MavHeader, MavlinkReader, MavlinkVersion, Message};
 
 const STX_V1: u8 = 0xFE;
 const STX_V2: u8 = 0xFD;
@@ -20,6 +21,9 @@ pub struct Framer {
     pub skipped_bytes: u64,
     /// Frames that had the right shape but a bad checksum or an unknown message id.
     pub bad_frames: u64,
+    /// Whole frames (checksum right) dropped because a field holds a value the dialect lacks;
+    /// taken by [`Framer::take_undecodable`].
+    undecodable: Vec<Undecodable>,
     /// The bytes of the frame last returned when it was signed (for the signature check,
     /// which needs them as received); `None` after an unsigned one.
     pub last_signed: Option<Vec<u8>>,
@@ -82,22 +86,85 @@ impl Framer {
             } else {
                 MavlinkVersion::V1
             };
+            // The checksum first (a raw frame), then the fields: a frame whose checksum holds but
+            // whose fields do not decode is a whole frame, dropped and counted as such.
             let mut reader = MavlinkReader::new(&self.buf[..total]);
-            match reader.read_message::<MavMessage>(version) {
-                Ok((header, msg)) => {
-                    self.last_signed =
-                        (v2 && self.buf[2] & IFLAG_SIGNED != 0).then(|| self.buf[..total].to_vec());
-                    self.buf.drain(..total);
-                    return Some((header, msg, version));
-                }
+            let raw = match reader.read_raw_message::<MavMessage>(version) {
+                Ok(raw) => raw,
                 Err(_) => {
                     // Not a frame after all (or a corrupt one): resynchronise one byte on.
                     self.bad_frames += 1;
                     self.skipped_bytes += 1;
                     self.buf.drain(..1);
+                    continue;
+                }
+            };
+            let header = MavHeader {
+                system_id: raw.system_id(),
+                component_id: raw.component_id(),
+                sequence: raw.sequence(),
+            };
+            match MavMessage::parse(version, raw.message_id(), raw.payload()) {
+                Ok(msg) => {
+                    self.last_signed =
+                        (v2 && self.buf[2] & IFLAG_SIGNED != 0).then(|| self.buf[..total].to_vec());
+                    self.buf.drain(..total);
+                    return Some((header, msg, version));
+                }
+                Err(e) => {
+                    let why = match e {
+                        ParserError::InvalidEnum { enum_type, value } => {
+                            format!("{enum_type} {value} unknown")
+                        }
+                        other => other.to_string(),
+                    };
+                    self.undecodable.push(Undecodable {
+                        message_id: raw.message_id(),
+                        header,
+                        why,
+                    });
+                    self.buf.drain(..total);
                 }
             }
         }
+    }
+
+    /// The frames dropped as undecodable since the last call.
+    pub fn take_undecodable(&mut self) -> Vec<Undecodable> {
+        std::mem::take(&mut self.undecodable)
+    }
+}
+
+/// A frame whose checksum was right but whose fields this dialect cannot represent (an enum
+/// value it does not list): dropped, and counted where the unit reports what it drops.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Undecodable {
+    pub message_id: u32,
+    pub header: MavHeader,
+    /// What could not be decoded, e.g. "MavType 250 unknown".
+    pub why: String,
+}
+
+impl Undecodable {
+    /// The message's name, or its id when the dialect has no such message.
+    pub fn message_name(&self) -> String {
+        MavMessage::default_message_from_id(self.message_id).map_or_else(
+            || format!("message {}", self.message_id),
+            |m| m.message_name().to_string(),
+        )
+    }
+}
+
+impl std::fmt::Display for Undecodable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} from {}/{}: {}",
+            self.message_name(),
+            self.header.system_id,
+            self.header.component_id,
+            self.why
+        )
     }
 }
 
@@ -133,6 +200,7 @@ pub fn encode(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
 mod tests {
     use super::*;
     use crate::mavlink::dialect::sans::*;
+    use mavlink_core::MessageData;
 
     fn heartbeat() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -197,5 +265,55 @@ mod tests {
             .unwrap();
         let (msgs, _) = parse_datagram(&v1);
         assert_eq!(msgs.len(), 1);
+    }
+
+    /// A HEARTBEAT frame whose MAV_TYPE byte is `mavtype`, its checksum made right again.
+    fn heartbeat_of_type(seq: u8, mavtype: u8) -> Vec<u8> {
+        let mut f = encode(header(seq), &heartbeat());
+        f[10 + 4] = mavtype; // the payload starts after the 10-byte header; type follows custom_mode
+        let n = f.len();
+        let crc = mavlink_core::calculate_crc(&f[1..n - 2], HEARTBEAT_DATA::EXTRA_CRC);
+        f[n - 2..].copy_from_slice(&crc.to_le_bytes());
+        f
+    }
+
+    #[test]
+    fn a_frame_with_a_value_the_dialect_lacks_is_dropped_whole_and_counted() {
+        let mut stream = heartbeat_of_type(1, 250);
+        stream.extend_from_slice(&heartbeat_of_type(2, MavType::MAV_TYPE_GCS as u8));
+        let mut f = Framer::new();
+        f.push(&stream);
+        let (h, msg, _) = f.next_message().expect("the second frame decodes");
+        assert_eq!(h.sequence, 2);
+        assert!(matches!(msg, MavMessage::HEARTBEAT(hb) if hb.mavtype == MavType::MAV_TYPE_GCS));
+        assert!(f.next_message().is_none());
+        // Dropped as one frame: no byte of it was taken for garbage, no checksum failed.
+        assert_eq!((f.skipped_bytes, f.bad_frames), (0, 0));
+        let dropped = f.take_undecodable();
+        assert_eq!(dropped.len(), 1);
+        assert_eq!(dropped[0].header.sequence, 1);
+        assert_eq!(
+            dropped[0].to_string(),
+            "HEARTBEAT from 1/1: MavType 250 unknown"
+        );
+        assert!(f.take_undecodable().is_empty());
+    }
+
+    #[test]
+    fn a_command_id_the_dialect_lacks_decodes() {
+        for id in [42428u16, 31999, 65535] {
+            let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: id,
+                target_system: 1,
+                param1: 1.5,
+                ..Default::default()
+            });
+            let (msgs, f) = parse_datagram(&encode(header(3), &cmd));
+            assert_eq!(msgs.len(), 1, "{id}");
+            assert!(
+                matches!(&msgs[0].1, MavMessage::COMMAND_LONG(c) if c.command == id && c.param1 == 1.5)
+            );
+            assert!(f.undecodable.is_empty());
+        }
     }
 }

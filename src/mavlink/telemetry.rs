@@ -24,6 +24,8 @@ pub struct Context<'a> {
     pub nav: &'a NavState,
     /// The last fix the GPS delivered, as received, with its age in seconds.
     pub last_gps: Option<(&'a GpsFix, f64)>,
+    /// Frames received on the links and dropped since the start (SYS_STATUS `errors_comm`).
+    pub received_dropped: u64,
 }
 
 /// The telemetry the unit streams, each at its own rate.
@@ -449,6 +451,8 @@ pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
                 current_battery: -1,
                 battery_remaining: -1,
                 errors_count1: n.counters.total_rejected().min(u16::MAX as u64) as u16,
+                // MAVLink's "dropped packets on all links": frames we could not use.
+                errors_comm: c.received_dropped.min(u16::MAX as u64) as u16,
                 ..Default::default()
             })]
         }
@@ -531,6 +535,7 @@ mod tests {
             time_boot_ms: 5000,
             nav,
             last_gps,
+            received_dropped: 0,
         };
         let mut m = messages(stream, &c);
         assert_eq!(m.len(), 1, "{stream:?}");
@@ -590,6 +595,7 @@ mod tests {
             time_boot_ms: 0,
             nav: &none,
             last_gps: None,
+            received_dropped: 0,
         };
         assert!(messages(Stream::GlobalPositionCov, &c).is_empty());
     }
