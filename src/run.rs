@@ -17,7 +17,7 @@ use crate::mavlink::frame::encode;
 use crate::mavlink::signing::{self, Signer, Verdict};
 use crate::measurement::{Measurement, Sample, Sensor};
 use crate::offline::{prepare, RunRequest};
-use crate::param_file::{Loaded, ParamFile};
+use crate::param_file::{self, Loaded, ParamFile, Saved};
 use crate::params::Params;
 use crate::replay::record::Recorder;
 use crate::replay::{Event, Runner};
@@ -189,30 +189,11 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     }
     let param_file = ParamFile::new(&opts.param_file);
     let mut component = Component::new(opts.identity, base.clone());
-    // At start and on MAV_CMD_PREFLIGHT_STORAGE "read": the saved file over the same base.
-    let load = |component: &mut Component, at_start: bool| match param_file.load(&base) {
-        Loaded::Values(p) => component.params = p,
-        Loaded::Missing if at_start => {}
-        Loaded::Missing => component.say(
-            MavSeverity::MAV_SEVERITY_WARNING,
-            "no parameter file to load",
-        ),
-        Loaded::Corrupt { error, moved_to } => {
-            let aside = moved_to.map_or("left in place".to_string(), |m| {
-                format!("moved to {}", m.display())
-            });
-            eprintln!(
-                "sans: parameter file unusable ({error}); {aside}; parameters not loaded from it"
-            );
-            let text = if at_start {
-                "param file corrupt: defaults used"
-            } else {
-                "param file corrupt: not loaded"
-            };
-            component.say(MavSeverity::MAV_SEVERITY_WARNING, text);
-        }
-    };
-    load(&mut component, true);
+    // The values set through MAVLink, the parameter file's, over the base (param_file.rs has
+    // the layers); `dirty` when the file does not hold them yet (a save failed).
+    let mut saved = Saved::new();
+    let mut dirty = false;
+    load_saved(&param_file, &base, &mut saved, &mut component, true);
     // With a key: our frames signed, the timestamps kept beside the parameter file.
     let mut signer = match &config.signing_key {
         Some(key) => Some(
@@ -566,28 +547,42 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let (out, effects) = component.handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
                 send(&mut component, &links, &mut signer, out);
                 for e in effects {
-                    match e {
-                        Effect::ParamsChanged | Effect::LoadParams => {
-                            if matches!(e, Effect::LoadParams) {
-                                load(&mut component, false);
-                            } else {
-                                let _ = save(&param_file, &mut component);
-                            }
-                            match &mut core {
-                                Core::Sim { prepared, filter, .. } => filter.set_config(prepared.config_for(&component.params)),
-                                Core::Real(r) => {
-                                    for (def, value) in component.params.iter() {
-                                        if before.get(def.name).to_bits() != value.to_bits() {
-                                            r.record(&Event::Param { t_s: now_s, name: def.name.to_string(), value });
-                                        }
-                                    }
-                                    r.runner.set_params(component.params.clone());
-                                }
-                            }
+                    let changed = match e {
+                        Effect::ParamsChanged => {
+                            note_set(&mut saved, &before, &component.params);
+                            dirty = !save(&param_file, &saved, &mut component);
+                            true
+                        }
+                        Effect::ResetParams => {
+                            saved.clear();
+                            component.params = base.clone();
+                            dirty = !save(&param_file, &saved, &mut component);
+                            true
+                        }
+                        Effect::LoadParams => {
+                            load_saved(&param_file, &base, &mut saved, &mut component, false);
+                            true
                         }
                         Effect::SaveParams => {
-                            let _ = save(&param_file, &mut component);
+                            dirty = !save(&param_file, &saved, &mut component);
+                            false
                         }
+                        _ => false,
+                    };
+                    if changed {
+                        match &mut core {
+                            Core::Sim { prepared, filter, .. } => filter.set_config(prepared.config_for(&component.params)),
+                            Core::Real(r) => {
+                                for (def, value) in component.params.iter() {
+                                    if before.get(def.name).to_bits() != value.to_bits() {
+                                        r.record(&Event::Param { t_s: now_s, name: def.name.to_string(), value });
+                                    }
+                                }
+                                r.runner.set_params(component.params.clone());
+                            }
+                        }
+                    }
+                    match e {
                         Effect::RestartFilter => {
                             match &mut core {
                                 Core::Sim { prepared, filter, .. } => *filter = NavFilter::new(prepared.config_for(&component.params)),
@@ -608,6 +603,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                             }
                             component.say(MavSeverity::MAV_SEVERITY_NOTICE, "gyro calibration: hold still");
                         }
+                        _ => {}
                     }
                 }
             }
@@ -615,10 +611,16 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
             _ = sigterm.recv() => break,
         }
     }
-    let saved = if save(&param_file, &mut component) {
-        "parameters saved"
+    // Everything set was saved when it was set; only a save that failed is tried again.
+    if dirty {
+        dirty = !save(&param_file, &saved, &mut component);
+    }
+    let saved = if dirty {
+        "parameters NOT saved (the old file is intact)".to_string()
+    } else if saved.is_empty() {
+        "no parameter set through MAVLink".to_string()
     } else {
-        "parameters NOT saved (the old file is intact)"
+        format!("parameters saved ({} set through MAVLink)", saved.len())
     };
     save_signing(&mut signer);
     if let Some(s) = &signer {
@@ -752,9 +754,10 @@ fn log_counts(r: &mut RealSensors, nav: &NavState, all: bool) {
     }
 }
 
-/// Saves the parameters; false (said on the links and the log) if they could not be.
-fn save(file: &ParamFile, component: &mut Component) -> bool {
-    let result = file.save(&component.params);
+/// Saves the values set through MAVLink; false (said on the links and the log) if they could
+/// not be.
+fn save(file: &ParamFile, saved: &Saved, component: &mut Component) -> bool {
+    let result = file.save(saved);
     if let Err(e) = &result {
         eprintln!(
             "sans: parameters not saved to {}: {e}; the old file is intact",
@@ -766,4 +769,84 @@ fn save(file: &ParamFile, component: &mut Component) -> bool {
         );
     }
     result.is_ok()
+}
+
+/// The parameters that differ between `before` and `after` (a PARAM_SET), noted as set:
+/// updated in place if set before, else added.
+fn note_set(saved: &mut Saved, before: &Params, after: &Params) {
+    for (def, value) in after.iter() {
+        if before.get(def.name).to_bits() == value.to_bits() {
+            continue;
+        }
+        match saved.iter_mut().find(|(n, _)| n == def.name) {
+            Some(entry) => entry.1 = value,
+            None => saved.push((def.name.to_string(), value)),
+        }
+    }
+}
+
+/// The parameter file read (at the start, and on MAV_CMD_PREFLIGHT_STORAGE "read"): its values
+/// over `base` become the component's; what overrides the config is said on standard error. A
+/// corrupt file has been moved aside: where to is said there and as STATUSTEXT.
+fn load_saved(
+    file: &ParamFile,
+    base: &Params,
+    saved: &mut Saved,
+    component: &mut Component,
+    at_start: bool,
+) {
+    let shown = file.path.display();
+    match file.load() {
+        Loaded::Values(values) => {
+            let mut p = base.clone();
+            for (name, value) in &values {
+                p.set(name, *value)
+                    .expect("ParamFile::load validated every value");
+            }
+            if !values.is_empty() {
+                eprintln!(
+                    "sans: {shown} holds {} value(s) set through MAVLink, used over the config and defaults: {}",
+                    values.len(),
+                    param_file::describe(&values, base).join(", ")
+                );
+            }
+            component.params = p;
+            *saved = values;
+        }
+        Loaded::Missing => {
+            if !at_start {
+                component.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "no parameter file to load",
+                );
+            }
+        }
+        Loaded::Corrupt { error, moved_to } => {
+            let kept = match &moved_to {
+                Ok(m) => format!("kept as {}", m.display()),
+                Err(why) => format!("left in place ({why})"),
+            };
+            eprintln!(
+                "sans: parameter file unusable ({error}); {kept}; parameters not loaded from it"
+            );
+            component.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                if at_start {
+                    "param file corrupt: defaults used"
+                } else {
+                    "param file corrupt: not loaded"
+                },
+            );
+            if let Ok(m) = &moved_to {
+                component.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!("kept as {}", param_file::file_name(m)),
+                );
+            }
+            if at_start {
+                component.params = base.clone();
+                saved.clear();
+            }
+        }
+    }
 }

@@ -24,8 +24,12 @@ pub enum Dest {
 /// What the caller must do after a message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Effect {
-    /// Parameters changed: apply them to the filter and save them.
+    /// Parameters changed (PARAM_SET): apply them to the filter, keep the changed ones in the
+    /// parameter file.
     ParamsChanged,
+    /// MAV_CMD_PREFLIGHT_STORAGE: forget every value set through MAVLink (the parameter file's),
+    /// back to the config's and the defaults.
+    ResetParams,
     /// MAV_CMD_PREFLIGHT_STORAGE: read the parameter file again.
     LoadParams,
     /// MAV_CMD_PREFLIGHT_STORAGE: write the parameter file now.
@@ -427,11 +431,10 @@ impl Component {
                 0 => effects.push(Effect::LoadParams),
                 1 => effects.push(Effect::SaveParams),
                 2 => {
-                    self.params = Params::default();
-                    effects.push(Effect::ParamsChanged);
+                    effects.push(Effect::ResetParams);
                     self.say(
                         MavSeverity::MAV_SEVERITY_NOTICE,
-                        "parameters reset to defaults",
+                        "parameters reset: saved values cleared",
                     );
                 }
                 _ => result = MavResult::MAV_RESULT_UNSUPPORTED,

@@ -171,7 +171,7 @@ def test_a_corrupt_parameter_file_is_moved_aside_and_the_defaults_used(unit_fact
     assert "corrupt" in text
     c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K1", -1)
     assert abs(wait_param(c, "SANS_K1").param_value - 0.1) < 1e-6
-    assert any(p.name.startswith("broken.corrupt") for p in tmp_path.iterdir())
+    assert any(p.name.startswith("broken.toml.corrupt-") for p in tmp_path.iterdir())
 
 
 def test_a_full_disk_keeps_the_old_parameter_file_and_the_unit_says_so(unit_factory, tmp_path):
@@ -275,15 +275,16 @@ def test_storage_reboot_and_calibration_commands(unit_factory, tmp_path):
     c = u.connect()
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K3", 1.5, REAL32)
     assert wait_param(c, "SANS_K3").param_value == 1.5
-    # Reset to defaults: the value goes back and the file follows.
+    assert "SANS_K3 = 1.5" in pf.read_text()
+    # Reset: the value set goes, back to the default, and the file follows.
     ack = command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 2)
     assert ack.result == L.MAV_RESULT_ACCEPTED
     c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K3", -1)
     assert wait_param(c, "SANS_K3").param_value == 2.0
-    assert "SANS_K3 = 2.0" in pf.read_text()
+    assert "SANS_K3" not in pf.read_text()
     # Write, then edit the file by hand, then read it back in.
     assert command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 1).result == L.MAV_RESULT_ACCEPTED
-    pf.write_text(pf.read_text().replace("SANS_K3 = 2.0", "SANS_K3 = 3.5"))
+    pf.write_text(pf.read_text() + "SANS_K3 = 3.5\n")
     assert command(c, L.MAV_CMD_PREFLIGHT_STORAGE, 0).result == L.MAV_RESULT_ACCEPTED
     c.mav.param_request_read_send(c.target_system, c.target_component, b"SANS_K3", -1)
     assert wait_param(c, "SANS_K3").param_value == 3.5
