@@ -676,8 +676,32 @@ fn register_font() {
     });
 }
 
-/// Writes `figure` as `<name>.png` and `<name>.svg` in `dir`; the paths written.
-pub fn write(figure: &Figure, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+/// A panel's plotting area in the image: the pixels inside its axes, where its series are drawn
+/// (x from the left, y from the top, ends excluded).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlotArea {
+    pub x_px: std::ops::Range<i32>,
+    pub y_px: std::ops::Range<i32>,
+}
+
+impl PlotArea {
+    pub fn contains(&self, x_px: i32, y_px: i32) -> bool {
+        self.x_px.contains(&x_px) && self.y_px.contains(&y_px)
+    }
+}
+
+/// What [`write`] wrote.
+#[derive(Debug, Clone)]
+pub struct Written {
+    /// The PNG, then the SVG.
+    pub files: Vec<PathBuf>,
+    /// Each panel's plotting area, in the order of [`Figure::panels`]: the same in both files,
+    /// which are laid out alike (so that a test can tell a series drawn outside its frame).
+    pub plot_areas: Vec<PlotArea>,
+}
+
+/// Writes `figure` as `<name>.png` and `<name>.svg` in `dir`.
+pub fn write(figure: &Figure, dir: &Path) -> Result<Written, PlotError> {
     register_font();
     let png = dir.join(format!("{}.png", figure.name));
     let svg = dir.join(format!("{}.svg", figure.name));
@@ -685,7 +709,7 @@ pub fn write(figure: &Figure, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
-    render(
+    let plot_areas = render(
         BitMapBackend::new(&png, figure.size_px).into_drawing_area(),
         figure,
     )
@@ -700,7 +724,10 @@ pub fn write(figure: &Figure, dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     if meta.len() == 0 {
         return Err(fail(&svg, &"nothing written"));
     }
-    Ok(vec![png, svg])
+    Ok(Written {
+        files: vec![png, svg],
+        plot_areas,
+    })
 }
 
 /// x and y limits of a panel: its data with 4 % room, and for the track stretched so that a
@@ -776,12 +803,13 @@ fn tick(v: &f64) -> String {
     format!("{r}")
 }
 
-/// Draws a figure on any plotters backend.
+/// Draws a figure on any plotters backend; each panel's plotting area.
 fn render<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     fig: &Figure,
-) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+) -> Result<Vec<PlotArea>, DrawingAreaErrorKind<DB::ErrorType>> {
     root.fill(&WHITE)?;
+    let mut plot_areas = Vec::with_capacity(fig.panels.len());
     let body = root.titled(&fig.title, (FONT, TITLE_PT).into_font().color(&BLACK))?;
     let areas = body.split_evenly((fig.panels.len().max(1), 1));
     for (area, p) in areas.iter().zip(&fig.panels) {
@@ -805,6 +833,8 @@ fn render<DB: DrawingBackend>(
             builder.caption(c, (FONT, CAPTION_PT));
         }
         let mut chart = builder.build_cartesian_2d(x.0..x.1, y.0..y.1)?;
+        let (x_px, y_px) = chart.plotting_area().get_pixel_range();
+        plot_areas.push(PlotArea { x_px, y_px });
         let mut mesh = chart.configure_mesh();
         mesh.x_desc(&p.x_label)
             .y_desc(&p.y_label)
@@ -865,5 +895,5 @@ fn render<DB: DrawingBackend>(
             .draw()?;
     }
     root.present()?;
-    Ok(())
+    Ok(plot_areas)
 }

@@ -207,7 +207,7 @@ pub fn plot(csv: &Path, out_dir: &Path) -> Result<Outcome, PlotError> {
     for (name, built) in figures::build_all(&table) {
         match built {
             Ok(figure) => {
-                for path in figures::write(&figure, out_dir)? {
+                for path in figures::write(&figure, out_dir)?.files {
                     outcome.written.push(path);
                 }
             }
