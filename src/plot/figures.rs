@@ -8,7 +8,9 @@
 use super::{PlotError, Table};
 use crate::estimator::geo::{GeoPoint, LocalFrame};
 use plotters::coord::Shift;
+use plotters::element::{Drawable, PointCollection};
 use plotters::prelude::*;
+use plotters_backend::{BackendCoord, DrawingErrorKind};
 use std::path::{Path, PathBuf};
 
 /// Every figure's size, px: readable at a glance on a laptop screen and in a report.
@@ -19,10 +21,6 @@ pub const TRACK_PX: (u32, u32) = (1200, 1000);
 /// A gap between fused GPS fixes longer than this (s) is dead reckoning, unless fixes come
 /// slower than that anyway (then three of their intervals: see [`dead_reckoning`]).
 pub const DR_GAP_S: f64 = 5.0;
-
-/// At most this many points of a time series are drawn (min and max kept per bucket), so that
-/// an hours-long log gives an SVG of a few hundred kB with every spike still in it.
-const MAX_LINE_POINTS: usize = 4000;
 
 const FONT: &str = "sans-serif";
 const TITLE_PT: u32 = 30;
@@ -345,31 +343,7 @@ fn split_lines(x: &[f64], y: &[f64], wraps: bool) -> Vec<Vec<(f64, f64)>> {
     if !cur.is_empty() {
         parts.push(cur);
     }
-    parts.into_iter().map(decimate).collect()
-}
-
-/// At most [`MAX_LINE_POINTS`] of a line: in each bucket of consecutive points its first, its
-/// lowest and its highest, in order, so that spikes survive.
-pub fn decimate(p: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
-    if p.len() <= MAX_LINE_POINTS {
-        return p;
-    }
-    let bucket = p.len().div_ceil(MAX_LINE_POINTS / 3);
-    let mut out = Vec::with_capacity(MAX_LINE_POINTS + 1);
-    for chunk in p.chunks(bucket) {
-        let lo = (0..chunk.len()).min_by(|&a, &b| chunk[a].1.total_cmp(&chunk[b].1));
-        let hi = (0..chunk.len()).max_by(|&a, &b| chunk[a].1.total_cmp(&chunk[b].1));
-        let mut idx = vec![0, lo.unwrap_or(0), hi.unwrap_or(0)];
-        idx.sort_unstable();
-        idx.dedup();
-        out.extend(idx.into_iter().map(|i| chunk[i]));
-    }
-    if let Some(&last) = p.last() {
-        if out.last() != Some(&last) {
-            out.push(last);
-        }
-    }
-    out
+    parts
 }
 
 fn line(label: &str, color: RGBColor, width: u32, parts: Vec<Vec<(f64, f64)>>) -> Series {
@@ -406,13 +380,13 @@ fn track(t: &Table, ctx: &Context) -> Result<Figure, String> {
         if is_dr != cur_dr && !cur.is_empty() {
             let joint = *cur.last().unwrap_or(&(e[i], n[i]));
             let part = std::mem::replace(&mut cur, vec![joint]);
-            if cur_dr { &mut dr } else { &mut aided }.push(decimate(part));
+            if cur_dr { &mut dr } else { &mut aided }.push(part);
         }
         cur_dr = is_dr;
         cur.push((e[i], n[i]));
     }
     if !cur.is_empty() {
-        if cur_dr { &mut dr } else { &mut aided }.push(decimate(cur));
+        if cur_dr { &mut dr } else { &mut aided }.push(cur);
     }
     // The fixes under the filter's line, so that it shows where they are dense.
     if ctx.fixes.is_empty() {
@@ -662,6 +636,106 @@ fn error(t: &Table, ctx: &Context) -> Result<Figure, String> {
     })
 }
 
+/// How lines wider than a pixel are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LineDrawing {
+    /// As the backend strokes a polyline: an SVG's, whose joins the viewer draws.
+    Polyline,
+    /// As a round brush dragged along the 1-px line. plotters' bitmap backend strokes a wide
+    /// polyline as one polygon whose corners are the miters of its joins, and the miter of a
+    /// sharp reversal (a noisy series, hundreds of samples per pixel column) lies far outside
+    /// the line: the spikes that crossed the title and the next panel. A brush never draws
+    /// farther from the line than its radius.
+    Brush,
+}
+
+/// A polyline of a series, drawn by [`LineDrawing`] after [`thin_px`].
+struct Stroke {
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    width_px: u32,
+    drawing: LineDrawing,
+}
+
+impl<'a> PointCollection<'a, (f64, f64)> for &'a Stroke {
+    type Point = &'a (f64, f64);
+    type IntoIter = &'a [(f64, f64)];
+    fn point_iter(self) -> Self::IntoIter {
+        &self.points
+    }
+}
+
+impl<DB: DrawingBackend> Drawable<DB> for Stroke {
+    fn draw<I: Iterator<Item = BackendCoord>>(
+        &self,
+        pos: I,
+        backend: &mut DB,
+        _: (u32, u32),
+    ) -> Result<(), DrawingErrorKind<DB::ErrorType>> {
+        let px = thin_px(pos);
+        if self.drawing == LineDrawing::Polyline || self.width_px <= 1 || px.len() < 2 {
+            return backend.draw_path(px, &self.color.stroke_width(self.width_px));
+        }
+        let style = self.color.stroke_width(1);
+        for (dx, dy) in brush_px(self.width_px) {
+            for w in px.windows(2) {
+                backend.draw_line(
+                    (w[0].0 + dx, w[0].1 + dy),
+                    (w[1].0 + dx, w[1].1 + dy),
+                    &style,
+                )?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The offsets (px) of a round brush `width_px` across: the pixels whose centres lie within
+/// half the width of the brush's centre (a 2×2 or 3×3 square, a rounded one above).
+pub fn brush_px(width_px: u32) -> Vec<(i32, i32)> {
+    let w = width_px.max(1) as i32;
+    let (lo, hi) = (-(w - 1) / 2, w / 2);
+    let c = f64::from(lo + hi) / 2.0;
+    let r2 = (f64::from(w) / 2.0).powi(2);
+    (lo..=hi)
+        .flat_map(|dx| (lo..=hi).map(move |dy| (dx, dy)))
+        .filter(|&(dx, dy)| (f64::from(dx) - c).powi(2) + (f64::from(dy) - c).powi(2) <= r2)
+        .collect()
+}
+
+/// A polyline in pixels thinned to what a 1-px line through it draws: each run of consecutive
+/// points in one pixel column is kept as its first, lowest, highest and last point, in their
+/// order, and repeated pixels are dropped. An hour of samples at 10 Hz then takes at most four
+/// points a column, with every spike and the whole envelope still drawn (thinning by a number of
+/// points would lose or move them), and an SVG of a long run stays a few hundred kB.
+pub fn thin_px(points: impl IntoIterator<Item = (i32, i32)>) -> Vec<(i32, i32)> {
+    let mut out: Vec<(i32, i32)> = Vec::new();
+    let mut run: Vec<(i32, i32)> = Vec::new();
+    let flush = |run: &mut Vec<(i32, i32)>, out: &mut Vec<(i32, i32)>| {
+        if run.is_empty() {
+            return;
+        }
+        let lo = (0..run.len()).min_by_key(|&i| run[i].1).unwrap_or(0);
+        let hi = (0..run.len()).max_by_key(|&i| run[i].1).unwrap_or(0);
+        let mut idx = [0, lo, hi, run.len() - 1];
+        idx.sort_unstable();
+        for i in idx {
+            if out.last() != Some(&run[i]) {
+                out.push(run[i]);
+            }
+        }
+        run.clear();
+    };
+    for p in points {
+        if run.last().is_some_and(|q| q.0 != p.0) {
+            flush(&mut run, &mut out);
+        }
+        run.push(p);
+    }
+    flush(&mut run, &mut out);
+    out
+}
+
 /// Registers the embedded font once (plotters' `ab_glyph` backend looks fonts up by family).
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
@@ -712,11 +786,13 @@ pub fn write(figure: &Figure, dir: &Path) -> Result<Written, PlotError> {
     let plot_areas = render(
         BitMapBackend::new(&png, figure.size_px).into_drawing_area(),
         figure,
+        LineDrawing::Brush,
     )
     .map_err(|e| fail(&png, &e))?;
     render(
         SVGBackend::new(&svg, figure.size_px).into_drawing_area(),
         figure,
+        LineDrawing::Polyline,
     )
     .map_err(|e| fail(&svg, &e))?;
     // The SVG backend writes its file when dropped and swallows the error there: check it.
@@ -803,10 +879,12 @@ fn tick(v: &f64) -> String {
     format!("{r}")
 }
 
-/// Draws a figure on any plotters backend; each panel's plotting area.
+/// Draws a figure on any plotters backend, its wide lines as `drawing` says; each panel's
+/// plotting area.
 fn render<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     fig: &Figure,
+    drawing: LineDrawing,
 ) -> Result<Vec<PlotArea>, DrawingAreaErrorKind<DB::ErrorType>> {
     root.fill(&WHITE)?;
     let mut plot_areas = Vec::with_capacity(fig.panels.len());
@@ -863,8 +941,12 @@ fn render<DB: DrawingBackend>(
                 Mark::Line(width) => {
                     let style = color.stroke_width(width);
                     for (k, part) in s.parts.iter().enumerate() {
-                        let drawn =
-                            chart.draw_series(LineSeries::new(part.iter().copied(), style))?;
+                        let drawn = chart.draw_series(std::iter::once(Stroke {
+                            points: part.clone(),
+                            color,
+                            width_px: width,
+                            drawing,
+                        }))?;
                         if k == 0 {
                             drawn.label(&s.label).legend(move |(lx, ly)| {
                                 PathElement::new(vec![(lx, ly), (lx + 20, ly)], style)

@@ -1,6 +1,7 @@
 //! `sans plot`: the figures of a simulation's and a replay's CSV, as a user runs it.
 
 use sans::plot::figures::{self, DEAD_RECKONING, ESTIMATE, FIX_FUSED, FIX_WITHHELD, TRUTH};
+use sans::plot::Table;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
@@ -148,6 +149,75 @@ impl Image {
     }
 }
 
+/// Draws every figure of `csv` into `out` through the library (the code `sans plot` runs), which
+/// tells where each panel's plotting area is, and checks that no series strays outside its
+/// frame: every pixel of a series' colour lies in the plotting area of a panel that draws that
+/// colour. Greys are not checked: text is anti-aliased into every grey and black, so the truth
+/// (black) and the raw compass (grey) cannot be told from the labels by colour.
+fn assert_drawn_inside_the_frames(csv: &Path, out: &Path) {
+    let table = Table::read(csv).unwrap();
+    std::fs::create_dir_all(out).unwrap();
+    let mut strays = Vec::new();
+    for (name, built) in figures::build_all(&table) {
+        let Ok(fig) = built else { continue };
+        let written = figures::write(&fig, out).unwrap();
+        assert_eq!(written.plot_areas.len(), fig.panels.len(), "{name}");
+        let img = decode(&written.files[0]);
+        let mut colours: Vec<[u8; 3]> = fig
+            .panels
+            .iter()
+            .flat_map(|p| &p.series)
+            .map(|s| [s.color.0, s.color.1, s.color.2])
+            .filter(|c| !(c[0] == c[1] && c[1] == c[2]))
+            .collect();
+        colours.sort_unstable();
+        colours.dedup();
+        for c in colours {
+            let areas: Vec<_> = fig
+                .panels
+                .iter()
+                .zip(&written.plot_areas)
+                .filter(|(p, _)| {
+                    p.series
+                        .iter()
+                        .any(|s| [s.color.0, s.color.1, s.color.2] == c)
+                })
+                .map(|(_, a)| a)
+                .collect();
+            let (mut inside, mut outside) = (0, Vec::new());
+            for (i, px) in img.rgb.iter().enumerate() {
+                if *px != c {
+                    continue;
+                }
+                let (x, y) = ((i as u32 % img.width) as i32, (i as u32 / img.width) as i32);
+                if areas.iter().any(|a| a.contains(x, y)) {
+                    inside += 1;
+                } else {
+                    outside.push((x, y));
+                }
+            }
+            eprintln!(
+                "{name}.png {c:?}: {inside} px inside, {} outside {areas:?}",
+                outside.len()
+            );
+            // Not a vacuous check: the series is there.
+            assert!(inside > 100, "{name}.png: {inside} px of {c:?} drawn");
+            if !outside.is_empty() {
+                let first: Vec<_> = outside.iter().take(5).collect();
+                strays.push(format!(
+                    "{name}.png: {} px of {c:?} outside its panels, first at {first:?}",
+                    outside.len()
+                ));
+            }
+        }
+    }
+    assert!(
+        strays.is_empty(),
+        "series drawn outside their frames:\n{}",
+        strays.join("\n")
+    );
+}
+
 fn count(svg: &str, tag: &str) -> usize {
     svg.matches(&format!("<{tag} ")).count() + svg.matches(&format!("<{tag}>")).count()
 }
@@ -260,6 +330,23 @@ fn a_survey_is_drawn_as_five_figures_with_its_dives_marked() {
         count(&error, "rect")
     );
     assert!(p.stderr.contains("5 figures (10 files)"), "{}", p.stderr);
+}
+
+/// An hour of survey (the issue's `sans sim auv-survey`, its default hour): tens of thousands of
+/// points per line, thinned to the pixels, with sharp reversals that a thick line's miter joins
+/// once drew as spikes out of the frame and across the next panel.
+#[test]
+fn an_hours_survey_is_drawn_inside_its_frames() {
+    let dir = tmp("hour");
+    let csv = dir.join("full.csv");
+    let o = sans(&["sim", "auv-survey", "--duration", "3600", "--out", s(&csv)]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_drawn_inside_the_frames(&csv, &dir.join("figs"));
+}
+
+#[test]
+fn a_replay_of_the_sailing_log_is_drawn_inside_its_frames() {
+    assert_drawn_inside_the_frames(&sailing().csv, &tmp("sailing-frames"));
 }
 
 #[test]
@@ -443,17 +530,45 @@ fn dead_reckoning_is_a_gap_between_fused_fixes() {
 }
 
 #[test]
-fn a_long_line_is_thinned_with_its_spikes_kept() {
-    let mut p: Vec<(f64, f64)> = (0..100_000)
-        .map(|i| (i as f64, (i as f64 / 500.0).sin()))
+fn a_long_line_is_thinned_to_its_pixel_columns_with_its_spikes_kept() {
+    // 100 000 samples over 1000 columns: a sine of 40 px, noise of ±3 px, one spike.
+    let mut p: Vec<(i32, i32)> = (0..100_000)
+        .map(|i| {
+            let wave = 40.0 * (i as f64 / 5000.0).sin();
+            (i / 100, 300 + wave as i32 + (i * 7919 % 7) - 3)
+        })
         .collect();
-    p[54_321].1 = 40.0;
-    let d = figures::decimate(p.clone());
-    assert!(d.len() <= 4001, "{} points", d.len());
+    p[54_321].1 = 20;
+    let d = figures::thin_px(p.clone());
+    assert!(d.len() <= 4000, "{} points", d.len());
     assert!(d.len() >= 2000, "{} points", d.len());
-    assert!(d.contains(&(54_321.0, 40.0)), "the spike was lost");
+    assert!(d.contains(&(543, 20)), "the spike was lost");
     assert_eq!((d[0], d[d.len() - 1]), (p[0], p[p.len() - 1]));
-    assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "out of order");
-    let short: Vec<(f64, f64)> = p[..100].to_vec();
-    assert_eq!(figures::decimate(short.clone()), short);
+    assert!(d.windows(2).all(|w| w[0] != w[1]), "a repeated pixel");
+    assert!(d.windows(2).all(|w| w[0].0 <= w[1].0), "out of order");
+    // The envelope: each column's lowest and highest pixel, as drawn by every sample.
+    for col in [0, 321, 999] {
+        let ys = |v: &[(i32, i32)]| -> (i32, i32) {
+            let c = v.iter().filter(|q| q.0 == col).map(|q| q.1);
+            (c.clone().min().unwrap(), c.max().unwrap())
+        };
+        assert_eq!(ys(&d), ys(&p), "column {col}");
+    }
+    // A path (the track) that lingers in one pixel and comes back is kept in its order.
+    let path = [(5, 5), (5, 5), (6, 5), (6, 9), (6, 5), (5, 5), (5, 6)];
+    assert_eq!(
+        figures::thin_px(path),
+        [(5, 5), (6, 5), (6, 9), (6, 5), (5, 5), (5, 6)]
+    );
+}
+
+#[test]
+fn a_wide_line_is_a_round_brush_of_its_width() {
+    assert_eq!(figures::brush_px(1), [(0, 0)]);
+    assert_eq!(figures::brush_px(2).len(), 4);
+    assert_eq!(figures::brush_px(3).len(), 9);
+    let b = figures::brush_px(4);
+    // 4×4 less its corners: never farther than 2 px from the line.
+    assert_eq!(b.len(), 12);
+    assert!(b.iter().all(|&(x, y)| x.abs() <= 2 && y.abs() <= 2));
 }
