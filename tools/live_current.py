@@ -2,8 +2,8 @@
 """A live plot of a running SANS unit's water-current estimate (SANS_CURRENT: north and east,
 m/s, with their 1-sigma when the Kalman filter gives one).
 
-    tools/live_current.py --connect udpin:0.0.0.0:14550            # a matplotlib window
-    tools/live_current.py --connect udpout:127.0.0.1:14551 --csv --duration 10
+    tools/py tools/live_current.py --connect udpin:0.0.0.0:14550   # a matplotlib window
+    tools/py tools/live_current.py --connect udpout:127.0.0.1:14551 --csv --duration 10
 
 --csv (or --no-gui, or no matplotlib/display) prints one CSV row per message instead:
 t_s,current_n_m_s,current_e_m_s,current_n_sigma_m_s,current_e_sigma_m_s,quality_pct,flags

@@ -16,6 +16,14 @@ DIALECT_DIR = ROOT / "target" / "pymavlink"
 
 def _dialect() -> None:
     """Makes `mavutil` decode the SANS messages (SANS_CURRENT, SANS_FILTER_STATUS)."""
+    try:
+        import pymavlink  # noqa: F401
+    except ImportError:
+        # The system's python3 has no pymavlink: say how to run the tool rather than a traceback.
+        script = os.path.relpath(sys.argv[0], ROOT) if sys.argv and sys.argv[0] else "tools/TOOL.py"
+        sys.exit(f"{script}: no pymavlink in {sys.executable}; run it with the project's Python, "
+                 f"from {ROOT}: tools/py {script} ... (tools/py installs tools/requirements.txt "
+                 f"into .venv on its first run)")
     if not (DIALECT_DIR / "sans.py").exists():
         DIALECT_DIR.mkdir(parents=True, exist_ok=True)
         subprocess.run(

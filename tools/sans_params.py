@@ -2,11 +2,11 @@
 """The parameters of a running SANS unit over MAVLink: list, get, set, save to and load from a
 .param file as QGroundControl and MAVProxy write them.
 
-    tools/sans_params.py --connect udpin:0.0.0.0:14550 list [PATTERN]
-    tools/sans_params.py --connect udpout:127.0.0.1:14551 get SANS_K2 SANS_K4
-    tools/sans_params.py set SANS_K2 0.2 SANS_DEV_EN 1
-    tools/sans_params.py save unit.param [--format qgc|mavproxy]
-    tools/sans_params.py load unit.param
+    tools/py tools/sans_params.py --connect udpin:0.0.0.0:14550 list [PATTERN]
+    tools/py tools/sans_params.py --connect udpout:127.0.0.1:14551 get SANS_K2 SANS_K4
+    tools/py tools/sans_params.py set SANS_K2 0.2 SANS_DEV_EN 1
+    tools/py tools/sans_params.py save unit.param [--format qgc|mavproxy]
+    tools/py tools/sans_params.py load unit.param
 
 File formats (both read, told apart per line):
   qgc       QGroundControl's: '#' comments, then one parameter a line, tab-separated

@@ -1,8 +1,13 @@
 """tools/sans_params.py and tools/live_current.py against a real `sans run` on loopback UDP."""
 
+import os
+import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from conftest import ROOT
 
@@ -89,3 +94,64 @@ def test_live_current_headless_prints_the_current_for_a_few_seconds(unit_factory
         n, e = float(x[1]), float(x[2])
         assert abs(n) < 5 and abs(e) < 5
         assert 0 <= int(x[5]) <= 100
+
+
+def readme_python_commands():
+    """The README's shell commands that run a Python script by its path (tools/sans_params.py,
+    ../shared/data/broad/broad_error.py), as written: each one's words up to the script."""
+    text = (ROOT / "README.md").read_text()
+    commands = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            lexer = shlex.shlex(line, posix=True, punctuation_chars=True)  # drops `# comments`
+            words = []
+            for token in [*lexer, ";"]:
+                if token and set(token) <= set(";&|()<>"):  # the end of a simple command
+                    at = next((i for i, w in enumerate(words) if w.endswith(".py") and "/" in w), None)
+                    if at is not None:
+                        commands.append(words[: at + 1])
+                    words = []
+                else:
+                    words.append(token)
+    return commands
+
+
+def user_env():
+    """The environment as a user's shell has it: not the test command's, whose PATH has .venv/bin
+    first (its python3 has every requirement)."""
+    venv_bin = str(ROOT / ".venv" / "bin")
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if p != venv_bin)
+    return env
+
+
+def test_the_readmes_python_commands_run_as_written_without_the_venv_on_the_path():
+    """Copied as shown on a fresh clone, each command that runs a Python tool works (its --help):
+    no `ModuleNotFoundError: No module named 'pymavlink'` from the system's python3. tools/py
+    makes .venv when it is missing; here the test command has made it already."""
+    commands = readme_python_commands()
+    scripts = {c[-1] for c in commands}
+    assert {"tools/sans_params.py", "../shared/data/broad/broad_error.py"} <= scripts, scripts
+    env = user_env()
+    ran = 0
+    for words in dict.fromkeys(map(tuple, commands)):  # each form once, in order
+        script = (ROOT / words[-1]).resolve()
+        if not script.exists():
+            continue  # ../shared is beside the repository only where the data are
+        r = subprocess.run([*words, "--help"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, f"{shlex.join(words)} --help: {r.stderr}"
+        assert r.stdout.startswith("usage:"), f"{shlex.join(words)} --help: {r.stdout}"
+        ran += 1
+    assert ran >= 1
+
+
+def test_a_tool_run_by_the_systems_python_says_how_to_run_it():
+    """The old form, `tools/sans_params.py ...` with a python3 that has no pymavlink, names the
+    command that works instead of a traceback."""
+    env = user_env()
+    if subprocess.run(["python3", "-c", "import pymavlink"], env=env, capture_output=True).returncode == 0:
+        pytest.skip("this machine's python3 has pymavlink")
+    r = subprocess.run(["python3", str(PARAMS), "--help"], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 1
+    assert "tools/py tools/sans_params.py" in r.stderr and "Traceback" not in r.stderr, r.stderr
