@@ -119,7 +119,9 @@ pub enum Command {
         /// Component id in peripheral mode (default 200, MAV_COMP_ID_IMU; never 1).
         #[arg(long)]
         compid: Option<u8>,
-        /// Where the parameters are saved (default: ~/.local/state/sans/params.toml).
+        /// Where the values set through MAVLink are kept, over --config and the defaults; only
+        /// those, so a changed --config takes effect (default:
+        /// ~/.local/state/sans/params.toml).
         #[arg(long)]
         param_file: Option<std::path::PathBuf>,
         /// Record every input as received (with real sensors), for `sans replay`.
