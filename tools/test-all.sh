@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every test of the project, on a fresh machine: the README's test command, and what .ci/run calls.
-# It installs what the tests need (the Python clients, into .venv) before running them.
+# It installs what the tests need (the Python clients, into .venv; the data, into tests/data)
+# before running them.
 # Release mode: the scenario tests simulate hours of 100 Hz data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +18,15 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+# The data the tests read, in tests/data/: the NMEA logs are committed, the BROAD trials are
+# fetched (checked by SHA-256; quick when they are already there). Where the project's shared
+# data folder sits beside the checkout (as in CI), they are copied from it rather than
+# downloaded.
+if [ -d ../shared/data/broad ]; then
+  tools/fetch-data.sh --from ../shared/data
+else
+  tools/fetch-data.sh
+fi
 cargo build --release
 cargo test --release --all-targets
 # The fuzz targets (their own crate, outside the workspace) still build against the library;
