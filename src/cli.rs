@@ -136,9 +136,9 @@ pub enum Command {
         /// The log (its kind is told from its content, unless --format says it).
         log: std::path::PathBuf,
         /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
-        /// layout of ../shared/data/broad/ (columns by header name: t_s, gyr_*_rad_s,
-        /// acc_*_m_s2, mag_*_ut, optionally opt_q* and movement), IMU axes z up, turned into
-        /// body FRD by 180° about x; parameters start from a magnetic-north frame
+        /// layout of tests/data/broad/ (where tools/fetch-data.sh puts the BROAD trials;
+        /// columns by header name: t_s, gyr_*_rad_s, acc_*_m_s2, mag_*_ut, optionally opt_q*
+        /// and movement), IMU axes z up, turned into body FRD by 180° about x; parameters start from a magnetic-north frame
         /// (SANS_DECL_AUTO=0, SANS_DECL_DEG=0, SANS_DEV_EN=0) under --config and --set; --out
         /// writes t_s,qw,qx,qy,qz per sample, sensor to ENU, for broad_error.py; with truth the
         /// BROAD RMSEs are printed.
@@ -174,12 +174,15 @@ pub enum Command {
         /// Simulated seconds of every scenario (default: each one's own length).
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
-        /// The NMEA log (default: ../shared/data/nmea/irene-2014-06-18.nmea, next to the
-        /// repository).
+        /// The data directory, holding nmea/ and broad/ (default: $SANS_DATA when set, else
+        /// tests/data in the current directory, i.e. the repository's when run from its root;
+        /// tools/fetch-data.sh puts the BROAD trials there).
+        #[arg(long, value_name = "DIR")]
+        data: Option<std::path::PathBuf>,
+        /// The NMEA log (default: DATA/nmea/irene-2014-06-18.nmea, DATA as for --data).
         #[arg(long, value_name = "FILE")]
         nmea_log: Option<std::path::PathBuf>,
-        /// The directory of the three BROAD trials (default: ../shared/data/broad, next to the
-        /// repository).
+        /// The directory of the three BROAD trials (default: DATA/broad, DATA as for --data).
         #[arg(long, value_name = "DIR")]
         broad_dir: Option<std::path::PathBuf>,
         /// Leave the NMEA log out.

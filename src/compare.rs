@@ -34,7 +34,7 @@ pub const CURRENT_CONVERGED_M_S: f64 = 0.15;
 /// current and the log's scale first), as in the README's sailing-log table.
 pub const NMEA_WINDOW_S: f64 = 192.0;
 pub const NMEA_FIRST_WINDOW_S: f64 = 300.0;
-/// The NMEA log and the BROAD trials in the data directory.
+/// The NMEA log and the BROAD trials in the data directory ([`crate::data::data_dir`]).
 pub const NMEA_LOG: &str = "nmea/irene-2014-06-18.nmea";
 pub const BROAD_DIR: &str = "broad";
 pub const BROAD_TRIALS: [&str; 3] = [
@@ -43,7 +43,7 @@ pub const BROAD_TRIALS: [&str; 3] = [
     "28_disturbed_stationary_magnet_A",
 ];
 /// The peers' RMSEs (total, heading, inclination, degrees) per trial in [`BROAD_TRIALS`]'s
-/// order, from `../shared/data/broad/README.md` ("Reference numbers").
+/// order, from `tests/data/broad/README.md` ("Reference numbers").
 pub const BROAD_PEERS: [(&str, [[f64; 3]; 3]); 3] = [
     (
         "VQF offline 9D (peer)",
@@ -143,11 +143,6 @@ pub struct CompareRequest {
     pub broad_dir: Option<PathBuf>,
     /// Worker threads (the jobs are scenario seeds, the NMEA log per filter, BROAD trials).
     pub threads: usize,
-}
-
-/// `../shared/data`, next to the repository this was built from.
-pub fn default_data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data")
 }
 
 /// Why a comparison could not run. Every message names what was wrong.
@@ -633,13 +628,20 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
         r.sets = req.sets.clone();
         r.validate()?;
     }
+    // The data may be absent (a checkout whose BROAD trials were never fetched, a run from
+    // another directory): say where it was looked for and how to get it, before any job runs.
     let exists = |p: &Path, what: &str| {
         if p.exists() {
             Ok(())
         } else {
             Err(CompareError::Request(format!(
-                "{what} '{}' does not exist (see --nmea-log, --broad-dir, --no-nmea, --no-broad)",
-                p.display()
+                "{what} '{}' does not exist: run {fetch} in the repository (or {fetch} --from \
+                 DIR), or point --data or {env} at a directory holding nmea/ and broad/ \
+                 (default: ./{default}); see also --nmea-log, --broad-dir, --no-nmea, --no-broad",
+                p.display(),
+                fetch = crate::data::FETCH_COMMAND,
+                env = crate::data::DATA_ENV,
+                default = crate::data::DEFAULT_DATA_DIR,
             )))
         }
     };

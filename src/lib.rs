@@ -12,6 +12,7 @@
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
 //! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV;
 //! * [`compare`]: both filters side by side on the scenarios, a real NMEA log and BROAD;
+//! * [`data`]: where those recordings are found (`--data`, `SANS_DATA`, `tests/data`);
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
 //! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
 //! * [`param_file`]: the parameters persisted atomically ([`atomic_file`]).
@@ -22,6 +23,7 @@ pub mod atomic_file;
 pub mod calibrate;
 pub mod compare;
 pub mod config;
+pub mod data;
 pub mod estimator;
 pub mod inputs;
 pub mod link;

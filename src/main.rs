@@ -202,6 +202,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             seeds,
             scenarios,
             duration,
+            data,
             nmea_log,
             broad_dir,
             no_nmea,
@@ -219,7 +220,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             if threads == Some(0) {
                 return Err(bad_args("--threads must be at least 1".into()));
             }
-            let data = compare::default_data_dir();
+            let data = sans::data::data_dir(data.as_deref());
             let req = compare::CompareRequest {
                 scenarios: if scenarios.is_empty() {
                     sans::sim::SCENARIOS

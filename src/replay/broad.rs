@@ -1,4 +1,4 @@
-//! BROAD recordings (Laidig et al., *Data* 2021, 6(7), 72; `../shared/data/broad/README.md`):
+//! BROAD recordings (Laidig et al., *Data* 2021, 6(7), 72; `tests/data/broad/README.md`):
 //! a 9-axis IMU and its optical truth orientation as CSV, replayed through the filter, and
 //! BROAD's own error metric.
 //!
