@@ -3,7 +3,7 @@
 //! trial's 9-axis samples in the sensor frame at its 285.7 Hz. Times one update each; before
 //! timing, prints each filter's BROAD total RMSE over the whole trial with
 //! `sans::replay::broad`'s metric, for context only (the peers run with their crates' default
-//! or textbook gains, untuned). Skips when the trial is not there.
+//! or textbook gains, untuned). Fails when the trial is not there (tools/fetch-data.sh gets it).
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra034::{UnitQuaternion as Uq34, Vector3 as V34};
@@ -11,7 +11,8 @@ use sans::params::Params;
 use sans::replay::broad::{self, Quat, Trial, SAMPLE_PERIOD_S};
 use std::path::Path;
 
-const TRIAL: &str = "../shared/data/broad/07_undisturbed_fast_rotation_B.csv";
+/// Under the repository's tests/data, got by tools/fetch-data.sh.
+const TRIAL: &str = "tests/data/broad/07_undisturbed_fast_rotation_B.csv";
 
 fn v34(v: &nalgebra::Vector3<f64>) -> V34<f64> {
     V34::new(v.x, v.y, v.z)
@@ -73,10 +74,10 @@ fn sans_params(filter: f64) -> Params {
 
 fn peers(c: &mut Criterion) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(TRIAL);
-    let Ok(trial) = broad::read(&path) else {
-        eprintln!("peers: {} not found, skipped", path.display());
-        return;
-    };
+    // `cargo test --all-targets` runs the benches once as tests: a missing trial fails them
+    // with the command that gets it, rather than passing with nothing measured.
+    assert!(path.is_file(), "{}", sans::data::missing(&path));
+    let trial = broad::read(&path).unwrap_or_else(|e| panic!("{e}"));
     let n = trial.t_s.len();
     for (name, q) in [
         (

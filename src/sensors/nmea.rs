@@ -361,6 +361,16 @@ mod tests {
         format!("{body}*{cs:02X}")
     }
 
+    /// `rel` under the repository's `tests/data` (the test's own checkout, not the binary's),
+    /// or a panic that names the command that gets it: a test never skips for want of data.
+    fn test_data(rel: &str) -> std::path::PathBuf {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data")
+            .join(rel);
+        assert!(path.is_file(), "{}", crate::data::missing(&path));
+        path
+    }
+
     #[test]
     fn rmc_from_the_sailing_log_gives_a_fix_with_course_speed_and_variation() {
         // The log's first line, as recorded.
@@ -525,13 +535,8 @@ mod tests {
 
     #[test]
     fn every_line_of_the_sailing_log_decodes_or_is_a_known_unused_sentence() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/data/nmea/irene-2014-06-18.nmea"
-        );
-        let Ok(text) = std::fs::read_to_string(path) else {
-            panic!("the sailing log is read from {path}");
-        };
+        let path = test_data("nmea/irene-2014-06-18.nmea");
+        let text = std::fs::read_to_string(&path).expect("the sailing log reads");
         let (mut fixes, mut headings, mut speeds, mut depths, mut unused) = (0, 0, 0, 0, 0);
         for (n, line) in text.lines().enumerate() {
             match decode(line) {

@@ -1,4 +1,4 @@
-//! BROAD (`../shared/data/broad/`): the Rust port of its error metric against the README's
+//! BROAD (`tests/data/broad/`, got by tools/fetch-data.sh): the Rust port of its error metric against the README's
 //! figures and against `broad_error.py` itself, both filters' orientation RMSEs on the three
 //! trials, and `sans replay --format broad` on a short cut of a trial and on bad files.
 
@@ -14,12 +14,8 @@ const TRIALS: [&str; 3] = [
     "28_disturbed_stationary_magnet_A",
 ];
 
-fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/broad")
-}
-
 fn trial_path(name: &str) -> PathBuf {
-    data_dir().join(format!("{name}.csv"))
+    crate::common::data_file(&format!("broad/{name}.csv"))
 }
 
 /// The three trials, read once for every test of this module.
@@ -167,7 +163,7 @@ fn broad_error_py_on_our_output_agrees_with_the_rust_metric() {
         )
         .unwrap();
         let o = Command::new(python())
-            .arg(data_dir().join("broad_error.py"))
+            .arg(crate::common::data_file("broad/broad_error.py"))
             .arg(trial_path(name))
             .arg(&out)
             .arg("--json")

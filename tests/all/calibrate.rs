@@ -356,8 +356,7 @@ fn mag_fit_recovers_known_hard_and_soft_iron() {
 
 #[test]
 fn mag_cli_on_a_broad_trial_narrows_the_field_strength_and_refuses_a_level_turn() {
-    let trial = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/broad/01_undisturbed_slow_rotation_A.csv");
+    let trial = crate::common::data_file("broad/01_undisturbed_slow_rotation_A.csv");
     let out = tmp("mag.toml");
     let o = sans(&[
         "calibrate",
@@ -507,8 +506,7 @@ fn gyro_bias_is_recovered_at_rest_and_refused_when_moving() {
         assert_eq!(e.lines().count(), 1, "{e}");
     }
     // BROAD's slow rotation is not at rest either.
-    let trial = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/broad/01_undisturbed_slow_rotation_A.csv");
+    let trial = crate::common::data_file("broad/01_undisturbed_slow_rotation_A.csv");
     let o = sans(&["calibrate", "gyro", trial.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("not at rest"));

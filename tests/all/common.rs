@@ -9,6 +9,20 @@ use sans::sim::Truth;
 
 pub const FT: f64 = 0.3048;
 
+/// `rel` under the repository's `tests/data` (`nmea/...` is committed, `broad/...` is got by
+/// tools/fetch-data.sh), or a panic that names that command: a test never skips for want of
+/// data, since a skipped test would pass on a checkout that cannot show what it claims.
+pub fn data_file(rel: &str) -> std::path::PathBuf {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(rel);
+    assert!(path.exists(), "{}", sans::data::missing(&path));
+    path
+}
+
+/// The NMEA sailing log of the README's tables (64 minutes on Lake Geneva).
+pub const SAILING_LOG: &str = "nmea/irene-2014-06-18.nmea";
+
 /// What is wrong with a solution, if anything: a NaN or infinite value anywhere in it (the
 /// uncertainty and the positions included), or an angle out of its documented range.
 pub fn state_problem(s: &NavState) -> Option<String> {

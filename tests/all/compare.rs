@@ -15,9 +15,21 @@ const DURATION_S: &str = "1500";
 fn table() -> &'static str {
     static T: OnceLock<String> = OnceLock::new();
     T.get_or_init(|| {
+        // Each file checked here first, so that a missing one fails with the command that gets
+        // it rather than with the table's absence.
+        let log = crate::common::data_file(sans::compare::NMEA_LOG);
+        for t in sans::compare::BROAD_TRIALS {
+            crate::common::data_file(&format!("{}/{t}.csv", sans::compare::BROAD_DIR));
+        }
+        let data = log
+            .parent()
+            .and_then(|d| d.parent())
+            .expect("DATA/nmea/LOG");
         let o = Command::new(env!("CARGO_BIN_EXE_sans"))
             .args([
                 "compare",
+                "--data",
+                data.to_str().unwrap(),
                 "--seeds",
                 SEEDS,
                 "--scenarios",
@@ -224,6 +236,12 @@ fn compare_refuses_bad_arguments_before_running() {
             "NMEA log '/nonexistent/log.nmea' does not exist",
         ),
         (&["--set", "SANS_K1=50"][..], "SANS_K1 = 50 is out of range"),
+        // A data directory without the data: where it looked, and the command that fetches.
+        (
+            &["--data", "/nonexistent/data", "--no-nmea"][..],
+            "BROAD trial '/nonexistent/data/broad/01_undisturbed_slow_rotation_A.csv' does not \
+             exist: run tools/fetch-data.sh",
+        ),
     ] {
         let o = Command::new(env!("CARGO_BIN_EXE_sans"))
             .arg("compare")
@@ -235,4 +253,51 @@ fn compare_refuses_bad_arguments_before_running() {
         assert!(stderr.contains(want), "{args:?}: {stderr}");
         assert!(o.stdout.is_empty(), "{args:?}");
     }
+}
+
+/// The data directory is found at run time: `--data`, else `SANS_DATA`, else `tests/data` in
+/// the current directory (none of it compiled in).
+#[test]
+fn compare_finds_its_data_by_flag_then_environment_then_the_current_directory() {
+    let trial = |dir: &str| format!("BROAD trial '{dir}/broad/01_undisturbed_slow_rotation_A.csv'");
+    let empty = std::env::temp_dir().join(format!("sans-compare-nodata-{}", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    for (env, flag, cwd, want) in [
+        (Some("/from/env"), None, None, trial("/from/env")),
+        (
+            Some("/from/env"),
+            Some("/from/flag"),
+            None,
+            trial("/from/flag"),
+        ),
+        // An empty variable counts as unset.
+        (Some(""), None, Some(&empty), trial("tests/data")),
+        (None, None, Some(&empty), trial("tests/data")),
+    ] {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_sans"));
+        c.args([
+            "compare",
+            "--scenarios",
+            "auv-survey",
+            "--seeds",
+            "1",
+            "--no-nmea",
+        ]);
+        c.env_remove("SANS_DATA");
+        if let Some(e) = env {
+            c.env("SANS_DATA", e);
+        }
+        if let Some(f) = flag {
+            c.args(["--data", f]);
+        }
+        if let Some(d) = cwd {
+            c.current_dir(d);
+        }
+        let o = c.output().expect("sans runs");
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{env:?} {flag:?}: {stderr}");
+        assert!(stderr.contains(&want), "{env:?} {flag:?}: {stderr}");
+        assert!(stderr.contains("tools/fetch-data.sh"), "{stderr}");
+    }
+    std::fs::remove_dir_all(&empty).ok();
 }

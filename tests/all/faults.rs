@@ -310,8 +310,7 @@ fn a_working_log_is_never_judged_stuck_in_any_scenario_nor_the_sailing_log() {
     // would take for a stuck log, which is why the scenario turns it off.
     let typed = stuck("golf-cart", 0.0, 1, &[("SANS_LOG_JUMP", 0.5)]);
     assert!(typed > 0, "the typed speed's drop to 0 not judged");
-    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/nmea/irene-2014-06-18.nmea");
+    let log = crate::common::data_file(crate::common::SAILING_LOG);
     for (name, kind) in FILTERS {
         let mut p = sans::params::Params::default();
         p.set("SANS_FILTER", kind).unwrap();

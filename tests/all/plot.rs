@@ -72,7 +72,7 @@ fn sailing() -> &'static Plotted {
     static P: OnceLock<Plotted> = OnceLock::new();
     P.get_or_init(|| {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let log = root.join("../shared/data/nmea/irene-2014-06-18.nmea");
+        let log = crate::common::data_file(crate::common::SAILING_LOG);
         let config = root.join("configs/sailing-log.toml");
         let dir = tmp("sailing");
         let csv = dir.join("replay.csv");

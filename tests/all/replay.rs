@@ -12,7 +12,7 @@ use sans::replay::{self, Event, Runner};
 use std::path::{Path, PathBuf};
 
 fn sailing_log() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nmea/irene-2014-06-18.nmea")
+    crate::common::data_file(crate::common::SAILING_LOG)
 }
 
 fn params_of(config: &str) -> Params {
