@@ -17,13 +17,16 @@ for r in $(seq "$runs"); do
   # Without the progress lines, and the library's tests that cargo bench lists as ignored.
   cargo bench 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished)|test .* ignored$|running [0-9]+ tests|test result:)' | grep -v '^$' || true
 done
-nmea=../shared/data/nmea/irene-2014-06-18.nmea
-broad=../shared/data/broad/07_undisturbed_fast_rotation_B.csv
+nmea=tests/data/nmea/irene-2014-06-18.nmea
+broad=tests/data/broad/07_undisturbed_fast_rotation_B.csv
+# A figure left out would read as a figure measured: no data, no suite.
+for f in "$nmea" "$broad"; do
+  [ -f "$f" ] || { echo "$f is missing: run tools/fetch-data.sh (or tools/fetch-data.sh --from DIR)" >&2; exit 1; }
+done
 tmp="$(mktemp -d)"
 for r in $(seq "$runs"); do
   echo "== whole process, run $r"
   for f in "$nmea" "$broad"; do
-    [ -f "$f" ] || { echo "$f missing, skipped"; continue; }
     format=(); [ "$f" = "$broad" ] && format=(--format broad)
     /usr/bin/time -o "$tmp/t" -f "%e %M" ./target/release/sans replay "$f" "${format[@]}" --out "$tmp/out.csv" >/dev/null 2>"$tmp/err" \
       || { echo "sans replay $f failed:"; cat "$tmp/err"; exit 1; }

@@ -8,8 +8,8 @@ its input is left in fuzz/artifacts/<target>/ (turn it into a regression test, t
 
 Needs a nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`). Each target's corpus is
 fuzz/corpus/<target>/ (kept between runs, not committed); the first run of a target is seeded
-from the project's own files and the shared recordings (read in place, not copied into the
-project): configs/*.toml for `config`, lines of the sailing log for the NMEA targets, the head
+from the project's own files, read in place (tests/data: the BROAD head only once
+tools/fetch-data.sh has got the trials): configs/*.toml for `config`, lines of the sailing log for the NMEA targets, the head
 of a BROAD trial for `broad`.
 
     tools/fuzz_all.py [--plateau 60] [--max 300] [target ...]
@@ -30,7 +30,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = ROOT / "fuzz"
-SHARED = ROOT.parent / "shared" / "data"
+# The repository's own data (tests/data: the NMEA logs committed, the BROAD trials got by
+# tools/fetch-data.sh); a seed source that is absent just leaves that target unseeded.
+DATA = ROOT / "tests" / "data"
 TARGETS = [
     "nmea_decode",
     "nmea_assembler",
@@ -54,7 +56,7 @@ def seeds(target: str) -> Path | None:
     if target == "config":
         files = [p.read_bytes() for p in sorted((ROOT / "configs").glob("*.toml"))]
     elif target in ("nmea_decode", "nmea_assembler"):
-        log = SHARED / "nmea" / "irene-2014-06-18.nmea"
+        log = DATA / "nmea" / "irene-2014-06-18.nmea"
         if log.exists():
             lines = log.read_bytes().splitlines(keepends=True)[:2000]
             if target == "nmea_decode":
@@ -65,7 +67,7 @@ def seeds(target: str) -> Path | None:
             else:
                 files = [b"".join(lines[i : i + 20]) for i in range(0, 400, 20)]
     elif target == "broad":
-        for trial in sorted((SHARED / "broad").glob("*.csv"))[:1]:
+        for trial in sorted((DATA / "broad").glob("*.csv"))[:1]:
             files = [b"".join(trial.read_bytes().splitlines(keepends=True)[:50])]
     if not files:
         return None
