@@ -165,6 +165,6 @@ while read -r trial mat_want csv_want; do
   got=$((got + 1))
 done <<<"$BROAD_SHA256"
 
-how="downloaded from upstream $BROAD_COMMIT"
+how="downloaded from $BROAD_BASE_URL"
 [ -z "$from" ] || how="copied from $from/broad"
 echo "fetch-data.sh: $nmea_ok NMEA logs checked; BROAD trials in tests/data/broad: $present already there, $got $how; every SHA-256 matches"
