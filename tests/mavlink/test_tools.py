@@ -98,7 +98,7 @@ def test_live_current_headless_prints_the_current_for_a_few_seconds(unit_factory
 
 def readme_python_commands():
     """The README's shell commands that run a Python script by its path (tools/sans_params.py,
-    ../shared/data/broad/broad_error.py), as written: each one's words up to the script."""
+    tests/data/broad/broad_error.py), as written: each one's words up to the script."""
     text = (ROOT / "README.md").read_text()
     commands = []
     for block in re.findall(r"```sh\n(.*?)```", text, re.S):
@@ -131,27 +131,25 @@ def test_the_readmes_python_commands_run_as_written_without_the_venv_on_the_path
     makes .venv when it is missing; here the test command has made it already."""
     commands = readme_python_commands()
     scripts = {c[-1] for c in commands}
-    assert {"tools/sans_params.py", "../shared/data/broad/broad_error.py"} <= scripts, scripts
+    assert {"tools/sans_params.py", "tests/data/broad/broad_error.py"} <= scripts, scripts
     env = user_env()
     ran = 0
     for words in dict.fromkeys(map(tuple, commands)):  # each form once, in order
         script = (ROOT / words[-1]).resolve()
-        if not script.exists():
-            continue  # ../shared is beside the repository only where the data are
+        assert script.exists(), f"the README runs {words[-1]}, which is not in the repository"
         r = subprocess.run([*words, "--help"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, f"{shlex.join(words)} --help: {r.stderr}"
         assert r.stdout.startswith("usage:"), f"{shlex.join(words)} --help: {r.stdout}"
         ran += 1
-    assert ran >= 1
+    assert ran == len(dict.fromkeys(map(tuple, commands)))
 
 
 def test_a_tool_run_by_the_systems_python_says_how_to_run_it():
     """The old form, `tools/sans_params.py ...` with a python3 that has no pymavlink, names the
     command that works instead of a traceback."""
     env = user_env()
-    if subprocess.run(["python3", "-c", "import pymavlink"], env=env, capture_output=True).returncode == 0:
-        pytest.skip("this machine's python3 has pymavlink")
-    r = subprocess.run(["python3", str(PARAMS), "--help"], cwd=ROOT, env=env, capture_output=True, text=True,
+    # -S: no site-packages, so no pymavlink whatever this machine's python3 has installed.
+    r = subprocess.run(["python3", "-S", str(PARAMS), "--help"], cwd=ROOT, env=env, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 1
     assert "tools/py tools/sans_params.py" in r.stderr and "Traceback" not in r.stderr, r.stderr
