@@ -148,3 +148,52 @@ def wait_param(c, name: str, timeout=3.0):
         if m is not None and m.param_id == name:
             return m
     return None
+
+
+# The unit's own clock. A test judges rates and timing by the unit's time stamps, sequence
+# numbers and counts, never by when messages reach it: on a busy machine the test itself is
+# late to read them, and queued datagrams arrive in a burst (issue 15). The wall clock only
+# bounds how long a test waits, generously, so that it cannot hang.
+
+
+def from_unit(c, m) -> bool:
+    return m.get_type() != "BAD_DATA" and (m.get_srcSystem(), m.get_srcComponent()) == (c.target_system, c.target_component)
+
+
+def collect_unit_time(c, seconds, clock="ATTITUDE", timeout=None):
+    """Every frame from the unit, in arrival order, until its `clock` messages' time_boot_ms
+    span `seconds` of the unit's own clock (or, at the latest, `timeout` s of the wall clock:
+    3 times `seconds` plus 5 s unless given)."""
+    frames, first = [], None
+    deadline = time.monotonic() + (timeout if timeout is not None else 3 * seconds + 5)
+    while time.monotonic() < deadline:
+        m = c.recv_match(blocking=True, timeout=0.2)
+        if m is None or not from_unit(c, m):
+            continue
+        frames.append(m)
+        if m.get_type() == clock:
+            first = m.time_boot_ms if first is None else first
+            if m.time_boot_ms - first >= seconds * 1000:
+                break
+    return frames
+
+
+def lost_frames(frames) -> int:
+    """How many frames are missing between the first and the last of `frames` (all from one
+    sender, in arrival order): each frame carries the next sequence number, mod 256."""
+    return sum((b.get_seq() - a.get_seq() - 1) % 256 for a, b in zip(frames, frames[1:]))
+
+
+def rates_unit_clock(frames, clock="ATTITUDE"):
+    """Messages per second of the unit's clock, by type: the frames from the first `clock`
+    message to the last, over the time_boot_ms between those two. The unit's 10 ms tick makes
+    each stream's period a whole number of ticks; a unit starved for longer than a period skips
+    a message (it catches up at most one period), so a busy machine shows as a rate a little low."""
+    ticks = [i for i, m in enumerate(frames) if m.get_type() == clock]
+    assert len(ticks) >= 2, f"fewer than 2 {clock} to time the others by"
+    i, j = ticks[0], ticks[-1]
+    span_s = (frames[j].time_boot_ms - frames[i].time_boot_ms) / 1000.0
+    counts = {}
+    for m in frames[i:j]:  # the last clock message closes the span: counted as its start is
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return {t: n / span_s for t, n in counts.items()}, span_s

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from conftest import BIN, fetch_all_params, mavutil, wait_param
+from conftest import BIN, collect_unit_time, fetch_all_params, lost_frames, mavutil, rates_unit_clock, wait_param
 
 REAL32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
 # Every parameter of the registry in its order, as `sans params` lists them (a header line, then
@@ -46,12 +46,9 @@ def test_set_k4_reads_back_and_changes_the_filter(unit_factory):
     c = unit_factory("--sim", "bench-current", "--speedup", "10").connect()
 
     def currents(seconds):
-        out, deadline = [], time.time() + seconds
-        while time.time() < deadline:
-            m = c.recv_match(type="SANS_CURRENT", blocking=True, timeout=0.5)
-            if m is not None:
-                out.append((m.current_n, m.current_e))
-        return out
+        # Over `seconds` of the unit's clock (SANS_CURRENT's time stamps, at 1 Hz).
+        frames = collect_unit_time(c, seconds, clock="SANS_CURRENT")
+        return [(m.current_n, m.current_e) for m in frames if m.get_type() == "SANS_CURRENT"]
 
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K4", 0.0, REAL32)
     m = wait_param(c, "SANS_K4")
@@ -72,16 +69,12 @@ def test_set_k4_reads_back_and_changes_the_filter(unit_factory):
 
 def test_telemetry_at_the_configured_rates_with_the_custom_messages_decoded(unit_factory):
     c = unit_factory("--speedup", "5").connect()
-    counts, samples = {}, {}
-    t0 = time.time()
-    while time.time() - t0 < 4.0:
-        m = c.recv_match(blocking=True, timeout=0.5)
-        if m is None:
-            continue
-        t = m.get_type()
-        counts[t] = counts.get(t, 0) + 1
-        samples[t] = m
-    rate = {k: v / 4.0 for k, v in counts.items()}
+    # 4 s of the unit's clock, by its ATTITUDE time stamps; rates per second of that clock.
+    frames = collect_unit_time(c, 4.0)
+    assert lost_frames(frames) == 0, "frames lost on loopback: the counts would be low"
+    rate, span_s = rates_unit_clock(frames)
+    assert span_s >= 4.0, f"only {span_s:.1f} s of the unit's clock seen"
+    samples = {m.get_type(): m for m in frames}
     assert 8.0 <= rate.get("ATTITUDE", 0) <= 12.0, rate
     assert 4.0 <= rate.get("GLOBAL_POSITION_INT", 0) <= 6.0, rate
     assert 4.0 <= rate.get("GLOBAL_POSITION_INT_COV", 0) <= 6.0, rate
@@ -96,8 +89,8 @@ def test_telemetry_at_the_configured_rates_with_the_custom_messages_decoded(unit
     st = samples["SANS_FILTER_STATUS"]
     assert st.sensors_live & 0b111 == 0b111  # IMU, compass, water speed
     assert st.rejected_imu == 0 and st.estimator == 0
-    named = set()
-    deadline = time.time() + 3
+    named = {m.name for m in frames if m.get_type() == "NAMED_VALUE_FLOAT"}
+    deadline = time.time() + 10  # a bound on the wait only
     while time.time() < deadline and len(named) < 2:
         m = c.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=0.5)
         if m is not None:
@@ -116,11 +109,11 @@ def test_message_interval_commands_and_autopilot_version(unit_factory):
     c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_GET_MESSAGE_INTERVAL, 0, 30, 0, 0, 0, 0, 0, 0)
     iv = c.recv_match(type="MESSAGE_INTERVAL", blocking=True, timeout=3)
     assert iv.message_id == 30 and iv.interval_us == 500000
-    n, t0 = 0, time.time()
-    while time.time() - t0 < 4.0:
-        if c.recv_match(type="ATTITUDE", blocking=True, timeout=0.5) is not None:
-            n += 1
-    assert 6 <= n <= 10, f"{n} ATTITUDE in 4 s at 2 Hz"
+    # The spacing of ATTITUDE on the unit's own clock: 500 ms, but for the one already
+    # scheduled at 10 Hz when the command came (hence the median).
+    atts = [m for m in collect_unit_time(c, 4.0) if m.get_type() == "ATTITUDE"]
+    gaps_ms = sorted(b.time_boot_ms - a.time_boot_ms for a, b in zip(atts, atts[1:]))
+    assert len(atts) >= 6 and 450 <= gaps_ms[len(gaps_ms) // 2] <= 550, f"ATTITUDE {gaps_ms} ms apart at 2 Hz"
 
     c.mav.command_long_send(c.target_system, c.target_component, L.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
     ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
@@ -351,16 +344,15 @@ def test_a_rate_parameter_changes_its_stream(unit_factory):
     assert wait_param(c, "SANS_SR_POS").param_value == 1.0
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_SR_CUR", 0.0, REAL32)
     assert wait_param(c, "SANS_SR_CUR").param_value == 0.0
-    time.sleep(0.5)
-    counts = {}
-    t0 = time.time()
-    while time.time() - t0 < 4.0:
-        m = c.recv_match(blocking=True, timeout=0.5)
-        if m is not None:
-            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    assert 3 <= counts.get("GLOBAL_POSITION_INT", 0) <= 5, counts
-    assert counts.get("SANS_CURRENT", 0) == 0 and counts.get("NAMED_VALUE_FLOAT", 0) == 0, counts
-    assert counts.get("ATTITUDE", 0) >= 30, counts
+    collect_unit_time(c, 0.5)  # what was scheduled before the sets
+    # 4 s of the unit's clock: 1 Hz of GLOBAL_POSITION_INT, no current, ATTITUDE as before.
+    frames = collect_unit_time(c, 4.0)
+    assert lost_frames(frames) == 0, "frames lost on loopback: the counts would be low"
+    rate, span_s = rates_unit_clock(frames)
+    counts = {t: round(r * span_s) for t, r in rate.items()}
+    assert span_s >= 4.0 and 0.75 <= rate.get("GLOBAL_POSITION_INT", 0) <= 1.25, (span_s, counts)
+    assert not any(m.get_type() in ("SANS_CURRENT", "NAMED_VALUE_FLOAT") for m in frames), counts
+    assert rate.get("ATTITUDE", 0) >= 7.5, counts
 
 
 R_EARTH_M = 6378137.0
@@ -385,17 +377,13 @@ def test_covariance_messages_carry_the_kalman_uncertainty_or_say_unknown(unit_fa
     c = unit_factory("--config", str(cfg), "--speedup", "10").connect()
     st = wait_aligned_with_gps(c)
     assert st.estimator == kind
-    last, counts = {}, {}
-    t0 = time.time()
-    while time.time() - t0 < 2.0:
-        m = c.recv_match(type=["GLOBAL_POSITION_INT_COV", "LOCAL_POSITION_NED_COV", "ESTIMATOR_STATUS", "SANS_CURRENT"],
-                         blocking=True, timeout=0.5)
-        if m is not None:
-            last[m.get_type()] = m
-            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    # 2 s of the unit's clock (20 s of simulation).
+    frames = collect_unit_time(c, 2.0)
+    last = {m.get_type(): m for m in frames}
+    rate, span_s = rates_unit_clock(frames)
     # At SANS_SR_POS, 5 Hz of the unit's clock.
-    assert 8 <= counts.get("GLOBAL_POSITION_INT_COV", 0) <= 12, counts
-    assert 8 <= counts.get("LOCAL_POSITION_NED_COV", 0) <= 12, counts
+    assert span_s >= 2.0 and 4.0 <= rate.get("GLOBAL_POSITION_INT_COV", 0) <= 6.0, (span_s, rate)
+    assert 4.0 <= rate.get("LOCAL_POSITION_NED_COV", 0) <= 6.0, rate
     g, lp, e, cur = (last[t] for t in ["GLOBAL_POSITION_INT_COV", "LOCAL_POSITION_NED_COV", "ESTIMATOR_STATUS", "SANS_CURRENT"])
     ratios = [e.vel_ratio, e.pos_horiz_ratio, e.pos_vert_ratio, e.mag_ratio, e.hagl_ratio, e.tas_ratio]
     print(f"\nSANS_FILTER={kind}: GLOBAL_POSITION_INT_COV diag {[round(g.covariance[i], 4) for i in (0, 7, 14, 21, 28, 35)]} "
@@ -441,64 +429,125 @@ def carried_residual_m(a, b, speedup):
     return math.hypot(dn - vn * dt_s, de - ve * dt_s)
 
 
+def seq_gap(frames, i, j):
+    """Whether any frame the unit sent between frames[i] and frames[j] is missing: every frame
+    from the unit carries the next sequence number (mod 256), so a hole is a lost datagram (a
+    starved receiver's socket buffer overflowing), and frames[j] then is not what followed."""
+    return any((frames[k + 1].get_seq() - frames[k].get_seq()) % 256 != 1 for k in range(i, j))
+
+
 def test_switching_the_filter_while_running_keeps_the_position(unit_factory, tmp_path):
-    """SANS_FILTER 0 -> 1 at the surface, 1 -> 0 in the dive, by PARAM_SET."""
+    """SANS_FILTER 0 -> 1 at the surface, 1 -> 0 in the dive, by PARAM_SET.
+
+    Judged by the unit's own clock (time_boot_ms; the simulation runs at `speedup` times it) and
+    sequence numbers, never by when messages arrive. The two GLOBAL_POSITION_INT around a switch
+    say something about it only if they are two ticks of the unit close together (at most 1 s of
+    simulation apart, nothing lost between them) with no fix fused between them. A busy machine
+    can starve the unit at the switch (seen: 179 ms of its clock, a fix between the two); such a
+    pair is not judged, the filter is switched back and the switch made again, up to
+    ATTEMPTS times. A switch that steps the position fails at every attempt; a unit that never
+    ticks promptly around a switch fails as "no pair to judge"."""
     L = mavutil.mavlink
     speedup = 10
+    ATTEMPTS = 5
     cfg = tmp_path / "fast.toml"
-    # GLOBAL_POSITION_INT at 50 Hz of wall time: 0.2 s of simulation between two, 0.3 m at
-    # 1.5 m/s, so that a step of the position at the switch stands out from the motion.
+    # GLOBAL_POSITION_INT at 50 Hz of the unit's clock: 0.2 s of simulation between two, 0.3 m
+    # at 1.5 m/s, so that a step of the position at the switch stands out from the motion.
     cfg.write_text("[params]\nSANS_SR_POS = 50\nSANS_SR_STAT = 50\n")
     c = unit_factory("--config", str(cfg), "--speedup", str(speedup)).connect()
+
+    def sim_s(m):
+        return m.time_boot_ms * 1e-3 * speedup
+
     # At the surface, after the alignment (sim 20 s), 0.2 to 0.5 s of simulation after a fix:
     # a fix steps the position by up to 1.8 m (measured), and the next one, 1 s later, must not
-    # fall between the two messages compared. In the first dive (sim 92 s to 229 s), at sim
+    # fall between the two messages compared. In the first dive (sim 92 s to 229 s), from sim
     # 110 s: nothing steps it.
-    switches = [
-        (4.0, 1.0, lambda st: 0.2 <= st.time_since_gps <= 0.5),
-        (11.0, 0.0, lambda st: st.time_since_gps > 10.0),
+    phases = [
+        (1.0, lambda st: 40.0 <= sim_s(st) < 88.0 and 0.2 <= st.time_since_gps <= 0.5),
+        (0.0, lambda st: 110.0 <= sim_s(st) < 220.0 and st.time_since_gps > 10.0),
     ]
-    log = []  # every message of interest, in arrival order
-    sent = []  # index in log when each PARAM_SET went
-    t0 = time.time()
-    types = ["GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT_COV", "SANS_FILTER_STATUS", "PARAM_VALUE"]
-    while time.time() - t0 < 13.0:
-        m = c.recv_match(type=types, blocking=True, timeout=0.2)
-        if m is None:
-            continue
-        log.append(m)
-        if len(sent) < len(switches) and m.get_type() == "SANS_FILTER_STATUS":
-            after_s, value, ready = switches[len(sent)]
-            if time.time() - t0 >= after_s and ready(m):
-                c.mav.param_set_send(c.target_system, c.target_component, b"SANS_FILTER", value, REAL32)
-                sent.append(len(log))
-    assert len(sent) == 2, f"{len(sent)} switches made"
-    gpi = [i for i, m in enumerate(log) if m.get_type() == "GLOBAL_POSITION_INT"]
-
-    def kind_of(i):
-        # Each GLOBAL_POSITION_INT is followed by its tick's GLOBAL_POSITION_INT_COV, whose
-        # estimator_type says which filter made it.
-        return next(log[j].estimator_type for j in range(i, len(log)) if log[j].get_type() == "GLOBAL_POSITION_INT_COV")
-
     want = {1.0: L.MAV_ESTIMATOR_TYPE_GPS_INS, 0.0: L.MAV_ESTIMATOR_TYPE_NAIVE}
-    residuals, straddling = [], set()
-    for (_, value, _), at in zip(switches, sent):
-        echo = next(i for i in range(at, len(log)) if log[i].get_type() == "PARAM_VALUE" and log[i].param_id == "SANS_FILTER")
-        assert log[echo].param_value == value and log[echo].param_type == REAL32
-        status = [log[i] for i in range(echo, len(log)) if log[i].get_type() == "SANS_FILTER_STATUS"]
-        assert status and status[0].estimator == int(value), "SANS_FILTER_STATUS.estimator does not follow"
+    frames = []  # every frame from the unit, in arrival order
+    gpi = []  # indices in frames of the GLOBAL_POSITION_INT
+    value = 0.0  # the filter in use
+    phase = 0
+    pending = None  # (value, index in frames when its PARAM_SET went)
+    judged, skipped, straddling = [], [], set()
+
+    def evaluate(value, at):
+        """The switch to `value` sent at frames[at], once its pair and their statuses are in:
+        None while waiting, else (True, the pair's residual) or (False, why it says nothing)."""
+        echo = next((i for i in range(at, len(frames)) if frames[i].get_type() == "PARAM_VALUE"
+                     and frames[i].param_id == "SANS_FILTER"), None)
+        if echo is None:
+            return None
+        after = next((i for i in gpi if i > echo), None)
+        # The tick's GLOBAL_POSITION_INT_COV and SANS_FILTER_STATUS follow its GLOBAL_POSITION_INT.
+        cov = after is not None and next((i for i in range(after, len(frames))
+                                          if frames[i].get_type() == "GLOBAL_POSITION_INT_COV"), None)
+        st = after is not None and next((i for i in range(after, len(frames))
+                                         if frames[i].get_type() == "SANS_FILTER_STATUS"), None)
+        if not cov or not st:
+            return None
+        assert frames[echo].param_value == value and frames[echo].param_type == REAL32
+        status = next(frames[i] for i in range(echo, len(frames)) if frames[i].get_type() == "SANS_FILTER_STATUS")
+        assert status.estimator == int(value), "SANS_FILTER_STATUS.estimator does not follow"
         # The accepted set is answered before the next tick, so these two straddle the switch.
         before = max(i for i in gpi if i < echo)
-        after = min(i for i in gpi if i > echo)
         straddling.add(before)
-        assert (kind_of(before), kind_of(after)) == (want[1.0 - value], want[value])
-        a, b = log[before], log[after]
-        assert 0 < b.time_boot_ms - a.time_boot_ms <= 100, "no GLOBAL_POSITION_INT either side of the switch"
-        residuals.append(carried_residual_m(a, b, speedup))
+        a, b = frames[before], frames[after]
+        dt_ms = b.time_boot_ms - a.time_boot_ms
+        if seq_gap(frames, before, st):
+            return False, "frames lost between them"
+        if not 0 < dt_ms <= 100:
+            return False, f"{dt_ms} ms of the unit's clock between them"
+        # A fix fused after `a` would make time_since_gps at `b`'s tick (or the status after it)
+        # shorter than the simulated time since `a`.
+        if frames[st].time_since_gps < sim_s(frames[st]) - sim_s(a):
+            return False, "a fix between them"
+        kind = lambda i: next(frames[j].estimator_type for j in range(i, len(frames))
+                              if frames[j].get_type() == "GLOBAL_POSITION_INT_COV")
+        assert (kind(before), kind(after)) == (want[1.0 - value], want[value])
+        return True, carried_residual_m(a, b, speedup)
+
+    # A generous bound so that the test cannot hang; the unit's clock says when to switch.
+    deadline = time.time() + 60.0
+    while time.time() < deadline and not (phase == len(phases) and sim_s(frames[gpi[-1]]) >= 130.0):
+        m = c.recv_match(blocking=True, timeout=0.2)
+        if m is None or m.get_type() == "BAD_DATA" or (m.get_srcSystem(), m.get_srcComponent()) != (
+            c.target_system, c.target_component):
+            continue
+        frames.append(m)
+        t = m.get_type()
+        if t == "GLOBAL_POSITION_INT":
+            gpi.append(len(frames) - 1)
+        if pending is not None:
+            verdict = evaluate(*pending)
+            if verdict is not None:
+                ok, what = verdict
+                # Only the phase's own switch is judged; a switch back (after a pair not
+                # judged) is only checked to be answered and followed.
+                if ok and pending[0] == phases[phase][0]:
+                    judged.append((pending[0], what))
+                    phase += 1
+                elif not ok:
+                    skipped.append((pending[0], what))
+                pending = None
+        elif phase < len(phases) and t == "SANS_FILTER_STATUS" and phases[phase][1](m):
+            tries = sum(1 for v, _ in judged + skipped if v == phases[phase][0])
+            assert tries < ATTEMPTS, f"no pair around a switch to SANS_FILTER {phases[phase][0]:.0f} to judge: {skipped}"
+            # Toward the phase's filter; back to the other one after a switch not judged.
+            value = 1.0 - value
+            c.mav.param_set_send(c.target_system, c.target_component, b"SANS_FILTER", value, REAL32)
+            pending = (value, len(frames))
+    assert phase == len(phases), f"switches made in {phase} of {len(phases)} phases; not judged: {skipped}"
     # Every other pair of GLOBAL_POSITION_INT in a row, for scale (the steps at the fixes).
-    others = sorted(carried_residual_m(log[i], log[j], speedup) for i, j in zip(gpi, gpi[1:])
-                    if i not in straddling and 0 < log[j].time_boot_ms - log[i].time_boot_ms <= 100)
-    print(f"\nswitch 0->1 at the surface: {residuals[0]:.3f} m, 1->0 in the dive: {residuals[1]:.3f} m beyond the motion; "
-          f"other pairs: median {others[len(others) // 2]:.3f} m, max {others[-1]:.3f} m of {len(others)}")
+    others = sorted(carried_residual_m(frames[i], frames[j], speedup) for i, j in zip(gpi, gpi[1:])
+                    if i not in straddling and not seq_gap(frames, i, j)
+                    and 0 < frames[j].time_boot_ms - frames[i].time_boot_ms <= 100)
+    residuals = [r for _, r in judged]
+    print(f"\nswitches judged (to SANS_FILTER, m beyond the motion): {[(int(v), round(r, 3)) for v, r in judged]}; "
+          f"not judged: {skipped}; other pairs: median {others[len(others) // 2]:.3f} m, max {others[-1]:.3f} m of {len(others)}")
     assert len(others) > 300
-    assert residuals[0] < 1.0 and residuals[1] < 1.0, residuals
+    assert all(r < 1.0 for r in residuals), judged
