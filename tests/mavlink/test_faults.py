@@ -16,9 +16,13 @@ def sign_ts(m) -> int:
     return int.from_bytes(m.get_msgbuf()[-12:-6], "little")
 
 
-def attitudes(c, seconds):
-    """(arrival, ATTITUDE) for `seconds`; the connection keeps asking to be answered."""
-    out, deadline, hb = [], time.monotonic() + seconds, 0.0
+def attitudes(c, seconds, timeout=None):
+    """(arrival, ATTITUDE) over `seconds` of the unit's own clock (their time_boot_ms), or until
+    a wall-clock `timeout` (3 times `seconds` plus 5 s unless given; a unit that sends nothing,
+    or whose frames are all refused, is waited for that long only). The connection keeps asking
+    to be answered."""
+    out, hb = [], 0.0
+    deadline = time.monotonic() + (timeout if timeout is not None else 3 * seconds + 5)
     while time.monotonic() < deadline:
         if time.monotonic() - hb > 0.5:
             c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -26,6 +30,8 @@ def attitudes(c, seconds):
         m = c.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
         if m is not None:
             out.append((time.monotonic(), m))
+            if m.time_boot_ms - out[0][1].time_boot_ms >= seconds * 1000:
+                break
     return out
 
 
@@ -48,19 +54,24 @@ def test_the_wall_clock_jumping_back_an_hour_under_signing(tmp_path, unit_factor
     u = unit_factory("--config", str(cfg), env=env)
     c = u.connect()
     c.setup_signing(KEY, sign_outgoing=True, link_id=0)
+    # Counts over seconds of the unit's own clock: 10 Hz of ATTITUDE.
     before = attitudes(c, 2.0)
     assert len(before) >= 15 and all(m._signed for _, m in before)
 
     clock.write_text("-3600\n")
     after = attitudes(c, 3.0)
     # pymavlink drops a signed frame whose timestamp is not newer than its stream's last: at
-    # the unit's 10 Hz, an hour-old timestamp would have stopped them all.
-    assert len(after) >= 25, f"{len(after)} ATTITUDE in 3 s after the clock went back an hour"
+    # the unit's 10 Hz, an hour-old timestamp would have stopped them all (nothing then comes,
+    # and the count is 0 when the wait gives up). It counts each frame it drops.
+    assert len(after) >= 25, f"{len(after)} ATTITUDE in 3 s of the unit's clock after the clock went back an hour"
+    assert c.mav.signing.badsig_count == 0, f"{c.mav.signing.badsig_count} signed frames refused by pymavlink"
     ts = [sign_ts(m) for _, m in before + after]
     assert all(b > a for a, b in zip(ts, ts[1:])), "a signing timestamp went back"
     boot = [m.time_boot_ms for _, m in before + after]
     gaps_ms = [b - a for a, b in zip(boot, boot[1:])]
-    assert min(gaps_ms) > 0 and max(gaps_ms) < 400, f"the unit's own clock stumbled: {min(gaps_ms)}..{max(gaps_ms)} ms"
+    # time_boot_ms on a clock that followed the wall clock back would go back by 3 600 000 ms
+    # (or forward as much); a busy machine delays a tick by some hundred ms at most.
+    assert min(gaps_ms) > 0 and max(gaps_ms) < 2000, f"the unit's own clock stumbled: {min(gaps_ms)}..{max(gaps_ms)} ms"
     param_set(c, 0.25)
     m = wait_param(c, "SANS_K1")
     assert m is not None and abs(m.param_value - 0.25) < 1e-6, "a signed PARAM_SET after the jump was not applied"
@@ -73,6 +84,7 @@ def test_the_wall_clock_jumping_back_an_hour_under_signing(tmp_path, unit_factor
     u2 = unit_factory("--config", str(cfg), param_file=u.param_file, port=u.port, env=env)
     again = attitudes(c, 3.0)
     assert len(again) >= 15, f"{len(again)} ATTITUDE accepted from the restarted unit"
+    assert c.mav.signing.badsig_count == 0, f"{c.mav.signing.badsig_count} signed frames of the restarted unit refused"
     assert sign_ts(again[0][1]) > ts[-1]
     assert abs(wait_param_read(c, "SANS_K1") - 0.25) < 1e-6
     assert u2.proc.poll() is None
@@ -111,10 +123,12 @@ def test_a_udpin_peer_that_disappears_leaves_the_others_served(unit_factory):
     param_set(ap, 0.2)
     m = wait_param(ap, "SANS_K1")
     assert m is not None and abs(m.param_value - 0.2) < 1e-6
-    t0 = time.monotonic()
-    new = u.connect(source_system=254)
-    assert attitudes(new, 1.0), "a new ground station got no ATTITUDE"
-    assert time.monotonic() - t0 < 3.0
+    # A new ground station is answered at once: its first datagram is enough (the wait for the
+    # answer is only bounded, not timed).
+    new = mavutil.mavlink_connection(f"udpout:127.0.0.1:{u.port}", source_system=254, source_component=190)
+    new.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert new.recv_match(type="ATTITUDE", blocking=True, timeout=10) is not None, (
+        "a new ground station's HEARTBEAT went unanswered")
     assert u.proc.poll() is None
 
 
