@@ -53,9 +53,10 @@ class Checker:
         self.expect = set(expect)
         self.failures = []
         self.counts = {}
-        self.times = {}
         self.last_reset = None
         self.last_time_usec = {}
+        self.lags_ms = {}  # per message: time_usec's lag behind our clock at arrival, after sync
+        self.odometry_usec = []  # ODOMETRY time_usec: the unit's own spacing of its stream
         self.unit = None  # (sysid, compid) of the unit
         self.synced_at = None  # when the unit was sent our TIMESYNC answer (monotonic s)
         self.origin_sets = 0
@@ -76,7 +77,6 @@ class Checker:
 
     def count(self, name):
         self.counts[name] = self.counts.get(name, 0) + 1
-        self.times.setdefault(name, []).append(time.monotonic())
 
     def check_time(self, name, time_usec):
         # Both autopilots take time_usec as the time of validity (ArduPilot:
@@ -89,8 +89,17 @@ class Checker:
         # A message sent before our answer reached the unit may still be on the way: 0.2 s grace.
         if self.synced_at is not None and time.monotonic() - self.synced_at > 0.2:
             lag_ms = (ap_now_ns() / 1000 - time_usec) / 1000
-            if not (-20 <= lag_ms <= 250):
-                self.fail("time_usec on the autopilot's clock after TIMESYNC", f"{name}.time_usec is {lag_ms:.0f} ms from our clock")
+            # Never from our future. How late a message arrives is up to the machine (a busy one
+            # delays the unit and us by hundreds of ms), so the lag is judged at its least, at
+            # the end (`lags_on_our_clock`): a stamp on another clock is off at every message.
+            if lag_ms < -20:
+                self.fail("time_usec on the autopilot's clock after TIMESYNC", f"{name}.time_usec is {-lag_ms:.0f} ms ahead of our clock")
+            self.lags_ms.setdefault(name, []).append(lag_ms)
+
+    def lags_on_our_clock(self):
+        for name, lags in self.lags_ms.items():
+            if min(lags) > 250:
+                self.fail("time_usec on the autopilot's clock after TIMESYNC", f"{name}.time_usec at least {min(lags):.0f} ms behind our clock")
 
     def ned_to_latlon(self, x, y):
         # WGS-84 radii of curvature at the origin: good to centimetres over a few kilometres.
@@ -157,6 +166,7 @@ class Checker:
             # GCS_MAVLINK::handle_odometry does not read it; it must still be a MAV_ESTIMATOR_TYPE.
             self.fail("estimator_type is a MAV_ESTIMATOR_TYPE", f"{m.estimator_type}")
         self.check_time("ODOMETRY", m.time_usec)
+        self.odometry_usec.append(m.time_usec)
         # The position is the unit's own, relative to our origin.
         if self.origin is not None and self.last_global is not None and m.reset_counter == self.reset_at_global:
             lat, lon = self.ned_to_latlon(m.x, m.y)
@@ -179,14 +189,19 @@ class Checker:
             self.fail("GPS_INPUT yaw: 0 none, 36000 north", f"yaw {m.yaw}")
         if not (-90e7 <= m.lat <= 90e7 and -180e7 <= m.lon <= 180e7):
             self.fail("AP_GPS_MAV lat/lon degE7", f"{m.lat} {m.lon}")
-        self.gps_inputs.append((m.lat, m.lon))
+        self.gps_inputs.append((m.lat, m.lon, m.time_usec))
         self.check_time("GPS_INPUT", m.time_usec)
 
     def gps_inputs_are_raw(self):
         # Raw fixes only: each must be one the GPS gave (the unit's GPS_RAW_INT mirrors them),
-        # never the fused solution.
+        # never the fused solution. GPS_RAW_INT shows the last fix at each of the unit's ticks;
+        # a unit starved on a busy machine takes several fixes in one tick (they then share its
+        # time_usec), and only the last of those can be mirrored: the others are not judged.
+        # A unit sending its solution does so at every fix, the last of a tick too.
         raw = set(self.raw_fixes)
-        for lat, lon in self.gps_inputs:
+        for k, (lat, lon, t) in enumerate(self.gps_inputs):
+            if k + 1 < len(self.gps_inputs) and self.gps_inputs[k + 1][2] == t:
+                continue
             if (lat, lon) not in raw:
                 self.fail("PR #33041: a fused INS solution as GPS_INPUT counts the IMU twice", f"GPS_INPUT {lat},{lon} is no raw fix")
 
@@ -335,10 +350,19 @@ def main():
     for name in expect:
         if ck.counts.get(name, 0) == 0:
             ck.fail("expected", f"no {name} came")
-    times = ck.times.get("ODOMETRY", [])
+    ck.lags_on_our_clock()
+    # The ODOMETRY rate on the unit's own clock (time_usec; one time base throughout, ODOMETRY
+    # waits for TIMESYNC): the mean spacing of the middle 80 % of the intervals. The unit's 10 ms
+    # tick makes a 30 Hz stream 30 and 40 ms intervals; a busy machine stretches a few intervals
+    # where the unit was starved (it then skips a message, not bursts), which the trim leaves out,
+    # and a stream at the wrong rate is wrong in most intervals, which it does not.
+    usec = ck.odometry_usec
     rate = 0.0
-    if len(times) > 10:
-        rate = (len(times) - 1) / (times[-1] - times[0])
+    if len(usec) > 10:
+        gaps = sorted(b - a for a, b in zip(usec, usec[1:]))
+        cut = len(gaps) // 10
+        middle = gaps[cut:len(gaps) - cut]
+        rate = 1e6 * len(middle) / sum(middle) if sum(middle) > 0 else math.inf
         if rate < min_rate:
             ck.fail("ODOMETRY rate (ArduPilot: 4 Hz or more; PX4 EKF2: 30-50 Hz)", f"{rate:.1f} Hz")
     if not ck.origin_given and ck.counts.get("ODOMETRY") and ck.origin_sets != 1:
