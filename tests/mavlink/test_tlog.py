@@ -19,12 +19,17 @@ HDG, LAT, LON = 60.0, 43.30, 5.35
 
 def test_a_mavproxy_tlog_replays_to_the_logged_heading_and_position(tmp_path):
     port = free_port()
+    # MAVProxy is told to stop by a script file that appears once its log has everything (it
+    # runs the file every second; a missing one is skipped), not after a fixed time: on a busy
+    # machine it starts and reads late. flushlogs: the log's size shows what it has read.
+    stop_script = tmp_path / "stop.scr"
     mavproxy = subprocess.Popen(
         [str(VENV_BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{port}", "--logfile=ap.tlog",
-         "--non-interactive", "--mav20", "--cmd=set requireexit 1; repeat add 9 exit"],
+         "--non-interactive", "--mav20", f"--cmd=set requireexit 1; set flushlogs 1; repeat add 1 script {stop_script}"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path,
     )
     ap = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    tlog = tmp_path / "ap.tlog"
     h = math.radians(HDG)
     mag = (0.2 * math.cos(h), -0.2 * math.sin(h), 0.45)
     sent = {"imu": 0, "gps": 0}
@@ -45,13 +50,28 @@ def test_a_mavproxy_tlog_replays_to_the_logged_heading_and_position(tmp_path):
             k += 1
             time.sleep(max(0.0, t0 + k * 0.02 - time.monotonic()))
 
-    # MAVProxy needs a moment to bind its port (and writes its log only without --no-state).
-    time.sleep(1.0)
+    # MAVProxy listens once it answers: it sends its HEARTBEAT to the address it has heard
+    # (and writes its log only without --no-state). Bounded only, not timed.
+    deadline = time.monotonic() + 60
+    while ap.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2) is None:
+        assert time.monotonic() < deadline and mavproxy.poll() is None, "MAVProxy never answered"
+        ap.mav.heartbeat_send(M.MAV_TYPE_SUBMARINE, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0)
     t = threading.Thread(target=autopilot)
     t.start()
     t.join()
+    # Everything sent is read once the log stops growing (for 3 s; MAVProxy catching up on a
+    # busy machine keeps it growing), then MAVProxy is told to exit.
+    size, still_since = -1, time.monotonic()
+    deadline = time.monotonic() + 60
+    while time.monotonic() - still_since < 3.0 and time.monotonic() < deadline:
+        now_size = tlog.stat().st_size if tlog.exists() else 0
+        if now_size != size:
+            size, still_since = now_size, time.monotonic()
+        time.sleep(0.2)
+    tmp_script = tmp_path / "stop.tmp"
+    tmp_script.write_text("exit\n")
+    tmp_script.rename(stop_script)
     mavproxy.wait(timeout=30)
-    tlog = tmp_path / "ap.tlog"
     assert tlog.exists() and tlog.stat().st_size > 10_000, "MAVProxy wrote no log"
 
     out = tmp_path / "replay.csv"
