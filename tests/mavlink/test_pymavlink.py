@@ -283,9 +283,11 @@ def test_storage_reboot_and_calibration_commands(unit_factory, tmp_path):
 
     texts = []
 
-    def collect(seconds):
+    def collect(until, seconds=10.0):
+        # Up to the first message after which `until()` holds; the wall clock only bounds the
+        # wait (on a busy machine the answer comes late, it still has to come).
         deadline = time.time() + seconds
-        while time.time() < deadline:
+        while time.time() < deadline and not until():
             m = c.recv_match(type=["STATUSTEXT", "SANS_FILTER_STATUS"], blocking=True, timeout=0.3)
             if m is not None and m.get_type() == "STATUSTEXT":
                 texts.append(m.text)
@@ -294,17 +296,17 @@ def test_storage_reboot_and_calibration_commands(unit_factory, tmp_path):
 
     statuses = []
     assert command(c, L.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == L.MAV_RESULT_ACCEPTED
-    collect(1.5)
+    collect(lambda: any("filter restarted" in t for t in texts) and any(s.aligned == 0 for s in statuses))
     assert any("filter restarted" in t for t in texts), texts
     # A restarted filter calibrates again: not aligned for its first 20 s (4 s at 5x).
     assert any(s.aligned == 0 for s in statuses), [s.aligned for s in statuses]
     assert command(c, L.MAV_CMD_PREFLIGHT_CALIBRATION, 1).result == L.MAV_RESULT_ACCEPTED
-    collect(0.5)
+    collect(lambda: any("gyro calibration" in t for t in texts))
     assert any("gyro calibration" in t for t in texts), texts
     assert command(c, L.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1).result == L.MAV_RESULT_UNSUPPORTED
     # A rejected set is announced.
     c.mav.param_set_send(c.target_system, c.target_component, b"SANS_K1", 99.0, REAL32)
-    collect(1.0)
+    collect(lambda: any("SANS_K1" in t and "out of" in t for t in texts))
     assert any("SANS_K1" in t and "out of" in t for t in texts), texts
 
 

@@ -34,10 +34,12 @@ def param_set(c, value, name=b"SANS_K1"):
     c.mav.param_set_send(c.target_system, c.target_component, name, value, REAL32)
 
 
-def texts(c, seconds=1.0):
+def texts(c, until, seconds=10.0):
+    """The STATUSTEXTs up to the first after which `until(seen)` holds; `seconds` of the wall
+    clock only bound the wait (a busy machine delays them, it does not judge the unit)."""
     seen = []
     deadline = time.time() + seconds
-    while time.time() < deadline:
+    while time.time() < deadline and not until(seen):
         m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
         if m is not None:
             seen.append(m.text)
@@ -62,7 +64,7 @@ def test_unsigned_and_wrongly_signed_param_sets_are_refused(tmp_path, unit_facto
     bad = u.connect(source_system=251)
     bad.setup_signing(WRONG, sign_outgoing=True, link_id=0)
     param_set(bad, 0.3)
-    seen = texts(good, 1.5)
+    seen = texts(good, lambda seen: any("unsigned" in t for t in seen) and any("wrong signature" in t for t in seen))
     assert abs(read_k1(good) - before) < 1e-6, "a refused PARAM_SET changed the value"
     assert any("unsigned" in t for t in seen), seen
     assert any("wrong signature" in t for t in seen), seen
@@ -107,7 +109,7 @@ def test_a_frame_replayed_after_a_restart_is_refused(tmp_path, unit_factory):
     # The old frame, byte for byte, before anything else signed on its stream: only the saved
     # timestamps can tell it is old (it is less than a minute old).
     c2.write(recorded)
-    seen = texts(c2, 1.5)
+    seen = texts(c2, lambda seen: any("replayed" in t for t in seen))
     assert abs(read_k1(c2) - 0.25) < 1e-6, "the replayed PARAM_SET was applied"
     assert any("replayed" in t for t in seen), seen
 
