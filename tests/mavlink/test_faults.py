@@ -135,18 +135,37 @@ def test_a_udpin_peer_that_disappears_leaves_the_others_served(unit_factory):
 def test_a_ground_station_that_goes_away_and_comes_back_on_udpout(unit_factory):
     """The unit sends to a fixed address (udpout, QGroundControl's 14550 style) where nobody
     listens at first, then a ground station comes, goes (its port closed: the kernel answers
-    with ICMP port unreachable) and comes back on the same port: each time it listens it gets
-    HEARTBEATs within 2 s, and the unit never stops."""
+    with ICMP port unreachable) and comes back on the same port: each time it listens the unit
+    sends to it within 2 s of the unit's own clock, HEARTBEATs among it, and never stops."""
     port = free_port()
     u = unit_factory(link=f"udpout:127.0.0.1:{port}")
     time.sleep(2.0)  # nobody there
     for visit in range(2):
         assert u.proc.poll() is None, "the unit stopped while nobody listened"
         gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
-        t0 = time.monotonic()
-        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)
-        assert hb is not None, f"visit {visit}: no HEARTBEAT in 5 s"
-        assert time.monotonic() - t0 < 2.0, f"visit {visit}: first HEARTBEAT after {time.monotonic() - t0:.1f} s"
+        t_bind = time.monotonic()
+        # How soon the unit sends to the port once it is open, on the unit's own clock: the
+        # first ATTITUDE's time_boot_ms against the unit's time at the bind. Datagrams sent
+        # before the bind are dropped by the kernel, so that one was sent after it; a unit that
+        # backed off after the port refused its datagrams sends it late. The unit's time at the
+        # bind: monotonic time less its boot, the boot estimated from the promptest of many
+        # ATTITUDE (arrival less time_boot_ms), so a test late to read them does not count.
+        first = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=10.0)
+        assert first is not None, f"visit {visit}: no ATTITUDE in 10 s"
+        boots = [time.monotonic() - first.time_boot_ms / 1000]
+        hb = None
+        while len(boots) < 20:
+            m = gcs.recv_match(type=["ATTITUDE", "HEARTBEAT"], blocking=True, timeout=5.0)
+            assert m is not None, f"visit {visit}: telemetry stopped"
+            if m.get_type() == "ATTITUDE":
+                boots.append(time.monotonic() - m.time_boot_ms / 1000)
+            else:
+                hb = m
+        hb = hb or gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)
+        assert hb is not None, f"visit {visit}: no HEARTBEAT"
+        late_s = first.time_boot_ms / 1000 - (t_bind - min(boots))
+        assert late_s < 2.0, f"visit {visit}: the first ATTITUDE sent {late_s:.2f} s of the unit's clock after the port opened"
+        print(f"udpout visit {visit}: first ATTITUDE sent {late_s:.3f} s of the unit's clock after the port opened")
         gcs.target_system, gcs.target_component = hb.get_srcSystem(), hb.get_srcComponent()
         param_set(gcs, 0.3 + 0.1 * visit)
         m = wait_param(gcs, "SANS_K1")
