@@ -640,10 +640,35 @@ def test_a_water_speed_log_stuck_at_zero_is_announced_and_dead_reckoned_through(
     healthy = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
     assert healthy and all(m.onboard_control_sensors_health & speed_bit for m in healthy)
 
-    feeder.gps = False
-    feeder.log_stuck = True
-    msgs = watch(c, 3.0)
-    assert "water speed log stuck at 0.00 m/s, using 3.00 m/s" in texts(msgs), texts(msgs)
+    said = "water speed log stuck at 0.00 m/s, using 3.00 m/s"
+    # The unit judges a drop stuck only if it comes on time, within 1.25 s of the last reading
+    # by arrival (a zero that comes late is a wheel that stopped). On a busy machine the test's
+    # playback, or the unit's reading of it, can be that late: then, and only when the feeder's
+    # send times or the unit's own ticks show such a stall, the wheel turns again, and the
+    # stop is tried once more (3 times at most). A unit that misses an on-time drop fails.
+    for attempt in range(3):
+        with feeder.lock:
+            n0 = len(feeder.headings)
+        feeder.gps = False
+        feeder.log_stuck = True
+        msgs = watch(c, 5.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "stuck" in m.text)
+        if said in texts(msgs):
+            break
+        with feeder.lock:
+            sent = [t for t, _ in feeder.headings[max(n0 - 1, 0):n0 + 2]]
+        feeder_gap_s = max((b - a for a, b in zip(sent, sent[1:])), default=0.0)
+        ticks = [m.time_boot_ms for _, m in of(msgs, "ATTITUDE")]
+        unit_gap_s = max((b - a for a, b in zip(ticks, ticks[1:])), default=0) / 1000
+        assert feeder_gap_s > 1.0 or unit_gap_s > 1.0, (
+            f"not judged stuck, the drop on time (epochs {feeder_gap_s:.2f} s apart, the unit's ticks at most "
+            f"{unit_gap_s:.2f} s): {texts(msgs)}")
+        print(f"attempt {attempt}: the drop came late (epochs {feeder_gap_s:.2f} s, ticks {unit_gap_s:.2f} s apart)")
+        feeder.log_stuck = False
+        feeder.gps = True
+        watch(c, 5.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "turning" in m.text)
+        watch(c, 1.0)
+    assert said in texts(msgs), texts(msgs)
+    msgs += watch(c, 2.5)  # what the unit says while stuck
     t_said = next(t for t, m in of(msgs, "STATUSTEXT") if "stuck" in m.text)
     later = [m for t, m in msgs if t > t_said + 0.1]
     stat = [m for m in later if m.get_type() == "SYS_STATUS"]
