@@ -15,9 +15,11 @@ failed. It runs for --duration seconds.
 """
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -260,6 +262,13 @@ def main():
     min_rate = a.min_rate if a.min_rate is not None else (4.0 if a.autopilot == "ardupilot" else 25.0)
 
     conn = mavutil.mavlink_connection(a.connect, source_system=a.sysid, source_component=1)
+    # A deep receive queue: on a busy machine we read late, and a datagram dropped on a full
+    # queue may be the one surface fix the unit sends. SO_RCVBUFFORCE needs root; SO_RCVBUF is
+    # capped at net.core.rmem_max. Frames lost all the same are counted (sequence numbers).
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        with contextlib.suppress(OSError, TypeError):
+            conn.port.setsockopt(socket.SOL_SOCKET, opt, 8 << 20)
+            break
     kind = M.MAV_AUTOPILOT_ARDUPILOTMEGA if a.autopilot == "ardupilot" else M.MAV_AUTOPILOT_PX4
     start = time.monotonic()
     next_hb = 0.0
@@ -380,6 +389,7 @@ def main():
         "estimator_types": sorted(ck.estimator_types),
         "pos_err_m": [round(min(ck.pos_errs_m), 3), round(max(ck.pos_errs_m), 3)] if ck.pos_errs_m else None,
         "px4_timesync_offset_ms": round(px4_offsets[-1], 3) if px4_offsets else None,
+        "frames_lost": conn.mav_loss,
         "failures": ck.failures,
     }
     text = json.dumps(report, indent=2)
