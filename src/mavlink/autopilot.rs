@@ -95,6 +95,13 @@ const ORIGIN_REQUESTS: u32 = 3;
 /// TIMESYNC requests before the autopilot is taken not to answer.
 const TIMESYNC_REQUESTS: u32 = 3;
 const REQUEST_PERIOD_US: u64 = 1_000_000;
+/// Once the clock is settled, a TIMESYNC exchange this often, µs: an autopilot that rebooted
+/// between two heartbeats (its boot clock back at 0), or whose clock jumped, is found by its
+/// answer, and the stamps follow its clock.
+const RESYNC_PERIOD_US: u64 = 10_000_000;
+/// An offset that moves this much from one exchange to the next is a jump of the autopilot's
+/// clock, not drift or the link's jitter, µs.
+const CLOCK_JUMP_US: i64 = 1_000_000;
 /// A position that moves this much more than its velocity says between two ODOMETRY is a
 /// reset (a GPS fix after a dive), m.
 const JUMP_M: f64 = 3.0;
@@ -125,6 +132,13 @@ pub struct Feed {
     last_delta_us: Option<u64>,
     last_euler: Option<Vector3<f64>>,
     last_fix_t_s: Option<f64>,
+    next_resync_us: u64,
+    /// The autopilot's clock in its last TIMESYNC answer, ns: a boot clock only goes back
+    /// when it reboots.
+    last_autopilot_ns: Option<i64>,
+    /// The origin the autopilot had before it was lost or rebooted: given back to it if it
+    /// comes back with none, so that the positions it gets do not move.
+    previous_origin: Option<GeoPoint>,
 }
 
 /// Texts the feed wants said (the component's STATUSTEXT).
@@ -146,6 +160,9 @@ impl Default for Feed {
             last_delta_us: None,
             last_euler: None,
             last_fix_t_s: None,
+            next_resync_us: 0,
+            last_autopilot_ns: None,
+            previous_origin: None,
         }
     }
 }
@@ -158,6 +175,26 @@ impl Feed {
 
     fn timesync_done(&self) -> bool {
         self.clock_offset_us.is_some() || self.timesync_requests >= TIMESYNC_REQUESTS
+    }
+
+    /// The autopilot came back after a silence (a link dropped and restored), or rebooted:
+    /// read its origin again (a rebooted ArduPilot has none until it is given one) and sync
+    /// its clock again before anything more goes out, and step `reset_counter`, since what it
+    /// gets next does not continue what it got last.
+    pub fn restart_handshake(&mut self) {
+        if let Origin::Known(p) = self.origin {
+            self.previous_origin = Some(p);
+        }
+        self.origin = Origin::Asking { requests: 0 };
+        self.clock_offset_us = None;
+        self.last_autopilot_ns = None;
+        self.timesync_requests = 0;
+        self.timesync_pending_ns = None;
+        self.next_request_us = 0;
+        self.reset_counter = self.reset_counter.wrapping_add(1);
+        self.last_odometry = None;
+        self.last_delta_us = None;
+        self.last_euler = None;
     }
 
     /// A message from the autopilot (system `sysid`, component 1).
@@ -182,6 +219,15 @@ impl Feed {
                             "autopilot EKF origin changed".into(),
                         ));
                     }
+                    _ if self.previous_origin.is_some_and(|q| q != p) => {
+                        // Back with another origin than it had: our positions follow it
+                        // (`reset_counter` was stepped when it was lost).
+                        self.origin = Origin::Known(p);
+                        texts.push((
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "autopilot EKF origin changed".into(),
+                        ));
+                    }
                     _ => {
                         self.origin = Origin::Known(p);
                         texts.push((
@@ -196,12 +242,36 @@ impl Feed {
                 let rtt_ns = now_ns - t.ts1;
                 // The autopilot read its clock halfway through the round trip.
                 let offset_ns = t.tc1 - (t.ts1 + now_ns) / 2;
-                self.clock_offset_us = Some(offset_ns / 1000);
+                let offset_us = offset_ns / 1000;
                 self.timesync_pending_ns = None;
-                texts.push((
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    format!("timesync: rtt {:.1} ms", rtt_ns as f64 * 1e-6),
-                ));
+                if self.last_autopilot_ns.is_some_and(|last| t.tc1 < last) {
+                    // A boot clock that went back: a reboot between two heartbeats.
+                    texts.push((
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "autopilot rebooted: reading its origin again".into(),
+                    ));
+                    self.restart_handshake();
+                }
+                match self.clock_offset_us {
+                    None => texts.push((
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        format!("timesync: rtt {:.1} ms", rtt_ns as f64 * 1e-6),
+                    )),
+                    // Forward, or back less than the time since the last answer: the clock
+                    // stalled or jumped (a SITL starved of CPU lost 1.8 s in 10 s here).
+                    // Followed, and said.
+                    Some(old) if (offset_us - old).abs() > CLOCK_JUMP_US => texts.push((
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        format!(
+                            "autopilot clock jumped {:+.1} s",
+                            (offset_us - old) as f64 * 1e-6
+                        ),
+                    )),
+                    // Drift: followed quietly.
+                    Some(_) => {}
+                }
+                self.last_autopilot_ns = Some(t.tc1);
+                self.clock_offset_us = Some(offset_us);
             }
             _ => {}
         }
@@ -229,8 +299,13 @@ impl Feed {
         }
         if now_us >= self.next_request_us {
             self.next_request_us = now_us + REQUEST_PERIOD_US;
-            if !self.timesync_done() {
-                self.timesync_requests += 1;
+            // Until settled, once a second; then every RESYNC_PERIOD_US, if it answers at all.
+            let resync = self.clock_offset_us.is_some() && now_us >= self.next_resync_us;
+            if !self.timesync_done() || resync {
+                if self.clock_offset_us.is_none() {
+                    self.timesync_requests += 1;
+                }
+                self.next_resync_us = now_us + RESYNC_PERIOD_US;
                 let ts1 = (now_us * 1000) as i64;
                 self.timesync_pending_ns = Some(ts1);
                 out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
@@ -243,7 +318,8 @@ impl Feed {
             match self.origin {
                 Origin::Asking { requests } if requests >= ORIGIN_REQUESTS => {
                     // No answer: the autopilot has no origin. Give it ours, once we have one.
-                    if let Some(o) = nav.origin {
+                    // One it had before it was lost comes first: its positions stay put.
+                    if let Some(o) = self.previous_origin.or(nav.origin) {
                         out.push(set_origin(sysid, &o, self.stamp(now_us)));
                         self.origin = Origin::Set { requests: 0 };
                         texts.push((
@@ -1095,6 +1171,181 @@ mod tests {
             (at(0.9), at(1.0), at(1.9), at(2.0), at(2.9)),
             (0, 1, 1, 2, 2)
         );
+    }
+
+    /// The TIMESYNC request among `out`, answered by an autopilot whose clock reads
+    /// `ap_clock_us` when it answers, 2 ms later.
+    fn answer_timesync(feed: &mut Feed, out: &[MavMessage], ap_clock_us: i64, now_us: u64) -> bool {
+        let Some(ts1) = out.iter().find_map(|m| match m {
+            MavMessage::TIMESYNC(t) if t.tc1 == 0 => Some(t.ts1),
+            _ => None,
+        }) else {
+            return false;
+        };
+        let reply = TIMESYNC_DATA {
+            tc1: ap_clock_us * 1000,
+            ts1,
+            target_system: 0,
+            target_component: 0,
+        };
+        feed.handle(&MavMessage::TIMESYNC(reply), now_us, &mut Vec::new());
+        true
+    }
+
+    fn origin_msg(o: &GeoPoint) -> MavMessage {
+        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+            latitude: (o.lat_deg * 1e7).round() as i32,
+            longitude: (o.lon_deg * 1e7).round() as i32,
+            altitude: (o.alt_m * 1e3).round() as i32,
+            time_usec: 0,
+        })
+    }
+
+    #[test]
+    fn the_clock_is_synced_again_every_10_s_and_follows_drift() {
+        let origin = nav_at(0.0, 0.0).origin.unwrap();
+        let mut feed = Feed {
+            origin: Origin::Known(origin),
+            ..Feed::default()
+        };
+        // The autopilot's clock 100 s ahead of ours and 0.5 % slow (a SITL behind real
+        // time on a loaded machine, seen here: 1.4 s in 250 s).
+        // At 30 s it stalls for 1.8 s, as a starved SITL does: followed, not a reboot.
+        let ap = |us: u64| {
+            100_000_000 + (us as f64 * 0.995) as i64 - if us > 30_000_000 { 1_800_000 } else { 0 }
+        };
+        let mut syncs = 0;
+        for k in 0..6000 {
+            let us = k * 10_000 + 1;
+            let out = feed.tick(
+                &cfg(),
+                7,
+                us,
+                us,
+                &nav_at(us as f64 * 1e-6, 0.0),
+                &mut Vec::new(),
+            );
+            if answer_timesync(&mut feed, &out, ap(us + 1000), us + 2000) {
+                syncs += 1;
+            }
+        }
+        // At 0 s, then every 10 s: 6 in 60 s, the last at 50 s, when the clock was 0.25 s
+        // behind ours.
+        assert_eq!(syncs, 6);
+        let off = feed.clock_offset_us.unwrap();
+        assert!(
+            (off - (100_000_000 - 250_000 - 1_800_000)).abs() < 2_000,
+            "{off}"
+        );
+        assert_eq!(feed.reset_counter, 0, "drift and a stall are no reset");
+        assert!(matches!(feed.origin, Origin::Known(_)));
+    }
+
+    #[test]
+    #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: see set_origin
+    fn an_autopilot_that_rebooted_gets_its_origin_back_and_a_reset() {
+        let ours = nav_at(0.0, 0.0).origin.unwrap();
+        // Its origin was another one (set by someone else before the unit came).
+        let mut feed = Feed::default();
+        let south = LocalFrame::new(ours).to_geo([-100.0, 0.0, 0.0]);
+        feed.handle(&origin_msg(&south), 0, &mut Vec::new());
+        // As the message carries it (1e-7°, mm).
+        let Origin::Known(theirs) = feed.origin else {
+            panic!()
+        };
+        let mut feed = Feed {
+            origin: Origin::Known(theirs),
+            clock_offset_us: Some(500_000_000),
+            ..Feed::default()
+        };
+        let mut sent = Vec::new();
+        let mut rebooted_at = None;
+        for k in 0..2000 {
+            let us = 5_000_000 + k * 10_000;
+            let mut texts = Vec::new();
+            let out = feed.tick(
+                &cfg(),
+                7,
+                us,
+                us,
+                &nav_at(us as f64 * 1e-6, 0.0),
+                &mut texts,
+            );
+            // It rebooted at 8 s: its clock restarted at 0.
+            let ap_us = if us < 8_000_000 {
+                us as i64 + 500_000_000
+            } else {
+                us as i64 - 8_000_000
+            };
+            answer_timesync(&mut feed, &out, ap_us, us + 1000);
+            if rebooted_at.is_none() && matches!(feed.origin, Origin::Asking { .. }) {
+                rebooted_at = Some(us);
+            }
+            sent.extend(out.into_iter().map(|m| (us, m)));
+        }
+        // Found at the exchange of 15 s, its clock reading 7 s where it read 505 s at 5 s;
+        // the clock is the new one.
+        assert_eq!(rebooted_at, Some(15_000_000));
+        assert!((feed.clock_offset_us.unwrap() + 8_000_000).abs() < 2_000);
+        // It had no origin (three requests unanswered): it gets back the one it had, not ours.
+        let sets: Vec<_> = sent
+            .iter()
+            .filter_map(|(us, m)| match m {
+                MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => Some((*us, o.latitude)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(sets.len(), 1, "{sets:?}");
+        assert_eq!(sets[0].1, (theirs.lat_deg * 1e7).round() as i32);
+        feed.handle(&origin_msg(&theirs), 25_000_000, &mut Vec::new());
+        assert_eq!(feed.origin, Origin::Known(theirs));
+        assert_eq!(feed.reset_counter, 1);
+        // No ODOMETRY from the exchange that found the reboot until the origin is seen again
+        // (the loop's autopilot never answers the requests).
+        assert!(!sent
+            .iter()
+            .any(|(us, m)| *us > 15_000_000 && matches!(m, MavMessage::ODOMETRY(_))));
+    }
+
+    #[test]
+    #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: see set_origin
+    fn a_link_restored_reads_the_origin_again_and_never_sets_it() {
+        let ours = nav_at(0.0, 0.0).origin.unwrap();
+        let mut feed = Feed {
+            origin: Origin::Known(ours),
+            clock_offset_us: Some(0),
+            ..Feed::default()
+        };
+        feed.restart_handshake();
+        assert_eq!(feed.reset_counter, 1);
+        let mut sent = Vec::new();
+        for k in 0..300 {
+            let us = 20_000_000 + k * 10_000;
+            let out = feed.tick(
+                &cfg(),
+                7,
+                us,
+                us,
+                &nav_at(us as f64 * 1e-6, 0.0),
+                &mut Vec::new(),
+            );
+            answer_timesync(&mut feed, &out, us as i64, us + 1000);
+            // It still has its origin and answers the first request.
+            if out.iter().any(|m| matches!(m, MavMessage::COMMAND_LONG(_))) {
+                feed.handle(&origin_msg(&ours), us + 1000, &mut Vec::new());
+            }
+            sent.extend(out);
+        }
+        assert_eq!(count(&sent, 48), 0, "the origin is not set again");
+        assert_eq!(count(&sent, COMMAND_LONG_DATA::ID), 1);
+        let odo: Vec<_> = sent
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o.reset_counter),
+                _ => None,
+            })
+            .collect();
+        assert!(odo.len() > 20 && odo.iter().all(|&r| r == 1), "{odo:?}");
     }
 
     #[test]

@@ -117,6 +117,9 @@ pub struct Component {
     pub feed: Feed,
     /// When the autopilot of our system last sent a heartbeat, µs.
     autopilot_seen_us: Option<u64>,
+    /// The autopilot of our system went silent for AUTOPILOT_TIMEOUT_US: when it is heard
+    /// again, the feed's handshake starts over.
+    autopilot_lost: bool,
     /// Messages for the autopilot made between ticks (GPS_INPUT of a raw fix).
     feed_queue: Vec<MavMessage>,
     /// When the state handed to `tick` was valid, on the unit's clock, µs (the caller knows);
@@ -173,6 +176,7 @@ impl Component {
             warned_several: false,
             feed: Feed::default(),
             autopilot_seen_us: None,
+            autopilot_lost: false,
             feed_queue: Vec::new(),
             state_valid_us: None,
             received_dropped: 0,
@@ -524,6 +528,15 @@ impl Component {
         if let MavMessage::HEARTBEAT(hb) = msg {
             if self.is_our_autopilot(h) && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
                 self.autopilot_seen_us = Some(now_us);
+                if std::mem::take(&mut self.autopilot_lost) {
+                    // A link restored, or an autopilot back from a reboot: its origin and
+                    // clock may not be what they were.
+                    self.feed.restart_handshake();
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "autopilot back: reading its origin again",
+                    );
+                }
             }
         }
         match msg {
@@ -723,6 +736,10 @@ impl Component {
             .is_some_and(|t| now_us.saturating_sub(t) > AUTOPILOT_TIMEOUT_US)
         {
             self.autopilot_seen_us = None;
+            if self.id.mode == Mode::Peripheral {
+                self.autopilot_lost = true;
+                self.say(MavSeverity::MAV_SEVERITY_WARNING, "autopilot lost");
+            }
         }
         if self.feeding() {
             let cfg = FeedConfig::from_params(&self.params);
