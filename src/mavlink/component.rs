@@ -862,6 +862,33 @@ mod tests {
     }
 
     #[test]
+    fn an_autopilot_heard_again_after_the_timeout_starts_the_feeds_handshake_over() {
+        let mut c = Component::new(Identity::peripheral(Some(7), 200), Params::default());
+        let (h, m) = autopilot_heartbeat(7);
+        for t in 0..3u64 {
+            c.handle(&h, &m, 0, t * 1_000_000, &nav());
+            c.tick(t * 1_000_000, &nav());
+        }
+        assert_eq!(c.feed.reset_counter, 0);
+        // Silent 5 s (a link cut): lost once, then heard again.
+        for t in 3..8u64 {
+            c.tick(t * 1_000_000, &nav());
+        }
+        assert!(c.autopilot_lost && !c.feeding());
+        assert_eq!(c.feed.reset_counter, 0, "nothing changes until it is back");
+        c.handle(&h, &m, 0, 8_000_000, &nav());
+        assert!(!c.autopilot_lost && c.feeding());
+        assert_eq!(c.feed.reset_counter, 1);
+        assert_eq!(
+            c.feed.origin,
+            super::super::autopilot::Origin::Asking { requests: 0 }
+        );
+        // Its next heartbeats are nothing new.
+        c.handle(&h, &m, 0, 9_000_000, &nav());
+        assert_eq!(c.feed.reset_counter, 1);
+    }
+
+    #[test]
     fn every_command_for_us_is_acked_with_its_raw_id() {
         let mut c = Component::new(Identity::peripheral(Some(1), 200), Params::default());
         let gcs = MavHeader {
