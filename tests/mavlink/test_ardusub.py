@@ -1,0 +1,515 @@
+"""The unit as the external navigation of a real ArduSub (SITL, tests/mavlink/sitl.py): its EKF3
+takes the unit's ODOMETRY or VISION_POSITION_DELTA, set up as a BlueROV2 owner sets it up for a
+DVL, through the AUV's first dive and surfacing.
+
+Both run at 1x real time. The unit stamps ODOMETRY on its own wall clock moved onto the
+autopilot's by TIMESYNC, whatever its --speedup (its simulation runs faster, its MAVLink clock
+does not); a SITL at --speedup X runs its clock X times faster than that, so the stamps would
+drift from the autopilot's by (X - 1) seconds a second and the test would check the autopilot's
+timestamp correction rather than the unit. The cost is the scenario's own schedule: its first
+dive is sim 90 s to 210 s, the ascent to 235 s, the first fix after it about 229 s, so a run is
+250 s. The variants run at once (one SITL and one unit each, some 10 % of a core a pair), and the
+test's thresholds are on the autopilot's and the unit's own timestamps, never on the wall."""
+
+import json
+import math
+import statistics
+import subprocess
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from conftest import BIN, ROOT, mavutil
+from sitl import EXTERNAL_NAV, Recorder, Sitl, UdpRelay, free_udp_port
+
+RUN_S = 245  # simulated = wall seconds of the unit: the first dive and its surfacing fix
+AP_TYPES = ["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EKF_STATUS_REPORT", "STATUSTEXT", "HEARTBEAT",
+            "GPS_GLOBAL_ORIGIN"]
+UNIT_TYPES = ["ODOMETRY", "VISION_POSITION_DELTA", "SET_GPS_GLOBAL_ORIGIN", "GLOBAL_POSITION_INT", "STATUSTEXT",
+              "HEARTBEAT", "COMMAND_LONG", "TIMESYNC"]
+# EKF_STATUS_REPORT flags (EKF_STATUS_FLAGS).
+ATTITUDE, VEL_HORIZ, POS_REL, POS_ABS, CONST_POS = 0x1, 0x2, 0x8, 0x10, 0x80
+
+
+def config(tmp_path, name, extra):
+    """configs/ardusub.toml with the `extra` parameter lines in place of the file's own."""
+    keys = {line.split("=")[0].strip() for line in extra.splitlines()}
+    lines = (ROOT / "configs" / "ardusub.toml").read_text().splitlines()
+    text = "\n".join(line for line in lines if line.split("=")[0].strip() not in keys) + "\n" + extra
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+class Pair:
+    """An ArduSub SITL configured for external navigation and a `sans run --peripheral` fed
+    from its SERIAL1 over UDP (as a MAVLink router's extra endpoint), plus the test's own link
+    to each: SERIAL0 of the SITL (TCP), a second udpin of the unit."""
+
+    def __init__(self, tmp_path, name, sysid, ap_params, unit_params=""):
+        self.name = name
+        self.dir = tmp_path / name
+        self.dir.mkdir()
+        self.unit_port, self.gcs_port = free_udp_port(), free_udp_port()
+        self.sitl = Sitl(self.dir, f"udpclient:127.0.0.1:{self.unit_port}", sysid=sysid)
+        self.ap_params = {**EXTERNAL_NAV, **ap_params}
+        self.cfg = config(self.dir, "unit", unit_params)
+        self.unit = None
+        self.relative = ap_params.get("EK3_SRC1_POSXY") == 0  # relative aiding: no absolute position
+
+    def start(self, duration_s=RUN_S):
+        self.sitl.configure(self.ap_params)
+        self.ap = Recorder(self.sitl.c, AP_TYPES, reconnect=self.sitl.connect)
+        self.unit = subprocess.Popen(
+            [str(BIN), "run", "--sim", "auv-survey", "--peripheral", "--config", str(self.cfg),
+             "--link", f"udpin:127.0.0.1:{self.unit_port}", "--link", f"udpin:127.0.0.1:{self.gcs_port}",
+             "--param-file", str(self.dir / "params.toml"), "--duration", str(duration_s)],
+            stderr=open(self.dir / "unit.err", "w"),
+        )
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.gcs_port}", source_system=254,
+                                          source_component=190)
+        self.me = Recorder(conn, UNIT_TYPES)
+        return self
+
+    def wait(self, duration_s=RUN_S):
+        # A bound only: the unit stops itself at --duration of its simulated (= wall) time.
+        self.unit.wait(timeout=duration_s + 120)
+
+    def stop(self):
+        for r in ("ap", "me"):
+            if hasattr(self, r):
+                getattr(self, r).stop()
+        if self.unit is not None and self.unit.poll() is None:
+            self.unit.kill()
+            self.unit.wait()
+        self.sitl.stop()
+
+
+def interp(track, t):
+    """The (x, y) of `track` [(t, x, y)], sorted by t, at t; None outside it."""
+    lo, hi = 0, len(track) - 1
+    if not track or t < track[0][0] or t > track[-1][0]:
+        return None
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if track[mid][0] <= t:
+            lo = mid
+        else:
+            hi = mid
+    (t0, x0, y0), (t1, x1, y1) = track[lo], track[hi]
+    f = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
+    return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+
+
+def ned_of(lat_e7, lon_e7, origin):
+    """North, east of a position from the autopilot's origin (flat earth: tens of metres)."""
+    lat0, lon0 = origin.latitude * 1e-7, origin.longitude * 1e-7
+    r = 6378137.0
+    n = math.radians(lat_e7 * 1e-7 - lat0) * r
+    e = math.radians(lon_e7 * 1e-7 - lon0) * r * math.cos(math.radians(lat0))
+    return n, e
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else float("nan")
+
+
+def summarise(p: Pair):
+    """What the autopilot and the unit showed, in numbers, on their own clocks (ms of the
+    autopilot's boot: ODOMETRY's time_usec is on it after TIMESYNC)."""
+    ap_texts = [t for _, t in p.ap.texts(comp=1)]
+    unit_texts = [t for _, t in p.me.texts(comp=200)]
+    odo = [m for _, m in p.me.of("ODOMETRY", comp=200)]
+    track = sorted((m.time_usec * 1e-3, m.x, m.y) for m in odo)
+    resets = []  # (autopilot ms, jump m) where the unit stepped reset_counter
+    for a, b in zip(odo, odo[1:]):
+        if b.reset_counter != a.reset_counter:
+            resets.append((b.time_usec * 1e-3, math.hypot(b.x - a.x, b.y - a.y), b.reset_counter))
+    depth = [(m.time_usec * 1e-3, m.z) for m in odo]
+    # The autopilot's own position (component 1 only: it also routes the unit's messages).
+    lpn = [m for _, m in p.ap.of("LOCAL_POSITION_NED", comp=1)]
+    settle_ms = 3000  # after a reset the EKF's output predictor takes a moment to follow
+
+    def near_reset(t):
+        return any(0 <= t - r < settle_ms for r, _, _ in resets)
+
+    diffs, diffs_reset = [], []
+    for m in lpn:
+        q = interp(track, m.time_boot_ms)
+        if q is None:
+            continue
+        d = math.hypot(m.x - q[0], m.y - q[1])
+        (diffs_reset if near_reset(m.time_boot_ms) else diffs).append(d)
+    origin_msgs = [m for _, m in p.me.of("SET_GPS_GLOBAL_ORIGIN", comp=200)]
+    gpi_diffs = []
+    ap_origins = [m for _, m in p.ap.of("GPS_GLOBAL_ORIGIN", comp=1)]
+    ap_origin = ap_origins[-1] if ap_origins else None
+    if ap_origin is not None:
+        for _, m in p.ap.of("GLOBAL_POSITION_INT", comp=1):
+            q = interp(track, m.time_boot_ms)
+            if q is not None and not near_reset(m.time_boot_ms):
+                n, e = ned_of(m.lat, m.lon, ap_origin)
+                gpi_diffs.append(math.hypot(n - q[0], e - q[1]))
+    # The feed's window on the autopilot's clock: from its first message to its last.
+    feed_ms = [m.time_usec * 1e-3 for m in odo] or [
+        m.time_usec * 1e-3 for _, m in p.me.of("VISION_POSITION_DELTA", comp=200)]
+    arrivals = [(t, m.time_boot_ms) for t, m in p.ap.of("LOCAL_POSITION_NED", comp=1)]
+
+    def ap_ms(t):
+        near = min(arrivals, key=lambda a: abs(a[0] - t), default=None)
+        return None if near is None else near[1] + (t - near[0]) * 1e3
+
+    last_feed_ms = max(feed_ms, default=None)
+    ekf = [m for t, m in p.ap.of("EKF_STATUS_REPORT", comp=1)
+           if last_feed_ms is not None and ap_ms(t) <= last_feed_ms]
+    ekf_after_end = [(ap_ms(t), m.flags) for t, m in p.ap.of("EKF_STATUS_REPORT", comp=1)
+                     if last_feed_ms is not None and ap_ms(t) > last_feed_ms]
+    want = ATTITUDE | VEL_HORIZ | POS_REL | (0 if p.relative else POS_ABS)
+    first_good = next((i for i, m in enumerate(ekf) if m.flags & want == want and not m.flags & CONST_POS), None)
+    after = ekf[first_good:] if first_good is not None else []
+    # The clock: ODOMETRY's stamp against the autopilot's LOCAL_POSITION_NED stamps, each less
+    # its arrival here on loopback: the two clocks' difference, ms.
+    clock = []
+    for t, m in p.me.of("ODOMETRY", comp=200)[::10]:
+        near = min(arrivals, key=lambda a: abs(a[0] - t), default=None)
+        if near is not None and abs(near[0] - t) < 0.2:
+            clock.append((m.time_usec * 1e-3 - t * 1e3) - (near[1] - near[0] * 1e3))
+    ap_rate = ((arrivals[-1][1] - arrivals[0][1]) * 1e-3 / (arrivals[-1][0] - arrivals[0][0])
+               if len(arrivals) > 1 else None)
+    texts_at = [(ap_ms(t), x) for t, x in p.ap.texts(comp=1)]
+    unit_texts_at = [(ap_ms(t), x) for t, x in p.me.texts(comp=200)]
+    deltas = p.me.of("VISION_POSITION_DELTA", comp=200)
+    first_delta_ms = deltas[0][1].time_usec * 1e-3 if deltas else None
+    relative = next((ms for ms, x in texts_at if x == "EKF3 IMU0 started relative aiding"), None)
+    stopped = next((ms for ms, x in texts_at if x == "EKF3 IMU0 stopped aiding" and ms > (last_feed_ms or 0)), None)
+    flags_dropped = next((ms for ms, f in ekf_after_end if f & POS_REL == 0), None)
+    joined = next((t for t, x in p.me.texts(comp=200) if x.startswith("joined system")), None)
+    heartbeats = [m for t, m in p.me.of("HEARTBEAT", comp=200) if joined is not None and t > joined + 0.5]
+    (p.dir / "raw.json").write_text(json.dumps({
+        "odometry": [(m.time_usec * 1e-3, m.x, m.y, m.z, m.reset_counter) for m in odo],
+        "lpn": [(m.time_boot_ms, m.x, m.y, m.z) for m in lpn],
+        "ekf": [(ap_ms(t), m.flags, m.pos_horiz_variance, m.velocity_variance)
+                for t, m in p.ap.of("EKF_STATUS_REPORT", comp=1)],
+        "ap_texts": texts_at, "unit_texts": unit_texts_at,
+    }))
+    return {
+        "name": p.name,
+        "unit_sysid_after_join": sorted({m.get_srcSystem() for m in heartbeats}),
+        "odometry_sysids": sorted({m.get_srcSystem() for m in odo}),
+        "ap_clock_rate": ap_rate,
+        "ap_origins": sorted({(m.latitude, m.longitude) for m in ap_origins}),  # tuples
+        "feed_stop_flags_drop_s": None if flags_dropped is None else (flags_dropped - last_feed_ms) * 1e-3,
+        "feed_stop_stopped_aiding_s": None if stopped is None else (stopped - last_feed_ms) * 1e-3,
+        "ap_sysid": p.sitl.sysid,
+        "origin_sets": len(origin_msgs),
+        "ap_origin": None if ap_origin is None else [ap_origin.latitude, ap_origin.longitude],
+        "unit_origin": None if not origin_msgs else (origin_msgs[0].latitude, origin_msgs[0].longitude),
+        "origin_requests": sum(1 for _, m in p.me.of("COMMAND_LONG", comp=200) if m.command == 512),
+        "timesync_texts": [t for t in unit_texts if t.startswith("timesync")],
+        "clock_diff_ms_median": statistics.median(clock) if clock else None,
+        "odometry": len(odo),
+        "odometry_hz": (len(odo) - 1) / ((track[-1][0] - track[0][0]) * 1e-3) if len(track) > 1 else 0,
+        "deltas": len(deltas),
+        "first_delta_ms": first_delta_ms,
+        "relative_aiding_ms": relative,
+        "max_depth_m": max((z for _, z in depth), default=0),
+        "surfaced_after_dive": any(z < 0.5 for t, z in depth if t > max(
+            (t2 for t2, z2 in depth if z2 > 4), default=math.inf)),
+        "resets": resets,
+        "lpn_after_reset_m": [
+            (round(dt * 1e-3), None if interp(track, r + dt) is None else round(min(
+                (math.hypot(m.x - interp(track, m.time_boot_ms)[0], m.y - interp(track, m.time_boot_ms)[1])
+                 for m in lpn if abs(m.time_boot_ms - (r + dt)) < 60 and interp(track, m.time_boot_ms)), default=-1), 2))
+            for r, _, _ in resets for dt in (1000, 2000, 5000, 10000)],
+        "lpn_diff_m": {"n": len(diffs), "median": pct(diffs, 0.5), "p95": pct(diffs, 0.95), "max": max(diffs, default=None)},
+        "lpn_diff_at_reset_m": {"n": len(diffs_reset), "max": max(diffs_reset, default=None),
+                                "last": diffs_reset[-1] if diffs_reset else None},
+        "gpi_diff_m": {"n": len(gpi_diffs), "median": pct(gpi_diffs, 0.5), "p95": pct(gpi_diffs, 0.95)},
+        "ekf_flags_first": f"{after[0].flags:#06x}" if after else None,
+        "ekf_reports_after": len(after),
+        "ekf_reports_lost": sum(1 for m in after if m.flags & want != want or m.flags & CONST_POS),
+        "ekf_pos_ratio_max": max((m.pos_horiz_variance for m in after), default=None),
+        "ekf_vel_ratio_max": max((m.velocity_variance for m in after), default=None),
+        "ap_texts": [t for t in ap_texts if t.startswith(("EKF3", "AHRS", "VisOdom", "VisualOdom"))],
+        "unit_texts": unit_texts,
+    }
+
+
+
+def drive_faults(p: Pair, log: dict):
+    """Boat failures on a running pair, each once the feed is steady again: the link cut for
+    10 s (longer than the unit's 3 s autopilot timeout and EKF3's 7 s of aiding), a reboot of
+    the autopilot under the unit, the autopilot's process stopped for 1.5 s (its simulated
+    clock stalls and does not catch up: a jump of 1.5 s against the unit's). Times are the
+    test's monotonic seconds, only to cut the record into windows."""
+
+    def wait_for(pred, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return True
+            time.sleep(0.2)
+        return False
+
+    def using_ext_nav_after(t0):
+        return any(t > t0 and x == "EKF3 IMU0 is using external nav data" for t, x in p.ap.texts(comp=1))
+
+    def odometry_after(t0):
+        return any(t > t0 for t, _ in p.me.of("ODOMETRY", comp=200))
+
+    if not wait_for(lambda: using_ext_nav_after(0), 90):
+        return
+    time.sleep(15)
+    log["cut"] = time.monotonic()
+    p.relay.up = False
+    time.sleep(10)
+    p.relay.up = True
+    log["restored"] = time.monotonic()
+    wait_for(lambda: odometry_after(log["restored"]), 30)
+    time.sleep(20)
+    log["reboot"] = time.monotonic()
+    p.ap.conn.mav.command_long_send(p.sitl.sysid, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
+                                    0, 1, 0, 0, 0, 0, 0, 0)
+    wait_for(lambda: using_ext_nav_after(log["reboot"] + 1), 60)
+    log["reboot_nav"] = time.monotonic()
+    time.sleep(20)
+    log["pause"] = time.monotonic()
+    # Shorter than the 3 s heartbeat timeout with its 1 s period: found by TIMESYNC alone.
+    p.sitl.pause(1.5)
+    log["resumed"] = time.monotonic()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Every SITL run of this file at once (each test below reads its own): one 245 s wall
+    period for all of them."""
+    tmp_path = tmp_path_factory.mktemp("ardusub")
+    specs = [
+        # The BlueROV2 setup: ODOMETRY, the sub's compass for yaw, the unit's default
+        # (complementary) filter. System 7: the unit must adopt it.
+        ("odom_compass", 7, {"VISO_TYPE": 1, "EK3_SRC1_YAW": 1}),
+        # The Kalman filter: its first fix after the dive moves it 4.4 m at once, more than the
+        # 3 m that step ODOMETRY's reset_counter.
+        ("odom_kalman", 11, {"VISO_TYPE": 1, "EK3_SRC1_YAW": 1}, "SANS_FILTER = 1\n"),
+        # Heading from the unit too.
+        ("odom_extyaw", 8, {"VISO_TYPE": 1, "EK3_SRC1_YAW": 6}),
+        # What the README used to say: VISO_TYPE 3, ModalAI's VOXL through the T265 backend,
+        # with the same reset at the surfacing as odom_kalman.
+        ("odom_viso3", 9, {"VISO_TYPE": 3, "EK3_SRC1_YAW": 1}, "SANS_FILTER = 1\n"),
+        # The unit as a DVL: VISION_POSITION_DELTA, no position source (relative aiding).
+        ("delta", 10, {"VISO_TYPE": 1, "EK3_SRC1_POSXY": 0, "EK3_SRC1_VELXY": 6, "EK3_SRC1_YAW": 1},
+         "SANS_ODOM = 0\nSANS_SR_VPD = 5\n"),
+        # The failures, through a relay that can cut the link.
+        ("faults", 12, {"VISO_TYPE": 1, "EK3_SRC1_YAW": 1}),
+    ]
+    pairs = [Pair(tmp_path, *s) for s in specs]
+    faults = pairs[-1]
+    faults.relay = UdpRelay(faults.unit_port)
+    # The SITL sends to the relay, the relay to the unit's own port.
+    faults.sitl.stop()
+    faults.sitl = Sitl(faults.dir, f"udpclient:127.0.0.1:{faults.relay.port}", sysid=12)
+    fault_log = {}
+    try:
+        # Configured at once: each is a parameter round and a reboot.
+        with ThreadPoolExecutor(len(pairs)) as ex:
+            list(ex.map(lambda p: p.start(), pairs))
+        driver = threading.Thread(target=drive_faults, args=(faults, fault_log), daemon=True)
+        driver.start()
+        for p in pairs:
+            p.wait()
+        driver.join(timeout=5)
+        for p in pairs:
+            # The autopilot's origin now, read by the recorder.
+            p.ap.conn.mav.command_long_send(p.sitl.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                            mavutil.mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0)
+        time.sleep(2)
+        out = {p.name: summarise(p) for p in pairs}
+        out["faults"]["log"] = fault_summary(faults, fault_log)
+        (tmp_path / "summary.json").write_text(json.dumps(out, indent=1, default=str))
+        print(json.dumps({k: {kk: vv for kk, vv in v.items() if kk not in ("ap_texts", "unit_texts")}
+                          for k, v in out.items()}, indent=1, default=str))
+        yield out
+    finally:
+        for p in pairs:
+            p.stop()
+        faults.relay.stop()
+
+
+def fault_summary(p, log):
+    """Around each failure: what the unit said and sent, what the autopilot said, and how
+    far apart their positions and clocks were. Paired by arrival here (loopback), not by the
+    autopilot's clock, which restarts at the reboot."""
+    def between(items, a, b):
+        return [x for t, x in items if a <= t < b]
+
+    if "pause" not in log:
+        return {"log": log}
+    end = time.monotonic()
+    odo = p.me.of("ODOMETRY", comp=200)
+    lpn = p.ap.of("LOCAL_POSITION_NED", comp=1)
+    sets = p.me.of("SET_GPS_GLOBAL_ORIGIN", comp=200)
+
+    def pos_diffs(a, b):
+        out, i = [], 0
+        for t, m in lpn:
+            while i + 1 < len(odo) and odo[i + 1][0] <= t:
+                i += 1
+            if a <= t < b and odo and odo[i][0] <= t and t - odo[i][0] < 0.2:
+                o = odo[i][1]
+                out.append(math.hypot(m.x - o.x, m.y - o.y))
+        return out
+
+    def clock_diffs(a, b):
+        out = []
+        for t, m in odo:
+            if a <= t < b:
+                near = min(lpn, key=lambda x: abs(x[0] - t))
+                if abs(near[0] - t) < 0.2:
+                    out.append((m.time_usec * 1e-3 - t * 1e3) - (near[1].time_boot_ms - near[0] * 1e3))
+        return out
+
+    windows = {"link": (log["cut"], log["reboot"], log["restored"] + 15),
+               "reboot": (log["reboot"], log["pause"], log["reboot_nav"] + 10),
+               "pause": (log["pause"], end, log["resumed"] + 12)}
+    out = {"log": {k: round(v - log["cut"], 1) for k, v in log.items()}}
+    for name, (a, b, settled) in windows.items():
+        rcs = between([(t, m.reset_counter) for t, m in odo], a, b)
+        gap = max((t2 - t1 for (t1, _), (t2, _) in zip(odo, odo[1:]) if a <= t1 < b), default=None)
+        d, c = pos_diffs(settled, b), clock_diffs(settled, b)
+        out[name] = {
+            "unit_texts": between(p.me.texts(comp=200), a, b),
+            "ap_texts": [x for x in between(p.ap.texts(comp=1), a, b) if x.startswith("EKF3 IMU0")],
+            "origin_sets": [(m.latitude, m.longitude) for m in between(sets, a, b)],
+            "reset_counters": sorted(set(rcs)),
+            "odometry_gap_s": gap,
+            "settled_pos_diff_m": {"n": len(d), "median": pct(d, 0.5), "p95": pct(d, 0.95)},
+            "settled_clock_diff_ms": statistics.median(c) if c else None,
+        }
+    return out
+
+
+ODOMETRY_RUNS = ("odom_compass", "odom_kalman", "odom_extyaw", "odom_viso3")
+
+
+def test_the_unit_joins_the_autopilot_gives_it_an_origin_once_and_syncs_to_its_clock(runs):
+    for name in ODOMETRY_RUNS + ("delta",):
+        r = runs[name]
+        # Its heartbeat and every ODOMETRY on the autopilot's system once it joined.
+        assert r["unit_sysid_after_join"] == [r["ap_sysid"]] and r["odometry_sysids"] in ([], [r["ap_sysid"]]), r
+        # The SITL has no GPS and so no origin: three requests unanswered, then ours, once;
+        # the autopilot's own GPS_GLOBAL_ORIGIN is it, and never another.
+        assert r["origin_requests"] >= 3 and r["origin_sets"] == 1, r
+        assert r["ap_origins"] == [r["unit_origin"]], r
+        assert "EKF3 IMU0 origin set" in r["ap_texts"], r
+        assert len(r["timesync_texts"]) == 1, r
+        if name != "delta":
+            # ODOMETRY's time_usec on the autopilot's clock: the two stamps of what arrives
+            # here together differ by the link's and the streams' own latency. Measured
+            # 5-20 ms (1.4 s, growing, before the unit synced every 10 s: the SITL runs
+            # 0.5-1 % slow on this machine).
+            assert abs(r["clock_diff_ms_median"]) < 60, r
+            assert 9.5 <= r["odometry_hz"] <= 10.5, r
+
+
+def test_ekf3_navigates_on_the_units_odometry_through_a_dive_and_a_surfacing(runs):
+    for name in ("odom_compass", "odom_kalman", "odom_extyaw"):
+        r = runs[name]
+        assert "EKF3 IMU0 is using external nav data" in r["ap_texts"], r
+        assert "EKF3 IMU1 is using external nav data" in r["ap_texts"], r
+        # Attitude, horizontal and vertical velocity, relative and absolute horizontal
+        # position, not in constant-position mode; kept while the unit fed it, and never a
+        # rejected position (EKF_STATUS_REPORT's test ratios, 1 = the gate).
+        assert r["ekf_flags_first"] == "0x033f" and r["ekf_reports_lost"] == 0, r
+        assert r["ekf_reports_after"] > 600, r  # some 220 s of 4 Hz reports
+        assert r["ekf_pos_ratio_max"] < 1 and r["ekf_vel_ratio_max"] < 1, r
+        # The unit dived to 5 m and came back up.
+        assert r["max_depth_m"] > 4.5 and r["surfaced_after_dive"], r
+        # The autopilot's LOCAL_POSITION_NED against the unit's ODOMETRY at the same
+        # instant of the autopilot's clock, and its GLOBAL_POSITION_INT through the origin.
+        # EKF3 fuses the unit's position at the posErr it sends (2 m after a fix, 3 cm/s more
+        # without: 8.8 m at the dive's end) with its own IMU, which feels no motion (the SITL
+        # vehicle is not driven): it smooths the unit's track. Measured: median 0.6-0.9 m,
+        # 95 % within 2.1-2.9 m, the worst 5.0 m while the complementary filter's surfacing
+        # correction comes in steps (below).
+        for key in ("lpn_diff_m", "gpi_diff_m"):
+            assert r[key]["n"] > 1500 and r[key]["median"] < 1.5 and r[key]["p95"] < 4.0, (key, r)
+        assert r["lpn_diff_m"]["max"] < 7.5, r
+    # The Kalman filter's first fix after the dive moves it 4.4 m at once: one
+    # reset_counter step, taken by EKF3 at once (no innovation gate: within 1.6 m a second
+    # later, 0.9 m at 2 s).
+    k = runs["odom_kalman"]
+    assert len(k["resets"]) == 1 and 215_000 < k["resets"][0][0] < 240_000 and k["resets"][0][1] > 3, k
+    after = dict(k["lpn_after_reset_m"])
+    assert after[2] < 2.0 and after[5] < 2.0 and after[10] < 2.0, k
+    # The complementary filter's surfacing correction (5 m over 3 s of fixes, each step under
+    # the 3 m of a reset) is fused as measurements: within 1.5 m again in about 10 s.
+    assert runs["odom_compass"]["resets"] == [], runs["odom_compass"]
+    # External yaw: aligned from the unit's quaternion, not the compass.
+    y = runs["odom_extyaw"]
+    assert "EKF3 IMU0 yaw aligned" in y["ap_texts"], y
+    assert not any("MAG0 initial yaw" in t for t in y["ap_texts"]), y
+
+
+def test_viso_type_3_moves_the_units_frame_and_throws_the_surfacing_fix_away(runs):
+    """VISO_TYPE 3 (ModalAI VOXL, the T265 backend) against 1 (MAVLink) on the same unit
+    input, the Kalman filter, whose surfacing fix steps reset_counter."""
+    v3, v1 = runs["odom_viso3"], runs["odom_kalman"]
+    # Both are accepted, and the reset is seen ...
+    assert v3["ekf_flags_first"] == "0x033f" and len(v3["resets"]) == 1, v3
+    # ... but the T265 backend turns the unit's frame onto the EKF's yaw ("yaw shifted") and,
+    # at each reset, shifts it onto the EKF's current position ("VisOdom: reset"): the
+    # correction is discarded and the position drifts from the unit's (measured: 6.4 m
+    # median, 11-12 m after the surfacing, against 0.9 m for VISO_TYPE 1).
+    assert any(t.startswith("VisOdom: yaw shifted") for t in v3["ap_texts"]), v3
+    assert "VisOdom: reset" in v3["ap_texts"], v3
+    after3, after1 = dict(v3["lpn_after_reset_m"]), dict(v1["lpn_after_reset_m"])
+    assert after3[5] > 4 and after3[10] > 4 and after1[10] < 2, (after3, after1)
+    assert v3["lpn_diff_m"]["median"] > 3 * v1["lpn_diff_m"]["median"], (v3, v1)
+
+
+def test_vision_position_delta_gives_relative_aiding(runs):
+    d = runs["delta"]
+    assert d["deltas"] > 900, d  # 5 Hz for about 220 s
+    assert "EKF3 IMU0 fusing odometry" in d["ap_texts"], d
+    # "Relative aiding" needs EKF3 to have learnt its gyro biases first: it came some 17 s
+    # after the first delta (38 s after the EKF started), measured on the autopilot's clock.
+    assert d["relative_aiding_ms"] is not None, d
+    wait_s = (d["relative_aiding_ms"] - d["first_delta_ms"]) * 1e-3
+    print(f"relative aiding {wait_s:.1f} s after the first VISION_POSITION_DELTA")
+    assert 0 < wait_s < 45, d
+    # Relative position and velocity only (no absolute position: 0x012f), then held.
+    assert d["ekf_flags_first"] == "0x012f" and d["ekf_reports_lost"] == 0, d
+
+
+def test_a_dropped_link_and_a_rebooted_autopilot_and_its_clock_jumping(runs):
+    f = runs["faults"]["log"]
+    first = runs["faults"]["unit_origin"]  # the one it set at the start
+    link, reboot, pause = f["link"], f["reboot"], f["pause"]
+    # The link cut for 10 s: the unit lost the autopilot, found it again, read its origin
+    # (the same: not set again), stepped reset_counter once, and EKF3 follows it again.
+    assert "autopilot lost" in link["unit_texts"] and "autopilot back: reading its origin again" in link["unit_texts"], f
+    assert link["origin_sets"] == [] and link["reset_counters"] == [0, 1], f
+    assert link["odometry_gap_s"] > 8, f
+    assert link["settled_pos_diff_m"]["n"] > 50 and link["settled_pos_diff_m"]["median"] < 1.5, f
+    # Rebooted under the unit (its heartbeat gap under the 3 s timeout: found by its boot
+    # clock going back in TIMESYNC): the new boot has no origin and gets back the one it had;
+    # EKF3 starts on the unit's navigation again, on the new clock.
+    assert reboot["odometry_gap_s"] < 10, f
+    assert any(t in reboot["unit_texts"] for t in ("autopilot rebooted: reading its origin again",
+                                                   "autopilot back: reading its origin again")), f
+    assert reboot["origin_sets"] == [first], f
+    assert "EKF3 IMU0 origin set" in reboot["ap_texts"] and "EKF3 IMU0 is using external nav data" in reboot["ap_texts"], f
+    assert len(reboot["reset_counters"]) == 2, f
+    # A new EKF, from 10 s after it took the unit's navigation again: measured 1.2-1.5 m
+    # (it weights its fresh IMU more at first).
+    assert reboot["settled_pos_diff_m"]["median"] < 2.5 and abs(reboot["settled_clock_diff_ms"]) < 60, f
+    assert runs["faults"]["ap_origins"] == [first], f
+    # Its clock stalled 1.5 s (heartbeats within the timeout): the unit's TIMESYNC every 10 s
+    # finds the jump and follows it; a clock that went on is no reboot: nothing else changes.
+    assert "autopilot clock jumped -1.5 s" in pause["unit_texts"] or any(
+        t.startswith("autopilot clock jumped -1.") for t in pause["unit_texts"]), f
+    assert pause["origin_sets"] == [] and len(pause["reset_counters"]) == 1, f
+    assert abs(pause["settled_clock_diff_ms"]) < 60, f
