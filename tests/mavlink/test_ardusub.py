@@ -431,8 +431,8 @@ def test_ekf3_navigates_on_the_units_odometry_through_a_dive_and_a_surfacing(run
         # instant of the autopilot's clock, and its GLOBAL_POSITION_INT through the origin.
         # EKF3 fuses the unit's position at the posErr it sends (2 m after a fix, 3 cm/s more
         # without: 8.8 m at the dive's end) with its own IMU, which feels no motion (the SITL
-        # vehicle is not driven): it smooths the unit's track. Measured: median 0.6-0.9 m,
-        # 95 % within 2.1-2.9 m, the worst 5.0 m while the complementary filter's surfacing
+        # vehicle is not driven): it smooths the unit's track. Measured: median 0.6-1.0 m,
+        # 95 % within 2.0-3.1 m, the worst 4.7-5.4 m while the complementary filter's surfacing
         # correction comes in steps (below).
         for key in ("lpn_diff_m", "gpi_diff_m"):
             assert r[key]["n"] > 1500 and r[key]["median"] < 1.5 and r[key]["p95"] < 4.0, (key, r)
