@@ -21,6 +21,7 @@ use super::common::{
     GPS_LIVE_S, GRAVITY_M_S2, IMU_HOLD_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
+use super::logcal::LogCalibration;
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
 use crate::measurement::{CompassSample, GpsFix, ImuSample, Measurement, Sample, Sensor};
 use crate::sensors::mag::tilt_compensated_heading_rad;
@@ -128,6 +129,8 @@ pub struct ComplementaryFilter {
     gps_innovation_ne_m: Vector2<f64>,
     counters: Counters,
     factors: GainFactors,
+    /// The log's calibration learnt from GPS (SANS_LC_EN); unused when off.
+    logcal: LogCalibration,
 }
 
 impl ComplementaryFilter {
@@ -170,6 +173,7 @@ impl ComplementaryFilter {
                 k2: 0.0,
                 k3: 0.0,
             },
+            logcal: LogCalibration::new(&cfg.log_cal),
             cfg,
         }
     }
@@ -245,6 +249,7 @@ impl ComplementaryFilter {
             self.last_fix = Some((t + shift, p));
         }
         self.pos_history.clear();
+        self.logcal.restart();
         if let Some(start) = self.align.start_t_s.as_mut() {
             *start += shift;
         }
@@ -290,10 +295,11 @@ impl ComplementaryFilter {
             .filter(|h| t0 - h.t_s <= COMPASS_TIMEOUT_S)
             .map(|h| (self.decl.true_heading_rad(&h.value), h.value));
         let scale = self.core.speed_scale;
-        let speed = self
+        let speed_read = self
             .speed
             .filter(|h| t0 - h.t_s <= SPEED_TIMEOUT_S)
-            .map(|h| h.value * scale);
+            .map(|h| h.value);
+        let speed = speed_read.map(|u| u * scale);
         let g = self.factors(dt);
         let c = &mut self.core;
         // Forward Euler: everything in this step uses the attitude at its start, so one set of
@@ -357,7 +363,15 @@ impl ComplementaryFilter {
         }
 
         // Velocity through the water and position.
-        let water_ne = speed.map(|u| Vector2::new(u * cp * cy, u * cp * sy));
+        let water_ne = if self.cfg.log_cal.enabled {
+            // The reading along the heading, through the learnt scale and heading offset.
+            let read_ne = speed_read.map(|u| Vector2::new(u * cp * cy, u * cp * sy));
+            let psi = c.euler_rad.z;
+            self.logcal.integrate(dt, read_ne, psi);
+            read_ne.map(|w| self.logcal.water_velocity_ne_m_s(w, psi))
+        } else {
+            speed.map(|u| Vector2::new(u * cp * cy, u * cp * sy))
+        };
         if imu_dt > 0.0 {
             let f = self
                 .imu
@@ -518,6 +532,7 @@ impl ComplementaryFilter {
                 self.frame = Some(f);
                 self.core.pos_ne_m = Vector2::zeros();
                 self.last_fix = Some((t_s, Vector2::zeros()));
+                self.logcal.fix(&self.cfg.log_cal, t_s, Vector2::zeros());
                 if let Some(u) = utc {
                     self.decl.update(&self.cfg, p, u);
                 }
@@ -537,6 +552,8 @@ impl ComplementaryFilter {
                 // The fixes agree with each other and not with the past: believe them.
                 self.shift_position(z - self.core.pos_ne_m);
                 self.last_fix = Some((t_s, z));
+                self.logcal.restart();
+                self.logcal.fix(&self.cfg.log_cal, t_s, z);
                 self.gps_jumps_in_row = 0;
                 self.gps_fixes_used += 1;
                 return Ok(());
@@ -547,9 +564,20 @@ impl ComplementaryFilter {
         // the filter had at the fix's own time when the fix arrived late.
         let e = z - self.position_at(t_s);
         self.gps_innovation_ne_m = e;
-        if let Some((t_last, _)) = self.last_fix {
+        let speed_live = self.speed.is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
+        if self.cfg.log_cal.enabled && speed_live {
+            // The learnt calibration replaces K4 and K5: the current and the scale are its own.
+            self.logcal.fix(&self.cfg.log_cal, t_s, z);
+            self.logcal.clamp_current(self.cfg.current_max_m_s);
+            self.core.cur_ne_m_s = self.logcal.current_ne_m_s();
+            self.core.speed_scale = self.logcal.scale();
+        } else if let Some((t_last, _)) = self.last_fix {
             let dt = (t_s - t_last).max(0.05);
-            let speed_live = self.speed.is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
+            if self.cfg.log_cal.enabled {
+                // No water speed: what the log calibration learns does not apply; start afresh.
+                self.logcal.restart();
+                self.logcal.fix(&self.cfg.log_cal, t_s, z);
+            }
             if speed_live {
                 let u = self.speed.map_or(0.0, |h| h.value);
                 if self.cfg.k5 > 0.0 && u * self.core.speed_scale > SCALE_MIN_SPEED_M_S {

@@ -10,6 +10,7 @@ pub mod compass;
 pub mod complementary;
 pub mod geo;
 pub mod kalman;
+pub mod logcal;
 pub mod select;
 
 use crate::measurement::{Measurement, Sensor};
@@ -113,6 +114,9 @@ pub struct FilterConfig {
     /// Speed between fixes above which a fix is a jump, m/s.
     pub gps_max_speed_m_s: f64,
     pub current_max_m_s: f64,
+    /// Online calibration of the water-speed log against GPS (SANS_LC_*; the complementary
+    /// filter's).
+    pub log_cal: logcal::LogCalConfig,
     /// Origin of the NED frame when the run may begin without GPS (a surveyed start point);
     /// `None`: the first valid GPS fix.
     pub origin: Option<GeoPoint>,
@@ -170,6 +174,17 @@ impl FilterConfig {
             gps_min_satellites: p.get("SANS_GPS_SATS") as u8,
             gps_max_speed_m_s: p.get("SANS_GPS_VMAX"),
             current_max_m_s: p.get("SANS_CUR_MAX"),
+            log_cal: logcal::LogCalConfig {
+                enabled: p.get("SANS_LC_EN") != 0.0,
+                scale_sd: p.get("SANS_LC_SCALE_SD"),
+                offset_sd_rad: p.get("SANS_LC_HDG_SD").to_radians(),
+                current_sd_m_s: p.get("SANS_LC_CUR_SD"),
+                scale_rw_per_sqrt_s: p.get("SANS_LC_SCALE_RW"),
+                offset_rw_rad_per_sqrt_s: p.get("SANS_LC_HDG_RW").to_radians(),
+                current_rw_m_s_per_sqrt_s: p.get("SANS_LC_CUR_RW"),
+                gps_sd_m: p.get("SANS_LC_GPS_SD"),
+                velocity_sd_m_s: p.get("SANS_LC_VEL_SD"),
+            },
             origin: None,
             utc_at_t0_s: None,
         }

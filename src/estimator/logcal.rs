@@ -1,0 +1,231 @@
+//! Online calibration of a water-speed log against GPS (SANS_LC_*): what a per-log tuning by
+//! hand learnt, learnt while GPS is there and frozen while it is not.
+//!
+//! The model of the ground velocity, north and east (m/s), of a boat whose log reads `u` (m/s,
+//! as read, before any scale) along the true heading ψ (rad, from north, clockwise):
+//!
+//! ```text
+//! v_ground = a·w + (b0 + b1·cos ψ + b2·sin ψ)·J·w + c,     w = u·(cos ψ, sin ψ),
+//! ```
+//!
+//! with J the turn by +90° (J·(n, e) = (−e, n): to starboard of the heading). So
+//! * `a` is the log wheel's scale (true speed through the water = a · reading);
+//! * `b0/a` is a constant compass-to-log heading offset, rad, positive to starboard (a compass
+//!   mounted askew, a mean leeway);
+//! * `b1/a`, `b2/a` are its once-per-turn part, rad: leeway to leeward, `λ·sin(ψ_wind − ψ)` for
+//!   a wind from ψ_wind, is exactly such a term, and so is a compass's semicircular deviation;
+//! * `c` is the current (set and drift), north and east, m/s.
+//!
+//! It is linear in θ = (a, b0, b1, b2, c_n, c_e), so a six-state Kalman filter fits it to GPS:
+//! between two fixes the regressor H (2×6) is integrated over the filter's own steps, and the
+//! GPS displacement Δz = (∫H dt)·θ + noise is the measurement. The parameters are random walks
+//! (leeway changes with each tack, a current with the tide), so their covariance grows with time
+//! and the newest fixes weigh most; every estimate is clamped to physical bounds after each
+//! update; without GPS nothing is updated, so the dead reckoning runs on the last estimate.
+//! The estimator is pure: time comes from its caller's timestamps only.
+
+use nalgebra::{SMatrix, SVector, Vector2};
+
+/// Number of states: a, b0, b1, b2, c_n, c_e.
+const N: usize = 6;
+type Vec6 = SVector<f64, N>;
+type Mat6 = SMatrix<f64, N, N>;
+type Mat26 = SMatrix<f64, 2, N>;
+
+/// Bounds of the learnt scale `a`: a log reading a third low or high is already a broken one.
+pub const LOGCAL_SCALE_MIN: f64 = 0.67;
+pub const LOGCAL_SCALE_MAX: f64 = 1.5;
+/// Bound of the constant heading offset b0/a, rad (20°).
+pub const LOGCAL_OFFSET_MAX_RAD: f64 = 0.35;
+/// Bound of each once-per-turn term b1/a, b2/a, rad (12°: a sailing boat's leeway close-hauled).
+pub const LOGCAL_HARMONIC_MAX_RAD: f64 = 0.21;
+/// A displacement over a longer gap between fixes is not fused (s): the heading and speed held
+/// over a gap that long no longer describe the path.
+pub const LOGCAL_MAX_GAP_S: f64 = 10.0;
+/// Innovation gate on the fused displacement, squared Mahalanobis distance (2 degrees of
+/// freedom: 0.9999 quantile ≈ 18.4); a fix that jumped, or a tack's few seconds of turning,
+/// is not learnt from.
+const LOGCAL_GATE_CHI2: f64 = 18.4;
+
+/// The learning's configuration (SANS_LC_*), SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogCalConfig {
+    /// Learn at all (SANS_LC_EN).
+    pub enabled: bool,
+    /// Prior 1σ of the scale `a` around 1.
+    pub scale_sd: f64,
+    /// Prior 1σ of each heading-offset term around 0, rad.
+    pub offset_sd_rad: f64,
+    /// Prior 1σ of the current per axis around 0, m/s.
+    pub current_sd_m_s: f64,
+    /// Random walk of the scale, 1/√s.
+    pub scale_rw_per_sqrt_s: f64,
+    /// Random walk of each heading-offset term, rad/√s.
+    pub offset_rw_rad_per_sqrt_s: f64,
+    /// Random walk of the current per axis, m/s/√s.
+    pub current_rw_m_s_per_sqrt_s: f64,
+    /// 1σ white error of a GPS position per axis, m (each displacement has two).
+    pub gps_sd_m: f64,
+    /// 1σ of the velocity the model does not explain (turns, waves, heading lag), m/s per axis.
+    pub velocity_sd_m_s: f64,
+}
+
+/// The learnt calibration with its covariance, and the regressor since the last fix.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogCalibration {
+    x: Vec6,
+    p: Mat6,
+    /// ∫H dt since the last fix, m per unit of θ.
+    acc: Mat26,
+    /// Time integrated into `acc`, s.
+    acc_dt_s: f64,
+    /// False when a step since the last fix had no water speed (the model did not hold).
+    acc_valid: bool,
+    /// Time and position (north, east, m) of the last fix, the start of the displacement.
+    last_fix: Option<(f64, Vector2<f64>)>,
+    /// Fixes learnt from, and fixes refused by the gate.
+    pub updates: u64,
+    pub gated: u64,
+}
+
+impl LogCalibration {
+    pub fn new(cfg: &LogCalConfig) -> Self {
+        let o = cfg.offset_sd_rad.powi(2);
+        let c = cfg.current_sd_m_s.powi(2);
+        LogCalibration {
+            x: Vec6::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            p: Mat6::from_diagonal(&Vec6::new(cfg.scale_sd.powi(2), o, o, o, c, c)),
+            acc: Mat26::zeros(),
+            acc_dt_s: 0.0,
+            acc_valid: true,
+            last_fix: None,
+            updates: 0,
+            gated: 0,
+        }
+    }
+
+    /// The log's scale: true speed through the water = scale · reading.
+    pub fn scale(&self) -> f64 {
+        self.x[0]
+    }
+
+    /// The heading offset at true heading `psi_rad`, rad, positive to starboard: the angle from
+    /// the heading to the track through the water.
+    pub fn offset_rad(&self, psi_rad: f64) -> f64 {
+        let (s, c) = psi_rad.sin_cos();
+        (self.x[1] + self.x[2] * c + self.x[3] * s) / self.x[0]
+    }
+
+    /// The learnt current, north and east, m/s.
+    pub fn current_ne_m_s(&self) -> Vector2<f64> {
+        Vector2::new(self.x[4], self.x[5])
+    }
+
+    /// 1σ of the scale and of the constant heading offset (rad), from the covariance.
+    pub fn sd(&self) -> (f64, f64) {
+        (self.p[(0, 0)].sqrt(), self.p[(1, 1)].sqrt())
+    }
+
+    /// The velocity through the water, north and east (m/s), of the reading `w_ne_m_s` (the raw
+    /// log speed along the true heading `psi_rad`): a·w + b(ψ)·J·w.
+    pub fn water_velocity_ne_m_s(&self, w_ne_m_s: Vector2<f64>, psi_rad: f64) -> Vector2<f64> {
+        let (s, c) = psi_rad.sin_cos();
+        let b = self.x[1] + self.x[2] * c + self.x[3] * s;
+        w_ne_m_s * self.x[0] + Vector2::new(-w_ne_m_s.y, w_ne_m_s.x) * b
+    }
+
+    /// One step of the filter of `dt_s` with the raw reading `w_ne_m_s` along `psi_rad` held, or
+    /// `None` when there was no water speed (then the displacement to the next fix is not
+    /// learnt from).
+    pub fn integrate(&mut self, dt_s: f64, w_ne_m_s: Option<Vector2<f64>>, psi_rad: f64) {
+        if self.last_fix.is_none() || dt_s <= 0.0 {
+            return;
+        }
+        let Some(w) = w_ne_m_s else {
+            self.acc_valid = false;
+            return;
+        };
+        let (s, c) = psi_rad.sin_cos();
+        let jw = Vector2::new(-w.y, w.x);
+        let cols = [w, jw, jw * c, jw * s, Vector2::x(), Vector2::y()];
+        for (j, col) in cols.iter().enumerate() {
+            self.acc[(0, j)] += col.x * dt_s;
+            self.acc[(1, j)] += col.y * dt_s;
+        }
+        self.acc_dt_s += dt_s;
+    }
+
+    /// Forgets the displacement under way (a GPS reset, a time rebase): the next fix starts anew.
+    pub fn restart(&mut self) {
+        self.last_fix = None;
+        self.acc = Mat26::zeros();
+        self.acc_dt_s = 0.0;
+        self.acc_valid = true;
+    }
+
+    /// A GPS fix at `t_s`, north and east `z_ne_m` (m): the displacement since the last fix is
+    /// fused when the model held over it; returns whether it was.
+    pub fn fix(&mut self, cfg: &LogCalConfig, t_s: f64, z_ne_m: Vector2<f64>) -> bool {
+        let prev = self.last_fix.replace((t_s, z_ne_m));
+        let (acc, acc_dt, valid) = (self.acc, self.acc_dt_s, self.acc_valid);
+        self.acc = Mat26::zeros();
+        self.acc_dt_s = 0.0;
+        self.acc_valid = true;
+        let Some((t0, z0)) = prev else { return false };
+        let dt = t_s - t0;
+        if !(valid && dt > 0.0 && dt <= LOGCAL_MAX_GAP_S && acc_dt > 0.5 * dt) {
+            return false;
+        }
+        // The parameters wandered over the interval.
+        let q = Vec6::new(
+            cfg.scale_rw_per_sqrt_s.powi(2),
+            cfg.offset_rw_rad_per_sqrt_s.powi(2),
+            cfg.offset_rw_rad_per_sqrt_s.powi(2),
+            cfg.offset_rw_rad_per_sqrt_s.powi(2),
+            cfg.current_rw_m_s_per_sqrt_s.powi(2),
+            cfg.current_rw_m_s_per_sqrt_s.powi(2),
+        ) * dt;
+        for i in 0..N {
+            self.p[(i, i)] += q[i];
+        }
+        let r = 2.0 * cfg.gps_sd_m.powi(2) + (cfg.velocity_sd_m_s * dt).powi(2);
+        let nu = (z_ne_m - z0) - acc * self.x;
+        let s = acc * self.p * acc.transpose() + nalgebra::Matrix2::identity() * r;
+        let Some(s_inv) = s.try_inverse() else {
+            return false;
+        };
+        if (nu.transpose() * s_inv * nu)[(0, 0)] > LOGCAL_GATE_CHI2 {
+            self.gated += 1;
+            return false;
+        }
+        let k = self.p * acc.transpose() * s_inv;
+        self.x += k * nu;
+        // Joseph form: the covariance stays symmetric and positive over hours of updates.
+        let ikh = Mat6::identity() - k * acc;
+        self.p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
+        self.clamp();
+        self.updates += 1;
+        true
+    }
+
+    /// Keeps every estimate within its physical bounds, so that no run of odd fixes carries the
+    /// dead reckoning off.
+    fn clamp(&mut self) {
+        let a = self.x[0].clamp(LOGCAL_SCALE_MIN, LOGCAL_SCALE_MAX);
+        self.x[0] = a;
+        self.x[1] = self.x[1].clamp(-LOGCAL_OFFSET_MAX_RAD * a, LOGCAL_OFFSET_MAX_RAD * a);
+        for i in 2..4 {
+            self.x[i] = self.x[i].clamp(-LOGCAL_HARMONIC_MAX_RAD * a, LOGCAL_HARMONIC_MAX_RAD * a);
+        }
+    }
+
+    /// Bounds the current to `max_m_s` (SANS_CUR_MAX).
+    pub fn clamp_current(&mut self, max_m_s: f64) {
+        let c = Vector2::new(self.x[4], self.x[5]);
+        let n = c.norm();
+        if n > max_m_s {
+            self.x[4] *= max_m_s / n;
+            self.x[5] *= max_m_s / n;
+        }
+    }
+}
