@@ -229,3 +229,192 @@ impl LogCalibration {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+    use rand::{Rng, SeedableRng};
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    fn cfg() -> LogCalConfig {
+        crate::estimator::FilterConfig::from_params(&Params::default()).log_cal
+    }
+
+    /// A sailing boat at 1 Hz: true speed through the water 2.5 m/s (a little swell on it),
+    /// tacking between 40° and 320° every 150 s, with a current of (0.15, −0.10) m/s. Its log
+    /// reads `read_factor` × the true speed, and it moves through the water `offset_deg` to
+    /// starboard of its compass heading. GPS positions carry 0.5 m of noise and are rounded to
+    /// the 1.85 m of a 3-decimal-minute NMEA fix. `gps(t)` says whether a fix arrives at t s.
+    /// Returns the calibration and the dead-reckoning error at the end, m.
+    fn sail(
+        seconds: u32,
+        read_factor: f64,
+        offset_deg: f64,
+        gps: impl Fn(u32) -> bool,
+        lc: &mut LogCalibration,
+        mut on_step: impl FnMut(u32, &LogCalibration),
+    ) -> f64 {
+        let c = cfg();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+        let current = Vector2::new(0.15, -0.10);
+        let (mut truth, mut dr) = (Vector2::zeros(), Vector2::zeros());
+        for k in 0..seconds {
+            let t = k as f64;
+            let heading = if (k / 150) % 2 == 0 { 40.0_f64 } else { 320.0 }.to_radians();
+            let u_true = 2.5 + 0.2 * (t / 7.0).sin();
+            let track = heading + offset_deg.to_radians();
+            truth += Vector2::new(track.cos(), track.sin()) * u_true + current;
+            let reading = u_true * read_factor;
+            let w = Vector2::new(heading.cos(), heading.sin()) * reading;
+            lc.integrate(1.0, Some(w), heading);
+            dr += lc.water_velocity_ne_m_s(w, heading) + lc.current_ne_m_s();
+            if gps(k) {
+                let noisy =
+                    truth + Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+                let z = (noisy / 1.85).map(f64::round) * 1.85;
+                lc.fix(&c, t + 1.0, z);
+                dr = truth;
+            }
+            on_step(k, lc);
+        }
+        (dr - truth).norm()
+    }
+
+    #[test]
+    fn a_log_reading_10_percent_low_and_5_degrees_off_is_learnt_in_20_minutes_of_gps() {
+        let mut lc = LogCalibration::new(&cfg());
+        sail(1200, 0.9, 5.0, |_| true, &mut lc, |_, _| {});
+        let scale = lc.scale();
+        let offsets = [40.0_f64, 320.0].map(|h| lc.offset_rad(h.to_radians()).to_degrees());
+        let cur = lc.current_ne_m_s();
+        eprintln!(
+            "scale {scale:.4}, offsets {offsets:?} deg, current {cur:?}, sd {:?}",
+            lc.sd()
+        );
+        // True speed = reading / 0.9.
+        assert!((scale - 1.0 / 0.9).abs() < 0.02, "scale {scale}");
+        for o in offsets {
+            assert!((o - 5.0).abs() < 1.0, "offset {o} deg");
+        }
+        assert!(
+            (cur - Vector2::new(0.15, -0.10)).norm() < 0.05,
+            "current {cur:?}"
+        );
+        assert!(lc.updates > 1100, "{} updates", lc.updates);
+    }
+
+    #[test]
+    fn without_gps_the_calibration_is_frozen_and_the_dead_reckoning_stays_close_for_10_minutes() {
+        // 20 min with GPS, then 10 min without.
+        let mut lc = LogCalibration::new(&cfg());
+        let mut at_loss = None;
+        let end_err = sail(
+            1800,
+            0.9,
+            5.0,
+            |k| k < 1200,
+            &mut lc,
+            |k, lc| {
+                if k == 1199 {
+                    at_loss = Some(*lc);
+                }
+            },
+        );
+        let before = at_loss.unwrap();
+        // Nothing learnt without GPS: the estimates are those at the loss.
+        assert_eq!(lc.x, before.x);
+        assert_eq!(
+            (lc.scale(), lc.current_ne_m_s()),
+            (before.scale(), before.current_ne_m_s())
+        );
+        // 1500 m sailed in the 10 min: plain dead reckoning (scale 1, no offset, no current)
+        // would be off by 10 % of it, 9 % more for the offset, and 108 m of current.
+        eprintln!("end of 10 min without GPS: {end_err:.1} m");
+        assert!(
+            end_err < 25.0,
+            "dead reckoning off by {end_err} m after 10 min"
+        );
+    }
+
+    #[test]
+    fn a_leeway_to_leeward_that_changes_side_at_each_tack_is_learnt_as_the_once_per_turn_offset() {
+        // Wind from 0°: leeway λ·sin(0° − ψ) with λ = 7.78°, i.e. 5° to port on the starboard
+        // tack (heading 40°), 5° to starboard on the port tack (320°), none running (180°).
+        let mut lc = LogCalibration::new(&cfg());
+        let c = cfg();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        let mut truth = Vector2::zeros();
+        let leeway = |heading: f64| -7.78_f64.to_radians() * heading.sin();
+        let velocity = |heading: f64, u: f64| {
+            let track = heading + leeway(heading);
+            Vector2::new(track.cos(), track.sin()) * u
+        };
+        for k in 0..2700u32 {
+            let heading = [40.0_f64, 320.0, 180.0][(k / 150) as usize % 3].to_radians();
+            let u = 2.5 + 0.2 * (k as f64 / 7.0).sin();
+            truth += velocity(heading, u);
+            let w = Vector2::new(heading.cos(), heading.sin()) * u;
+            lc.integrate(1.0, Some(w), heading);
+            let z = truth + Vector2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+            lc.fix(&c, k as f64 + 1.0, z);
+        }
+        for h in [40.0_f64, 320.0, 180.0] {
+            let h = h.to_radians();
+            let learnt = lc.offset_rad(h).to_degrees();
+            let true_deg = leeway(h).to_degrees();
+            eprintln!(
+                "heading {:.0}°: leeway learnt {learnt:.2}°, true {true_deg:.2}°",
+                h.to_degrees()
+            );
+            assert!(
+                (learnt - true_deg).abs() < 1.0,
+                "{learnt} against {true_deg}"
+            );
+        }
+        assert!((lc.scale() - 1.0).abs() < 0.02, "scale {}", lc.scale());
+        assert!(
+            lc.current_ne_m_s().norm() < 0.05,
+            "current {:?}",
+            lc.current_ne_m_s()
+        );
+    }
+
+    #[test]
+    fn fixes_that_jump_about_never_carry_the_estimates_beyond_their_bounds() {
+        let c = cfg();
+        let mut lc = LogCalibration::new(&c);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let mut z = Vector2::zeros();
+        for k in 0..5000u32 {
+            let heading = rng.random_range(0.0..std::f64::consts::TAU);
+            lc.integrate(
+                1.0,
+                Some(Vector2::new(heading.cos(), heading.sin()) * 2.0),
+                heading,
+            );
+            // A receiver walking 0–20 m a second in any direction.
+            z += Vector2::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
+            lc.fix(&c, k as f64 + 1.0, z);
+            lc.clamp_current(5.0);
+            assert!((LOGCAL_SCALE_MIN..=LOGCAL_SCALE_MAX).contains(&lc.scale()));
+            let max = (LOGCAL_OFFSET_MAX_RAD + 2.0 * LOGCAL_HARMONIC_MAX_RAD) * 1.0001;
+            assert!(lc.offset_rad(heading).abs() <= max);
+            assert!(lc.current_ne_m_s().norm() <= 5.0 + 1e-9);
+            assert!(lc.p.iter().all(|v| v.is_finite()));
+        }
+    }
+
+    #[test]
+    fn a_gap_between_fixes_longer_than_10_s_is_not_learnt_from() {
+        let c = cfg();
+        let mut lc = LogCalibration::new(&c);
+        lc.fix(&c, 0.0, Vector2::zeros());
+        for _ in 0..30 {
+            lc.integrate(1.0, Some(Vector2::new(2.0, 0.0)), 0.0);
+        }
+        // 30 s at 2 m/s read, 90 m made good: a scale of 1.5, were it believed.
+        assert!(!lc.fix(&c, 30.0, Vector2::new(90.0, 0.0)));
+        assert_eq!(lc.scale(), 1.0);
+    }
+}

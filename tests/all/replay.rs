@@ -52,13 +52,66 @@ fn sailing_log_dead_reckoning_beats_plain_dead_reckoning_over_3_2_minute_windows
         "filter {filter:.1} m vs plain {plain:.1} m"
     );
     assert!(better >= 15, "filter better in only {better} of 18 windows");
-    // The paper's filter alone (no scale learning) cannot absorb the log wheel's scale error.
+    // The paper's filter alone (no log calibration, no scale learning) cannot absorb the log
+    // wheel's scale error.
     let mut paper = params.clone();
+    paper.set("SANS_LC_EN", 0.0).unwrap();
     paper.set("SANS_K5", 0.0).unwrap();
     let w0 = replay::dr_windows(&log, &paper, 300.0, 192.0).unwrap();
     let paper_mean = w0.iter().map(|w| w.filter_err_m).sum::<f64>() / w0.len() as f64;
     eprintln!("paper's filter (K5 = 0): mean {paper_mean:.1} m");
     assert!(paper_mean > 1.5 * filter);
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// The figure on one shared log (`../shared/data/nmea/NAME.nmea`), with the one
+/// surface-boat config: the median error at the end of back-to-back 192 s windows without GPS
+/// from 300 s, over plain dead reckoning's median (`sans replay LOG --config
+/// configs/sailing-log.toml --dr-windows 192`).
+fn dr_ratio_of_shared_log(name: &str, windows_expected: usize) -> f64 {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../shared/data/nmea/{name}.nmea"));
+    let params = params_of("sailing-log.toml");
+    let log = replay::read_log(&path, &params, Default::default()).unwrap();
+    let windows = replay::dr_windows(&log, &params, 300.0, 192.0).unwrap();
+    assert_eq!(windows.len(), windows_expected, "{name}");
+    let filter = median(windows.iter().map(|w| w.filter_err_m).collect());
+    let plain = median(windows.iter().map(|w| w.plain_err_m).collect());
+    let ratio = filter / plain;
+    eprintln!("{name}: median filter {filter:.1} m, plain {plain:.1} m: {ratio:.3} x plain");
+    ratio
+}
+
+// The SANS_LC_* noise figures were chosen on the two Irene logs; the two Psaros 33 logs (another
+// boat) are the report. Each bound is the figure reached, rounded up in the second decimal.
+
+#[test]
+fn irene_2014_06_18_dead_reckons_within_0_25_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("irene-2014-06-18", 18) <= 0.25);
+}
+
+#[test]
+fn irene_2013_08_01_dead_reckons_within_0_24_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("irene-2013-08-01", 23) <= 0.24);
+}
+
+#[test]
+fn psaros33_2014_06_24_dead_reckons_within_0_50_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.50);
+}
+
+#[test]
+fn psaros33_2014_08_21_dead_reckons_within_0_47_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-08-21", 22) <= 0.47);
 }
 
 #[test]
