@@ -39,9 +39,14 @@ pub const LOGCAL_SCALE_MAX: f64 = 1.5;
 pub const LOGCAL_OFFSET_MAX_RAD: f64 = 0.35;
 /// Bound of each once-per-turn term b1/a, b2/a, rad (12°: a sailing boat's leeway close-hauled).
 pub const LOGCAL_HARMONIC_MAX_RAD: f64 = 0.21;
-/// A displacement over a longer gap between fixes is not fused (s): the heading and speed held
-/// over a gap that long no longer describe the path.
-pub const LOGCAL_MAX_GAP_S: f64 = 10.0;
+/// A displacement over a longer gap between fixes is not fused (s). Within it, a gap is fused
+/// only when the water speed was there at every step (an AUV's dive between two surfacings is
+/// the most telling displacement it gets); beyond it the parameters' random walk has made the
+/// interval's own mean of them too unlike their value at either end.
+pub const LOGCAL_MAX_GAP_S: f64 = 600.0;
+/// Correlation time of the velocity the model does not explain, s: its error in a displacement
+/// over Δt grows as σ_v·√(Δt·τ), a random walk, not as σ_v·Δt.
+const LOGCAL_VEL_CORR_S: f64 = 1.0;
 /// Innovation gate on the fused displacement, squared Mahalanobis distance (2 degrees of
 /// freedom: 0.9999 quantile ≈ 18.4); a fix that jumped, or a tack's few seconds of turning,
 /// is not learnt from.
@@ -188,7 +193,7 @@ impl LogCalibration {
         for i in 0..N {
             self.p[(i, i)] += q[i];
         }
-        let r = 2.0 * cfg.gps_sd_m.powi(2) + (cfg.velocity_sd_m_s * dt).powi(2);
+        let r = 2.0 * cfg.gps_sd_m.powi(2) + cfg.velocity_sd_m_s.powi(2) * dt * LOGCAL_VEL_CORR_S;
         let nu = (z_ne_m - z0) - acc * self.x;
         let s = acc * self.p * acc.transpose() + nalgebra::Matrix2::identity() * r;
         let Some(s_inv) = s.try_inverse() else {
@@ -406,15 +411,26 @@ mod tests {
     }
 
     #[test]
-    fn a_gap_between_fixes_longer_than_10_s_is_not_learnt_from() {
+    fn a_displacement_without_water_speed_throughout_or_over_10_minutes_is_not_learnt_from() {
         let c = cfg();
         let mut lc = LogCalibration::new(&c);
         lc.fix(&c, 0.0, Vector2::zeros());
-        for _ in 0..30 {
-            lc.integrate(1.0, Some(Vector2::new(2.0, 0.0)), 0.0);
+        for k in 0..30 {
+            let w = (k != 12).then(|| Vector2::new(2.0, 0.0));
+            lc.integrate(1.0, w, 0.0);
         }
         // 30 s at 2 m/s read, 90 m made good: a scale of 1.5, were it believed.
         assert!(!lc.fix(&c, 30.0, Vector2::new(90.0, 0.0)));
+        for _ in 0..601 {
+            lc.integrate(1.0, Some(Vector2::new(2.0, 0.0)), 0.0);
+        }
+        assert!(!lc.fix(&c, 631.0, Vector2::new(90.0 + 1803.0, 0.0)));
         assert_eq!(lc.scale(), 1.0);
+        // With the water speed at every step, a dive's 120 s between two fixes is learnt from.
+        for _ in 0..120 {
+            lc.integrate(1.0, Some(Vector2::new(2.0, 0.0)), 0.0);
+        }
+        assert!(lc.fix(&c, 751.0, Vector2::new(1893.0 + 246.0, 0.0)));
+        assert!(lc.scale() > 1.0, "{}", lc.scale());
     }
 }

@@ -100,13 +100,13 @@ fn irene_2014_06_18_dead_reckons_within_0_25_of_plain_with_the_one_surface_boat_
 }
 
 #[test]
-fn irene_2013_08_01_dead_reckons_within_0_24_of_plain_with_the_one_surface_boat_config() {
-    assert!(dr_ratio_of_shared_log("irene-2013-08-01", 23) <= 0.24);
+fn irene_2013_08_01_dead_reckons_within_0_23_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("irene-2013-08-01", 23) <= 0.23);
 }
 
 #[test]
-fn psaros33_2014_06_24_dead_reckons_within_0_50_of_plain_with_the_one_surface_boat_config() {
-    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.50);
+fn psaros33_2014_06_24_dead_reckons_within_0_49_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.49);
 }
 
 #[test]
