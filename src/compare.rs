@@ -16,7 +16,7 @@
 use crate::config::Config;
 use crate::estimator::angles::wrap_pi;
 use crate::estimator::geo::LocalFrame;
-use crate::estimator::{Estimator, NavFilter, NavState};
+use crate::estimator::{Estimator, NavFilter, NavState, Rejection};
 use crate::measurement::Sample;
 use crate::offline::{self, RunError, RunRequest};
 use crate::params::{ParamError, Params};
@@ -75,7 +75,7 @@ pub const BROAD_PEERS: [(&str, [[f64; 3]; 3]); 3] = [
 const SAILING_LOG_TOML: &str = include_str!("../configs/sailing-log.toml");
 
 /// The table's columns, in order.
-pub const COLUMNS: [&str; 13] = [
+pub const COLUMNS: [&str; 14] = [
     "source",
     "filter",
     "attitude RMS °",
@@ -89,6 +89,7 @@ pub const COLUMNS: [&str; 13] = [
     "1σ position %",
     "1σ heading %",
     "1σ current %",
+    "mag rejected",
 ];
 
 /// What each column means (the command's long help and the README carry the same text).
@@ -123,7 +124,9 @@ BROAD (three trials; BROAD's own metric, `sans replay --format broad`):
   attitude, heading, inclination RMS are BROAD's total, heading (the rotation of the error
   about the vertical) and inclination RMSE over the movement samples; the peers' rows are the
   figures published with the data (VQF 2.1.2 offline and online, gyro-only from the truth);
-  \"BROAD mean\" is the mean over the three trials";
+  \"BROAD mean\" is the mean over the three trials
+  mag rejected     magnetometer samples not fused because the field was disturbed (its
+                   strength or dip off the reference: the reason \"magnetic disturbance\")";
 
 /// What to compare.
 #[derive(Debug, Clone)]
@@ -473,8 +476,12 @@ pub fn nmea_windows(
     ))
 }
 
-/// A BROAD trial through both filters: `[complementary, Kalman]` RMSEs.
-pub fn broad_trial(path: &Path, sets: &[(String, f64)]) -> Result<[broad::Rmse; 2], CompareError> {
+/// A BROAD trial through both filters: `[complementary, Kalman]` RMSEs, each with the count of
+/// magnetometer samples rejected in a disturbed field.
+pub fn broad_trial(
+    path: &Path,
+    sets: &[(String, f64)],
+) -> Result<[(broad::Rmse, u64); 2], CompareError> {
     let trial = broad::read(path)?;
     let mut params = Params::default();
     for (n, v) in broad::DEFAULT_PARAMS {
@@ -485,8 +492,9 @@ pub fn broad_trial(path: &Path, sets: &[(String, f64)]) -> Result<[broad::Rmse; 
     }
     let mut out = [None, None];
     for (k, f) in [0.0, 1.0].into_iter().enumerate() {
-        let q = broad::replay(&trial, &with_filter(&params, f));
-        out[k] = trial.rmse(&q);
+        let (q, counters) = broad::replay_counted(&trial, &with_filter(&params, f));
+        let rejected = counters.reasons[Rejection::MagDisturbed as usize];
+        out[k] = trial.rmse(&q).map(|r| (r, rejected));
     }
     match out {
         [Some(c), Some(k)] => Ok([c, k]),
@@ -588,6 +596,7 @@ fn scenario_cells(seeds: &[SeedMetrics]) -> Vec<String> {
         col(&|s| s.coverage.map(|c| c[0]), 100.0, 0),
         col(&|s| s.coverage.map(|c| c[1]), 100.0, 0),
         col(&|s| s.coverage.map(|c| c[2]), 100.0, 0),
+        NONE.to_string(),
     ]
 }
 
@@ -616,7 +625,7 @@ enum Job {
 enum Done {
     Seed([SeedMetrics; 2]),
     Nmea((Vec<f64>, Vec<f64>)),
-    Broad([broad::Rmse; 2]),
+    Broad([(broad::Rmse, u64); 2]),
 }
 
 const FILTER_NAMES: [&str; 2] = ["complementary", "Kalman"];
@@ -751,13 +760,15 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
     for (t, d) in results.enumerate() {
         let Done::Broad(r) = d else { continue };
         let source = format!("BROAD {}", &BROAD_TRIALS[t][..2]);
-        for (k, rmse) in r.iter().enumerate() {
+        for (k, (rmse, rejected)) in r.iter().enumerate() {
             let v = [rmse.total_deg, rmse.heading_deg, rmse.inclination_deg];
             ours[k].push(v);
+            let mut cells = attitude_only(f3(v[0]), f3(v[1]), f3(v[2]));
+            cells[COLUMNS.len() - 3] = rejected.to_string();
             table.rows.push(TableRow {
                 source: source.clone(),
                 filter: FILTER_NAMES[k].into(),
-                cells: attitude_only(f3(v[0]), f3(v[1]), f3(v[2])),
+                cells,
             });
         }
         for (name, figures) in BROAD_PEERS {

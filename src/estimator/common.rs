@@ -523,3 +523,279 @@ mod tests {
         assert_eq!(log.check(1.0, 5.0, 0.5, JUMP, true), LogVerdict::Use);
     }
 }
+
+/// The field strength and dip are low-passed with this time constant before they are judged
+/// (s): one MEMS sample's noise is 1–2 % of the strength, a magnet's effect lasts far longer.
+const MAG_CURRENT_TAU_S: f64 = 0.05;
+/// The reference strength and dip follow the accepted field with this time constant (s): the
+/// Earth's field changes over kilometres, a slow drift of the sensor's offset over minutes.
+const MAG_REF_TAU_S: f64 = 30.0;
+/// After a disturbance the field must be believable this long before it is fused again (s): a
+/// magnet that sweeps past looks right for a moment between two wrong fields.
+const MAG_MIN_UNDISTURBED_S: f64 = 0.5;
+/// A different field that stays the same (within the tolerances) is the new normal after
+/// SANS_MAG_NEW_S of turning faster than this (rad/s, 10 °/s), or three times as long otherwise:
+/// an offset fixed to the body changes its apparent strength and dip as the body turns, the
+/// Earth's field (or a new place's) does not.
+const MAG_NEW_MIN_RATE_RAD_S: f64 = 10.0 * std::f64::consts::PI / 180.0;
+const MAG_NEW_SLOW_FACTOR: f64 = 3.0;
+
+/// What the magnetometer check makes of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MagVerdict {
+    /// The Earth's field, as far as strength and dip tell: fuse it.
+    Use,
+    /// A disturbed field (a magnet, a motor, steel nearby), or one that has not yet been
+    /// believable for [`MAG_MIN_UNDISTURBED_S`]: do not fuse it; the heading coasts on the gyros.
+    Disturbed,
+}
+
+/// Magnetic disturbance detection from the field's strength and dip (VQF's idea: Laidig and
+/// Seel, "VQF: Highly accurate IMU orientation estimation with bias estimation and magnetic
+/// disturbance rejection", Information Fusion 2023). A field whose low-passed strength differs
+/// from the reference by more than SANS_MAG_NORM, or whose dip differs by more than
+/// SANS_MAG_DIP, is not fused; fusion resumes once the field has been within both for
+/// [`MAG_MIN_UNDISTURBED_S`]. The reference is the first field judged after the calibration at
+/// rest, and follows accepted fields slowly ([`MAG_REF_TAU_S`]). A different field that stays
+/// consistent with itself becomes the reference (see [`MAG_NEW_MIN_RATE_RAD_S`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MagFieldCheck {
+    /// Reference strength (sensor units, µT on BROAD) and dip (rad, positive down).
+    reference: Option<(f64, f64)>,
+    /// Low-passed strength and dip, and the time of the last sample, s.
+    current: Option<(f64, f64, f64)>,
+    /// Since when the field has been within the tolerances, s.
+    undisturbed_since: Option<f64>,
+    /// A candidate new normal (strength, dip) and the time it has been consistent for, s.
+    candidate: Option<(f64, f64, f64)>,
+    /// The last verdict was [`MagVerdict::Disturbed`].
+    disturbed: bool,
+}
+
+impl MagFieldCheck {
+    /// Judges a field of strength `norm` and dip `dip_rad` (positive down) at `t_s`, the body
+    /// turning at `rate_rad_s`. `norm_tol` is a fraction, `dip_tol_rad` rad; either ≤ 0 turns the
+    /// check off. `new_normal_s` as SANS_MAG_NEW_S.
+    pub fn check(
+        &mut self,
+        t_s: f64,
+        norm: f64,
+        dip_rad: f64,
+        rate_rad_s: f64,
+        cfg: &FilterConfig,
+    ) -> MagVerdict {
+        let dt = self
+            .current
+            .map_or(0.0, |(_, _, t)| (t_s - t).clamp(0.0, 1.0));
+        let a = -(-dt / MAG_CURRENT_TAU_S).exp_m1();
+        let (n, d) = match self.current {
+            Some((n0, d0, _)) if dt > 0.0 => (n0 + a * (norm - n0), d0 + a * (dip_rad - d0)),
+            Some((n0, d0, _)) => (n0, d0),
+            None => (norm, dip_rad),
+        };
+        self.current = Some((n, d, t_s));
+        let (norm_tol, dip_tol) = (cfg.mag_norm_tol, cfg.mag_dip_tol_rad);
+        let Some((n_ref, d_ref)) = self.reference else {
+            self.reference = Some((n, d));
+            self.undisturbed_since = Some(t_s);
+            return self.verdict(MagVerdict::Use);
+        };
+        if norm_tol <= 0.0 || dip_tol <= 0.0 {
+            return self.verdict(MagVerdict::Use);
+        }
+        let off = |n0: f64, d0: f64| (n / n0 - 1.0).abs() > norm_tol || (d - d0).abs() > dip_tol;
+        if !off(n_ref, d_ref) {
+            self.candidate = None;
+            let since = *self.undisturbed_since.get_or_insert(t_s);
+            let ok = t_s - since >= MAG_MIN_UNDISTURBED_S || !self.disturbed;
+            return self.verdict(if ok {
+                MagVerdict::Use
+            } else {
+                MagVerdict::Disturbed
+            });
+        }
+        self.undisturbed_since = None;
+        let weight = if rate_rad_s >= MAG_NEW_MIN_RATE_RAD_S {
+            1.0
+        } else {
+            1.0 / MAG_NEW_SLOW_FACTOR
+        };
+        self.candidate = match self.candidate {
+            Some((n0, d0, held_s)) if !off(n0, d0) => Some((n0, d0, held_s + weight * dt)),
+            _ => Some((n, d, 0.0)),
+        };
+        if let Some((n0, d0, held_s)) = self.candidate {
+            if cfg.mag_new_normal_s > 0.0 && held_s >= cfg.mag_new_normal_s {
+                // A field that stayed the same through turns (or long without them): the new
+                // normal, a new place or a new payload.
+                self.reference = Some((n0, d0));
+                self.candidate = None;
+                self.undisturbed_since = Some(t_s);
+                return self.verdict(MagVerdict::Use);
+            }
+        }
+        self.verdict(MagVerdict::Disturbed)
+    }
+
+    fn verdict(&mut self, v: MagVerdict) -> MagVerdict {
+        self.disturbed = v == MagVerdict::Disturbed;
+        v
+    }
+
+    /// The last verdict was [`MagVerdict::Disturbed`].
+    pub fn disturbed(&self) -> bool {
+        self.disturbed
+    }
+
+    /// The reference field: strength (sensor units) and dip (rad, positive down).
+    pub fn reference(&self) -> Option<(f64, f64)> {
+        self.reference
+    }
+
+    /// A fused field of strength `norm` and dip `dip_rad` over `dt_s`: the reference follows it.
+    pub fn learn(&mut self, norm: f64, dip_rad: f64, dt_s: f64) {
+        if let Some((n0, d0)) = self.reference.as_mut() {
+            let a = -(-dt_s.clamp(0.0, 1.0) / MAG_REF_TAU_S).exp_m1();
+            *n0 += a * (norm - *n0);
+            *d0 += a * (dip_rad - *d0);
+        }
+    }
+
+    /// After the clock was re-based: the timers start again, the reference is kept.
+    pub fn rebased(&mut self) {
+        self.current = None;
+        self.undisturbed_since = None;
+        self.candidate = None;
+    }
+}
+
+/// A slow estimate of a hard-iron offset (a magnet, a steel part fixed to the body, µT or
+/// the sensor's units, body axes): the low-pass, with time constant SANS_MAG_HI_TAU, of what the
+/// measured field has beyond the reference field turned into the body. An offset fixed to the
+/// body stays put in body axes while the body turns; the errors of the attitude and of the
+/// reference turn with it and average out.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct HardIron {
+    /// The estimated offset, body axes, sensor units.
+    pub offset_body: Vector3<f64>,
+}
+
+impl HardIron {
+    /// Takes the measured field `field_body` (offset not removed), the attitude body → NED and
+    /// the reference field in NED, over `dt_s`. `tau_s` ≤ 0: not estimated (held at zero).
+    pub fn update(
+        &mut self,
+        field_body: &Vector3<f64>,
+        body_to_ned: &nalgebra::UnitQuaternion<f64>,
+        reference_ned: &Vector3<f64>,
+        dt_s: f64,
+        tau_s: f64,
+    ) {
+        if tau_s <= 0.0 {
+            self.offset_body = Vector3::zeros();
+            return;
+        }
+        let expected = body_to_ned.inverse_transform_vector(reference_ned);
+        let a = -(-dt_s.clamp(0.0, 1.0) / tau_s).exp_m1();
+        self.offset_body += a * (field_body - expected - self.offset_body);
+    }
+}
+
+/// The reference field in NED from its strength, dip (rad, positive down) and the declination
+/// (rad, east positive): magnetic north lies at the declination east of true north.
+pub fn reference_field_ned(norm: f64, dip_rad: f64, declination_rad: f64) -> Vector3<f64> {
+    let (sd, cd) = dip_rad.sin_cos();
+    let (se, ce) = declination_rad.sin_cos();
+    Vector3::new(norm * cd * ce, norm * cd * se, norm * sd)
+}
+
+/// The low-pass of the gyro and accelerometer that rest detection compares each sample with, s.
+const REST_FILTER_TAU_S: f64 = 0.5;
+/// The rate given as the bias at rest is the low-pass of this long ago (s), kept every
+/// [`REST_HISTORY_STEP_S`]: when motion starts, the low-pass takes it in for about half a
+/// second before a sample strays past SANS_REST_GYR, and that start of a turn is no bias.
+const REST_DELAY_S: f64 = 1.0;
+const REST_HISTORY_STEP_S: f64 = 0.1;
+const REST_HISTORY: usize = 12;
+/// A unit whose water speed reads more than this (m/s), or whose aided velocity is more than
+/// [`REST_MAX_VELOCITY_M_S`], is not at rest however steady its IMU: a vehicle cruising
+/// straight or turning slowly at a steady rate reads as steady, and that rate is not a bias.
+pub const REST_MAX_SPEED_M_S: f64 = 0.1;
+pub const REST_MAX_VELOCITY_M_S: f64 = 0.2;
+
+/// Rest detection from the data: the gyro and the accelerometer steady (each sample within
+/// SANS_REST_GYR and SANS_REST_ACC of their low-pass, the low-passed rate itself below
+/// SANS_REST_GYR) for SANS_REST_S, and not `moving` by what the filter knows of its speed (a
+/// log, GPS). At rest the mean rate is the gyro bias.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RestDetector {
+    /// Low-passed rate (rad/s) and specific force (m/s²), body axes, and the last sample's time.
+    lp: Option<(Vector3<f64>, Vector3<f64>, f64)>,
+    /// Since when the unit has been steady, s.
+    steady_since: Option<f64>,
+    /// The low-passed rate every [`REST_HISTORY_STEP_S`] while steady, oldest first: (time s,
+    /// rate rad/s), `len` of them.
+    history: [(f64, Vector3<f64>); REST_HISTORY],
+    len: usize,
+}
+
+impl RestDetector {
+    /// Takes an IMU sample; at rest (steady for SANS_REST_S), the low-passed rate, rad/s.
+    /// SANS_REST_S = 0 turns detection off; `moving`: the water speed or the aided velocity
+    /// says the unit moves.
+    pub fn update(
+        &mut self,
+        t_s: f64,
+        gyro_rad_s: &Vector3<f64>,
+        accel_m_s2: &Vector3<f64>,
+        moving: bool,
+        cfg: &FilterConfig,
+    ) -> Option<Vector3<f64>> {
+        if cfg.rest_min_s <= 0.0 {
+            return None;
+        }
+        let (g, f) = match self.lp {
+            Some((g0, f0, t0)) => {
+                let dt = (t_s - t0).clamp(0.0, 1.0);
+                let a = -(-dt / REST_FILTER_TAU_S).exp_m1();
+                (g0 + a * (gyro_rad_s - g0), f0 + a * (accel_m_s2 - f0))
+            }
+            None => (*gyro_rad_s, *accel_m_s2),
+        };
+        self.lp = Some((g, f, t_s));
+        let th_g2 = cfg.rest_gyro_rad_s * cfg.rest_gyro_rad_s;
+        let th_a2 = cfg.rest_accel_m_s2 * cfg.rest_accel_m_s2;
+        let steady = !moving
+            && (gyro_rad_s - g).norm_squared() < th_g2
+            && g.norm_squared() < th_g2
+            && (accel_m_s2 - f).norm_squared() < th_a2;
+        if !steady {
+            self.steady_since = None;
+            self.len = 0;
+            return None;
+        }
+        let since = *self.steady_since.get_or_insert(t_s);
+        if self.len == 0 || t_s - self.history[self.len - 1].0 >= REST_HISTORY_STEP_S {
+            if self.len == REST_HISTORY {
+                self.history.copy_within(1.., 0);
+                self.len -= 1;
+            }
+            self.history[self.len] = (t_s, g);
+            self.len += 1;
+        }
+        if t_s - since < cfg.rest_min_s + REST_DELAY_S {
+            return None;
+        }
+        // The newest kept rate at least REST_DELAY_S old.
+        self.history[..self.len]
+            .iter()
+            .rev()
+            .find(|(t, _)| t_s - t >= REST_DELAY_S)
+            .map(|(_, rate)| *rate)
+    }
+
+    /// Starts again (a re-based clock).
+    pub fn reset(&mut self) {
+        *self = RestDetector::default();
+    }
+}

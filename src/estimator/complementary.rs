@@ -16,9 +16,10 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    resolve_heading, tilt_from_specific_force, validate, Admission, Alignment, Clock, CompassHeld,
-    LogVerdict, MagneticDeclination, StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S,
-    GPS_LIVE_S, GRAVITY_M_S2, IMU_HOLD_S, SPEED_TIMEOUT_S,
+    reference_field_ned, resolve_heading, tilt_from_specific_force, validate, Admission, Alignment,
+    Clock, CompassHeld, HardIron, LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination,
+    RestDetector, StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S,
+    GRAVITY_M_S2, IMU_HOLD_S, REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
@@ -44,6 +45,9 @@ const SPEED_SCALE_MAX: f64 = 2.0;
 /// spike (a thruster's field switching, a burst of bad samples), short against the gyro drift
 /// that would make the heading really that far off.
 pub const HEADING_GATE_HOLD_S: f64 = 3.0;
+/// At rest the biases move toward the mean rate with this time constant, s: fast against the
+/// bias's own drift, slow against the rest detector's 0.5 s low-pass.
+const REST_BIAS_TAU_S: f64 = 2.0;
 /// Pitch is kept off ±90°, where T is singular.
 const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
 
@@ -128,6 +132,16 @@ pub struct ComplementaryFilter {
     gps_innovation_ne_m: Vector2<f64>,
     counters: Counters,
     factors: GainFactors,
+    /// Whether the magnetometer's field is the Earth's, from its strength and dip.
+    mag_check: MagFieldCheck,
+    /// The magnetometer's hard-iron offset, body axes, and the last magnetometer time, s.
+    hard_iron: HardIron,
+    mag_t_s: Option<f64>,
+    rest: RestDetector,
+    /// The IMU sample held has not been through rest detection yet; the time of the last that
+    /// was, s.
+    rest_pending: bool,
+    rest_t_s: Option<f64>,
 }
 
 impl ComplementaryFilter {
@@ -170,6 +184,12 @@ impl ComplementaryFilter {
                 k2: 0.0,
                 k3: 0.0,
             },
+            mag_check: MagFieldCheck::default(),
+            hard_iron: HardIron::default(),
+            mag_t_s: None,
+            rest: RestDetector::default(),
+            rest_pending: false,
+            rest_t_s: None,
             cfg,
         }
     }
@@ -237,6 +257,11 @@ impl ComplementaryFilter {
         self.imu = None;
         self.compass = None;
         self.heading_gated_since = None;
+        self.mag_check.rebased();
+        self.mag_t_s = None;
+        self.rest.reset();
+        self.rest_pending = false;
+        self.rest_t_s = None;
         self.speed = None;
         self.log = StuckLog::default();
         self.depth_t_s = None;
@@ -281,6 +306,7 @@ impl ComplementaryFilter {
         if self.align.due(t_s, self.cfg.calibration_s) {
             self.finish_alignment();
         }
+        self.detect_rest();
 
         let imu_dt = self
             .imu
@@ -419,6 +445,40 @@ impl ComplementaryFilter {
         }
     }
 
+    /// Rest detection on the IMU sample held, once the instant it came in is over (so that
+    /// the water speed of the same instant is known whatever the order they came in): at rest
+    /// the biases move toward the mean rate.
+    fn detect_rest(&mut self) {
+        let Some(Held { t_s, value: s }) = self.imu.filter(|_| self.rest_pending) else {
+            return;
+        };
+        self.rest_pending = false;
+        let speed_m_s = self
+            .speed
+            .filter(|h| t_s - h.t_s <= SPEED_TIMEOUT_S)
+            .map(|h| h.value * self.core.speed_scale);
+        // The velocity means something only with GPS (without it, it is the accelerometers'
+        // integral, which wanders).
+        let moving = speed_m_s.is_some_and(|u| u > REST_MAX_SPEED_M_S)
+            || (self.live(Sensor::Gps)
+                && (self.core.vel_water_ne_m_s + self.core.cur_ne_m_s).norm()
+                    > REST_MAX_VELOCITY_M_S);
+        let dt = self
+            .rest_t_s
+            .map_or(0.0, |t0| (t_s - t0).clamp(0.0, IMU_HOLD_S));
+        self.rest_t_s = Some(t_s);
+        if let Some(rate) = self
+            .rest
+            .update(t_s, &s.gyro_rad_s, &s.accel_m_s2, moving, &self.cfg)
+            .filter(|_| self.align.done)
+        {
+            // At rest the mean rate is the bias (the attitude corrections' low-pass is far
+            // slower, SANS_BIAS_TAU).
+            let a = -(-dt / REST_BIAS_TAU_S).exp_m1();
+            self.core.bias_rad_s += a * (rate - self.core.bias_rad_s);
+        }
+    }
+
     fn take_imu(&mut self, t_s: f64, s: ImuSample) {
         if !self.align.done {
             self.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
@@ -429,7 +489,49 @@ impl ComplementaryFilter {
                 self.finish_alignment();
             }
         }
+        self.rest_pending = true;
         self.imu = Some(Held { t_s, value: s });
+    }
+
+    /// A magnetometer sample: its hard-iron offset removed, judged by its strength and dip
+    /// (levelled with the filter's roll and pitch) and, in the Earth's field, levelled into a
+    /// heading as a compass reading.
+    fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
+        let (roll, pitch, yaw) = (
+            self.core.euler_rad.x,
+            self.core.euler_rad.y,
+            self.core.euler_rad.z,
+        );
+        let field = field_body - self.hard_iron.offset_body;
+        if self.align.done && self.yaw_initialised {
+            let dt = self.mag_t_s.map_or(0.0, |t| t_s - t);
+            self.mag_t_s = Some(t_s);
+            let level = UnitQuaternion::from_euler_angles(roll, pitch, 0.0) * field;
+            let horizontal = level.x.hypot(level.y);
+            let (norm, dip) = (field.norm(), level.z.atan2(horizontal));
+            if let Some((n0, d0)) = self.mag_check.reference() {
+                let reference = reference_field_ned(n0, d0, self.decl.rad);
+                let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+                let tau = self.cfg.mag_hard_iron_tau_s;
+                self.hard_iron.update(&field_body, &q, &reference, dt, tau);
+            }
+            let rate = self
+                .imu
+                .map_or(0.0, |h| (h.value.gyro_rad_s - self.core.bias_rad_s).norm());
+            if self.mag_check.check(t_s, norm, dip, rate, &self.cfg) == MagVerdict::Disturbed {
+                // The heading coasts on the gyros from now: the last heading held is not
+                // pulled toward for the compass's timeout (the body turns meanwhile), and the
+                // heading gate's clock is not run by a field that is not believed.
+                self.compass = None;
+                self.heading_gated_since = None;
+                return Err(Rejection::MagDisturbed);
+            }
+            self.mag_check.learn(norm, dip, dt);
+        }
+        match tilt_compensated_heading_rad(field.into(), roll, pitch) {
+            Some(h) => self.take_compass(t_s, CompassSample::compass(h)),
+            None => Err(Rejection::Absurd),
+        }
     }
 
     fn take_compass(&mut self, t_s: f64, s: CompassSample) -> Result<(), Rejection> {
@@ -613,13 +715,10 @@ impl Estimator for ComplementaryFilter {
                 Ok(())
             }
             Sample::Compass(s) => self.take_compass(m.t_s, *s),
-            Sample::Magnetometer(s) => {
-                let (roll, pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
-                match tilt_compensated_heading_rad(s.field_body.into(), roll, pitch) {
-                    Some(h) => self.take_compass(m.t_s, CompassSample::compass(h)),
-                    None => return self.reject(sensor, Rejection::Absurd),
-                }
-            }
+            Sample::Magnetometer(s) => match self.take_magnetometer(m.t_s, s.field_body) {
+                Err(Rejection::Absurd) => return self.reject(sensor, Rejection::Absurd),
+                other => other,
+            },
             Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
             Sample::Depth(s) => {
                 self.core.depth_m = s.depth_m;
@@ -673,6 +772,7 @@ impl Estimator for ComplementaryFilter {
             current_ne_m_s: c.cur_ne_m_s,
             speed_scale: c.speed_scale,
             gyro_bias_rad_s: c.bias_rad_s,
+            mag_hard_iron_body: self.hard_iron.offset_body,
             declination_rad: self.decl.rad,
             aligned: self.align.done,
             gps_fixes_used: self.gps_fixes_used,

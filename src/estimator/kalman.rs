@@ -33,9 +33,10 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    resolve_heading, validate, Admission, Alignment, Clock, LogVerdict, MagneticDeclination,
-    StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S,
-    SPEED_TIMEOUT_S,
+    reference_field_ned, resolve_heading, validate, Admission, Alignment, Clock, HardIron,
+    LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination, RestDetector, StuckLog,
+    COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S,
+    REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
@@ -98,14 +99,6 @@ const BIAS_PRIOR_CAL_SD: f64 = 0.05 * std::f64::consts::PI / 180.0;
 const BIAS_PRIOR_SD: f64 = 0.5 * std::f64::consts::PI / 180.0;
 const VEL_PRIOR_SD: f64 = 0.5;
 const HEADING_PRIOR_SD: f64 = std::f64::consts::PI;
-/// A magnetometer whose field strength differs from the reference by more than this fraction,
-/// or whose dip differs by more than this angle, is in a disturbed field and is not used.
-const MAG_NORM_TOL: f64 = 0.08;
-const MAG_DIP_TOL_RAD: f64 = 4.0 * std::f64::consts::PI / 180.0;
-/// A field that stays different this long is the new normal (a vehicle moved to another place,
-/// a new payload), s; the reference follows accepted samples with this time constant, s.
-const MAG_NEW_NORMAL_S: f64 = 60.0;
-const MAG_REF_TAU_S: f64 = 30.0;
 /// Bounds of the water-speed scale.
 const SPEED_SCALE_MIN: f64 = 0.5;
 const SPEED_SCALE_MAX: f64 = 2.0;
@@ -193,10 +186,13 @@ struct Core {
     mag_norm_sum: f64,
     mag_n: u32,
     mag_window_t_s: Option<f64>,
-    /// Reference magnetic field: strength (sensor units) and dip, rad.
-    mag_ref: Option<(f64, f64)>,
-    /// Since when the field has been out of the reference, s.
-    mag_disturbed_since: Option<f64>,
+    /// Whether the field is the Earth's, from its strength and dip against the reference.
+    mag_check: MagFieldCheck,
+    /// The magnetometer's hard-iron offset, body axes, sensor units.
+    hard_iron: HardIron,
+    /// Rest detection, and the time of the last rest (zero-rate) update, s.
+    rest: RestDetector,
+    rest_t_s: Option<f64>,
     /// Since when GPS fixes, and headings, have been rejected by the gate, s.
     gps_rejected_since: Option<f64>,
     heading_rejected_since: Option<f64>,
@@ -269,8 +265,10 @@ impl KalmanFilter {
             mag_norm_sum: 0.0,
             mag_n: 0,
             mag_window_t_s: None,
-            mag_ref: None,
-            mag_disturbed_since: None,
+            mag_check: MagFieldCheck::default(),
+            hard_iron: HardIron::default(),
+            rest: RestDetector::default(),
+            rest_t_s: None,
             gps_rejected_since: None,
             heading_rejected_since: None,
             last_fix_t_s: None,
@@ -413,7 +411,9 @@ impl KalmanFilter {
         c.last_fix_t_s = c.last_fix_t_s.map(|t| t + shift);
         c.gps_rejected_since = None;
         c.heading_rejected_since = None;
-        c.mag_disturbed_since = None;
+        c.mag_check.rebased();
+        c.rest.reset();
+        c.rest_t_s = None;
         if let Some(start) = c.align.start_t_s.as_mut() {
             *start += shift;
         }
@@ -694,18 +694,23 @@ impl KalmanFilter {
     /// [`COV_STEP_S`] (a MEMS magnetometer's noise is a few degrees of heading per sample at
     /// hundreds of hertz), then fused as a heading.
     fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
-        let norm = field_body.norm();
+        let field = field_body - self.core.hard_iron.offset_body;
+        let norm = field.norm();
         if norm <= 0.0 {
             return Err(Rejection::Absurd);
         }
         let c = &mut self.core;
         c.compass_t_s = Some(t_s);
-        c.mag_sum += c.x.q * field_body;
+        c.mag_sum += c.x.q * field;
         c.mag_norm_sum += norm;
         c.mag_n += 1;
         let start = *c.mag_window_t_s.get_or_insert(t_s);
         if t_s - start < COV_STEP_S {
-            return Ok(());
+            // The samples of a window share its verdict: the last one's until it closes.
+            return match c.mag_check.disturbed() {
+                true => Err(Rejection::MagDisturbed),
+                false => Ok(()),
+            };
         }
         let n = f64::from(c.mag_n);
         let (m_n, norm) = (c.mag_sum / n, c.mag_norm_sum / n);
@@ -719,23 +724,23 @@ impl KalmanFilter {
             return Err(Rejection::Absurd);
         }
         let dip = m_n.z.atan2(horizontal);
+        let rate = c
+            .imu
+            .map_or(0.0, |h| (h.value.gyro_rad_s - c.x.bias_rad_s).norm());
+        // The hard-iron offset: what the raw field has beyond the reference, in body axes.
+        if let Some((n0, d0)) = c.mag_check.reference() {
+            let reference = reference_field_ned(n0, d0, c.decl.rad);
+            let tau = self.cfg.mag_hard_iron_tau_s;
+            c.hard_iron.update(&field_body, &c.x.q, &reference, dt, tau);
+        }
         // A disturbed field (a magnet, a motor, steel nearby) differs in strength or dip from
-        // the Earth's as learnt; it is not used, until it has lasted long enough to be the new
-        // normal.
-        match self.core.mag_ref {
-            None => self.core.mag_ref = Some((norm, dip)),
-            Some((n0, d0)) => {
-                let disturbed =
-                    (norm / n0 - 1.0).abs() > MAG_NORM_TOL || (dip - d0).abs() > MAG_DIP_TOL_RAD;
-                if disturbed {
-                    let since = *self.core.mag_disturbed_since.get_or_insert(t_s);
-                    if t_s - since < MAG_NEW_NORMAL_S {
-                        return Err(Rejection::Outlier);
-                    }
-                    self.core.mag_ref = Some((norm, dip));
-                }
-                self.core.mag_disturbed_since = None;
-            }
+        // the Earth's as learnt; it is not used, and the heading coasts on the gyros.
+        if c.mag_check.check(t_s, norm, dip, rate, &self.cfg) == MagVerdict::Disturbed {
+            // Nor is a heading reset to be based on it: a heading must stay away in a field
+            // believable all along (a magnet that comes and goes would otherwise pass the
+            // check now and then with a wrong heading, and after SANS_KF_RESET_S take it).
+            c.heading_rejected_since = None;
+            return Err(Rejection::MagDisturbed);
         }
         // Magnetic north as the current attitude sees it; with the right heading it lies at
         // the declination east of true north.
@@ -744,12 +749,25 @@ impl KalmanFilter {
         let nu = wrap_pi(self.core.decl.rad - m_n.y.atan2(m_n.x));
         let sd = self.cfg.kalman.heading_sd_rad;
         self.fuse_heading(t_s, nu, Vector3::z(), sd)?;
-        if let Some((n0, d0)) = self.core.mag_ref.as_mut() {
-            let a = -(-dt.clamp(0.0, 1.0) / MAG_REF_TAU_S).exp_m1();
-            *n0 += a * (norm - *n0);
-            *d0 += a * (dip - *d0);
-        }
+        self.core.mag_check.learn(norm, dip, dt);
         Ok(())
+    }
+
+    /// At rest the mean gyro rate (`rate_rad_s`, body axes) is the bias: fused as a
+    /// measurement of the bias states, at most every [`COV_STEP_S`].
+    fn fuse_rest(&mut self, t_s: f64, rate_rad_s: Vector3<f64>) {
+        if self.core.rest_t_s.is_some_and(|t| t_s - t < COV_STEP_S) {
+            return;
+        }
+        self.core.rest_t_s = Some(t_s);
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        for i in 0..3 {
+            h[(i, BG + i)] = 1.0;
+        }
+        let nu = rate_rad_s - self.core.x.bias_rad_s;
+        let sd = self.cfg.kalman.rest_bias_sd_rad_s;
+        let r = Matrix3::identity() * (sd * sd);
+        let _ = self.fuse(nu, h, r, false);
     }
 
     fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
@@ -914,6 +932,17 @@ impl KalmanFilter {
         }
         self.core.imu = Some(Held { t_s, value: s });
         let aided = self.core.speed_seen || self.live(Sensor::Gps);
+        let c = &self.core;
+        let moving = c.speed.is_some_and(|h| {
+            t_s - h.t_s <= SPEED_TIMEOUT_S && h.value * c.x.speed_scale > REST_MAX_SPEED_M_S
+        }) || (aided && c.x.vel_ne_m_s.norm() > REST_MAX_VELOCITY_M_S);
+        if let Some(rate) =
+            self.core
+                .rest
+                .update(t_s, &s.gyro_rad_s, &s.accel_m_s2, moving, &self.cfg)
+        {
+            self.fuse_rest(t_s, rate);
+        }
         if !aided && self.core.still_t_s.is_none_or(|g| t_s - g >= COV_STEP_S) {
             self.core.still_t_s = Some(t_s);
             self.fuse_still();
@@ -1273,6 +1302,7 @@ impl Estimator for KalmanFilter {
             current_ne_m_s: x.cur_ne_m_s,
             speed_scale: x.speed_scale,
             gyro_bias_rad_s: x.bias_rad_s,
+            mag_hard_iron_body: c.hard_iron.offset_body,
             declination_rad: c.decl.rad,
             aligned: c.align.done,
             gps_fixes_used: c.gps_fixes_used,

@@ -56,6 +56,9 @@ pub struct KalmanConfig {
     pub still_sd_m_s: f64,
     /// Prior 1σ of the water-speed scale error (0: not estimated).
     pub speed_scale_sd: f64,
+    /// At rest (see [`common::RestDetector`]) the mean gyro rate is fused as the biases with
+    /// this 1σ per axis, rad/s, every 20 ms.
+    pub rest_bias_sd_rad_s: f64,
 }
 
 /// How the magnetic declination is found.
@@ -105,6 +108,22 @@ pub struct FilterConfig {
     /// the last one, and below it plus the accelerometers' speed change since, and then
     /// repeats exactly, is a stuck log ([`common::StuckLog`]); 0 = never judged stuck.
     pub log_jump_m_s: f64,
+    /// Both filters: a magnetometer field whose strength differs from the reference by more
+    /// than this fraction, or whose dip by more than `mag_dip_tol_rad` (rad), is not fused
+    /// ([`common::MagFieldCheck`]); either 0 = no check.
+    pub mag_norm_tol: f64,
+    pub mag_dip_tol_rad: f64,
+    /// A different field consistent with itself for this long while turning (three times as
+    /// long otherwise) is the new reference, s; 0 = never.
+    pub mag_new_normal_s: f64,
+    /// Time constant of the hard-iron offset estimate ([`common::HardIron`]), s; 0 = none.
+    pub mag_hard_iron_tau_s: f64,
+    /// Rest detection ([`common::RestDetector`]): gyro deviation and rate below
+    /// `rest_gyro_rad_s` (rad/s), accelerometer deviation below `rest_accel_m_s2` (m/s²), for
+    /// `rest_min_s` (s; 0 = off); at rest the gyro biases are learnt from the mean rate.
+    pub rest_gyro_rad_s: f64,
+    pub rest_accel_m_s2: f64,
+    pub rest_min_s: f64,
     pub declination: Declination,
     /// `None` when the table is disabled.
     pub deviation: Option<DeviationTable>,
@@ -144,6 +163,7 @@ impl FilterConfig {
                 heading_sd_rad: p.get("SANS_KF_HDG_SD").to_radians(),
                 still_sd_m_s: p.get("SANS_KF_STILL_SD"),
                 speed_scale_sd: p.get("SANS_KF_SCALE_SD"),
+                rest_bias_sd_rad_s: p.get("SANS_KF_REST_SD").to_radians(),
             },
             k1_per_s: p.get("SANS_K1"),
             k2_per_s: p.get("SANS_K2"),
@@ -157,6 +177,13 @@ impl FilterConfig {
             accel_gate_m_s2: p.get("SANS_ACC_GATE"),
             heading_gate_rad: p.get("SANS_HDG_GATE").to_radians(),
             log_jump_m_s: p.get("SANS_LOG_JUMP"),
+            mag_norm_tol: p.get("SANS_MAG_NORM") / 100.0,
+            mag_dip_tol_rad: p.get("SANS_MAG_DIP").to_radians(),
+            mag_new_normal_s: p.get("SANS_MAG_NEW_S"),
+            mag_hard_iron_tau_s: p.get("SANS_MAG_HI_TAU"),
+            rest_gyro_rad_s: p.get("SANS_REST_GYR").to_radians(),
+            rest_accel_m_s2: p.get("SANS_REST_ACC"),
+            rest_min_s: p.get("SANS_REST_S"),
             declination: if p.get("SANS_DECL_AUTO") != 0.0 {
                 Declination::Auto {
                     fallback_rad: decl_rad,
@@ -213,10 +240,13 @@ pub enum Rejection {
     /// A water speed from a log judged stuck (see [`common::StuckLog`]): the filter
     /// dead-reckons on the last speed it believed instead.
     Stuck,
+    /// A magnetometer sample in a disturbed field: its strength or dip differs from the
+    /// reference (see [`common::MagFieldCheck`]); the heading coasts on the gyros.
+    MagDisturbed,
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 7] = [
+    pub const ALL: [Rejection; 8] = [
         Rejection::NotFinite,
         Rejection::Stale,
         Rejection::Absurd,
@@ -224,6 +254,7 @@ impl Rejection {
         Rejection::Quality,
         Rejection::Outlier,
         Rejection::Stuck,
+        Rejection::MagDisturbed,
     ];
     pub fn name(self) -> &'static str {
         match self {
@@ -234,6 +265,7 @@ impl Rejection {
             Rejection::Quality => "quality",
             Rejection::Outlier => "outlier",
             Rejection::Stuck => "stuck",
+            Rejection::MagDisturbed => "magnetic disturbance",
         }
     }
 }
@@ -251,7 +283,7 @@ pub struct Counters {
     /// Indexed by [`Sensor`] as usize.
     pub sensors: [SensorCounters; 5],
     /// Rejections by reason, indexed by [`Rejection`] as usize, all sensors together.
-    pub reasons: [u64; 7],
+    pub reasons: [u64; Rejection::ALL.len()],
     /// The state held a non-finite value and was restored from its last good copy.
     pub state_restores: u64,
     /// The input clock went backwards for good and the filter re-based its time.
@@ -349,6 +381,9 @@ pub struct NavState {
     pub speed_scale: f64,
     /// Estimated gyro biases (p, q, r), rad/s, body FRD.
     pub gyro_bias_rad_s: Vector3<f64>,
+    /// Estimated hard-iron offset of the magnetometer, body FRD, its units (µT on BROAD);
+    /// zero unless SANS_MAG_HI_TAU > 0.
+    pub mag_hard_iron_body: Vector3<f64>,
     /// Declination in use, rad, east positive.
     pub declination_rad: f64,
     /// The calibration at rest has finished.

@@ -16,7 +16,7 @@
 //! * Quaternions are Hamilton, stored `[w, x, y, z]`; q and −q are the same rotation.
 
 use super::LogError;
-use crate::estimator::{Estimator, FilterConfig, NavFilter};
+use crate::estimator::{Counters, Estimator, FilterConfig, NavFilter};
 use crate::measurement::{ImuSample, MagnetometerSample, Measurement, Sample};
 use crate::params::Params;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -246,6 +246,11 @@ pub fn enu_from_sensor(q_nb: &UnitQuaternion<f64>) -> Quat {
 /// trial 07 against 4.22° stamped at their own time (10.43 / 9.80° against 10.56 / 10.20° in
 /// trials 01 / 28).
 pub fn replay(trial: &Trial, params: &Params) -> Vec<Quat> {
+    replay_counted(trial, params).0
+}
+
+/// [`replay`], with the filter's counters at the end (rejections by reason, per sensor).
+pub fn replay_counted(trial: &Trial, params: &Params) -> (Vec<Quat>, Counters) {
     let mut filter = NavFilter::new(FilterConfig::from_params(params));
     let mut out = Vec::with_capacity(trial.t_s.len());
     for (i, &t_s) in trial.t_s.iter().enumerate() {
@@ -268,7 +273,7 @@ pub fn replay(trial: &Trial, params: &Params) -> Vec<Quat> {
         });
         out.push(enu_from_sensor(&filter.state().attitude));
     }
-    out
+    (out, filter.state().counters)
 }
 
 /// Writes `t_s,qw,qx,qy,qz`, one row per sample, every value shortest-exact (so that

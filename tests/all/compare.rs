@@ -124,7 +124,7 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
                 "{filter} {column}: {c}"
             );
         }
-        for column in &COLUMNS[10..] {
+        for column in &COLUMNS[10..13] {
             let c = cell("auv-survey", filter, column);
             assert_eq!(
                 number(&c).is_some(),
@@ -132,6 +132,10 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
                 "{filter} {column}: {c}"
             );
         }
+        // Magnetometer rejections are counted on the BROAD trials only (trial 28 has a magnet).
+        assert_eq!(cell("auv-survey", filter, "mag rejected"), "—");
+        let n = value("BROAD 28", filter, "mag rejected");
+        assert!(n > 0.0 && n.fract() == 0.0, "{filter}: {n}");
     }
     // The log: 18 windows of 192 s, the README's 23.8 m and 60.5 m for the complementary filter
     // and plain dead reckoning.

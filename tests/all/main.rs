@@ -8,6 +8,7 @@ mod compare;
 mod estimator;
 mod faults;
 mod kalman;
+mod mag;
 mod paper;
 mod plot;
 mod properties;
