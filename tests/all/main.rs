@@ -9,6 +9,7 @@ mod estimator;
 mod faults;
 mod kalman;
 mod logcal;
+mod mag;
 mod paper;
 mod plot;
 mod properties;
