@@ -130,6 +130,13 @@ pub enum Command {
         /// Write the output rows, as `sans replay` does, when the run stops (with real sensors).
         #[arg(long, value_name = "FILE.csv")]
         out: Option<std::path::PathBuf>,
+        /// Serve the unit's web page here (default 127.0.0.1:8750, this machine only; an
+        /// address beyond loopback shows the page and its parameter writes to that network).
+        #[arg(long, value_name = "ADDR:PORT", conflicts_with = "no_http")]
+        http: Option<std::net::SocketAddr>,
+        /// Do not serve the web page.
+        #[arg(long)]
+        no_http: bool,
     },
     /// Replay a log through the filter as fast as the machine allows: a recording of
     /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog); or, with

@@ -38,3 +38,4 @@ pub mod run;
 pub mod sensors;
 pub mod sim;
 pub mod tune;
+pub mod web;

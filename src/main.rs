@@ -116,6 +116,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             param_file,
             record,
             out,
+            http,
+            no_http,
         } => {
             let bad = |message: String| Failure { code: 2, message };
             if !(speedup.is_finite() && speedup > 0.0 && speedup <= 10_000.0) {
@@ -173,6 +175,14 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 param_file,
                 record,
                 out,
+                http: match (http, no_http) {
+                    (_, true) => None,
+                    (Some(addr), false) => Some((addr, true)),
+                    (None, false) => Some((
+                        sans::web::DEFAULT_ADDR.parse().expect("a socket address"),
+                        false,
+                    )),
+                },
             };
             sans::run::run(opts).map_err(|e| Failure {
                 code: match e {

@@ -44,6 +44,9 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// Write the output rows here when the run stops (real sensors only).
     pub out: Option<PathBuf>,
+    /// The web page: where to serve it, and whether the user asked for that address (then a
+    /// failure to bind stops the start; the default's only warns).
+    pub http: Option<(std::net::SocketAddr, bool)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -60,6 +63,8 @@ pub enum StartError {
     Input(String),
     #[error("{0}")]
     Signing(String),
+    #[error("--http {0}: {1}")]
+    Http(std::net::SocketAddr, std::io::Error),
     #[error("--record and --out need real sensors: declare [[input]] tables in the --config file")]
     NoInputs,
 }
@@ -337,6 +342,12 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
             }))
         }
     };
+    let (web, mut web_in) = match start_web(&opts, &config, &core)? {
+        Some((w, i)) => (Some(w), Some(i)),
+        None => (None, None),
+    };
+    let mut last_publish: Option<Instant> = None;
+    let mut ticks: u64 = 0;
     eprintln!(
         "sans: running {} as system {} component {} on {} link(s); parameters in {}",
         if real {
@@ -487,6 +498,13 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 drops.report(&links, &mut component);
                 let out = component.tick(now.as_micros() as u64, &nav);
                 send(&mut component, &links, &mut signer, out);
+                ticks += 1;
+                if let Some(w) = &web {
+                    if last_publish.is_none_or(|t| t.elapsed().as_secs_f64() >= crate::web::PUBLISH_PERIOD_S) {
+                        last_publish = Some(Instant::now());
+                        publish(w, &mut core, &component, &links, &nav, now_s, ticks, !dirty);
+                    }
+                }
                 if last_signing_save.elapsed().as_secs() >= signing::SAVE_PERIOD_S {
                     last_signing_save = Instant::now();
                     save_signing(&mut signer);
@@ -506,11 +524,12 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let t_s = chunk.arrival.saturating_duration_since(boot).as_secs_f64();
                 r.take_bytes(&mut component, t_s, chunk.input, chunk.bytes, chunk.datagram);
             }
-            incoming = in_rx.recv() => {
+            incoming = crate::web::next_incoming(&mut in_rx, &mut web_in, (component.id.system_id, component.id.component_id), component.texts_said) => {
                 let Some(inc) = incoming else { break };
                 let now_us = boot.elapsed().as_micros() as u64;
                 let now_s = now_us as f64 * 1e-6;
-                if let Some(s) = signer.as_mut() {
+                // A web write was authenticated by the page's token, not by a signature.
+                if let (Some(s), false) = (signer.as_mut(), inc.link == crate::web::WEB_LINK) {
                     let frame = inc.signed.as_deref().unwrap_or(&[]);
                     match s.admit(frame, &inc.msg, signing::now_timestamp()) {
                         Err((_, text)) => {
@@ -605,6 +624,9 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                         }
                         _ => {}
                     }
+                }
+                if let Some(w) = web_in.as_mut() {
+                    answer_web(w, &component, &before, !dirty);
                 }
             }
             _ = &mut ctrl_c => break,
@@ -849,4 +871,116 @@ fn load_saved(
             }
         }
     }
+}
+
+/// Starts the web page, if asked; the default address only warns when it is taken (another
+/// unit may be serving there), an address the user gave stops the start.
+fn start_web(
+    opts: &RunOptions,
+    config: &Config,
+    core: &Core,
+) -> Result<Option<(crate::web::WebCore, crate::web::WebIn)>, StartError> {
+    let Some((addr, explicit)) = opts.http else {
+        return Ok(None);
+    };
+    let describe = match core {
+        Core::Sim { .. } => format!("simulation {} ({}x real time)", opts.scenario, opts.speedup),
+        Core::Real(_) => format!("{} real input(s)", config.inputs.len()),
+    };
+    let web_opts = crate::web::WebOptions {
+        addr,
+        write_token: config
+            .signing_key
+            .as_ref()
+            .map(|k| crate::web::write_token(&k.0)),
+        record: opts.record.clone(),
+        out: opts.out.clone(),
+        describe,
+    };
+    match crate::web::start(web_opts) {
+        Ok((w, i)) => {
+            eprintln!("sans: web page on http://{}/", w.addr);
+            Ok(Some((w, i)))
+        }
+        Err(e) if !explicit => {
+            eprintln!("sans: web page not served: {addr}: {e} (--http ADDR:PORT for another)");
+            Ok(None)
+        }
+        Err(e) => Err(StartError::Http(addr, e)),
+    }
+}
+
+/// The page's snapshot, replaced in the watch (never waits); with real sensors the recording
+/// and the output CSV are flushed too, so that their downloads hold what came until now.
+#[allow(clippy::too_many_arguments)]
+fn publish(
+    web: &crate::web::WebCore,
+    core: &mut Core,
+    component: &Component,
+    links: &[Link],
+    nav: &NavState,
+    now_s: f64,
+    ticks: u64,
+    params_saved: bool,
+) {
+    let inputs = match core {
+        Core::Sim { .. } => Vec::new(),
+        Core::Real(r) => {
+            if let Some(rec) = r.recorder.as_mut() {
+                let _ = rec.flush();
+            }
+            if let Some(c) = r.csv.as_mut() {
+                let _ = c.flush();
+            }
+            r.runner
+                .decoders
+                .iter()
+                .map(|d| crate::web::InputHealth {
+                    name: d.spec.name.clone(),
+                    format: d.spec.format.name().to_string(),
+                    bytes: d.stats.bytes,
+                    used: d.stats.used,
+                    unused: d.stats.unused,
+                    malformed: d.stats.malformed,
+                })
+                .collect()
+        }
+    };
+    let snapshot = crate::web::Snapshot {
+        wall_s: now_s,
+        ticks,
+        nav: nav.clone(),
+        params: component.params.iter().map(|(_, v)| v).collect(),
+        texts: component.recent_texts.iter().cloned().collect(),
+        last_fix: component.last_gps(),
+        inputs,
+        sent_dropped: links
+            .iter()
+            .map(|l| l.stats.dropped_frames.load(Relaxed))
+            .sum(),
+        received_dropped: component.received_dropped,
+        params_saved,
+        simulated: matches!(core, Core::Sim { .. }),
+    };
+    web.snapshot.send_replace(Some(Arc::new(snapshot)));
+}
+
+/// Tells the page what its write did, once the core has handled it as a PARAM_SET.
+fn answer_web(web: &mut crate::web::WebIn, component: &Component, before: &Params, saved: bool) {
+    let Some(name) = web.pending.as_ref().map(|(n, _)| n.clone()) else {
+        return;
+    };
+    let changed = crate::params::index_of(&name)
+        .filter(|_| before.get(&name).to_bits() != component.params.get(&name).to_bits())
+        .map(|_| component.params.get(&name));
+    // A value equal to the one held is applied too (PARAM_SET answers it with PARAM_VALUE).
+    let same = crate::params::index_of(&name).is_some()
+        && component.recent_texts.back().is_none_or(|(n, _, _)| *n <= web.texts_before);
+    let applied = changed.or(same.then(|| component.params.get(&name)));
+    let texts: Vec<(u64, String)> = component
+        .recent_texts
+        .iter()
+        .map(|(n, _, t)| (*n, t.clone()))
+        .collect();
+    web.answer(applied, saved, &texts);
 }

@@ -103,6 +103,11 @@ pub struct Component {
     next_param_us: u64,
     /// Event texts waiting to go out.
     texts: VecDeque<(MavSeverity, String)>,
+    /// The last event texts said, numbered from 1 (kept whether or not anyone heard them: the
+    /// web page shows them, and a refused web write takes its error from here).
+    pub recent_texts: VecDeque<(u64, MavSeverity, String)>,
+    /// Event texts said since the start.
+    pub texts_said: u64,
     /// Someone has spoken to us: until then event texts wait (a udpin link has nobody to send
     /// them to, and the warning about a corrupt parameter file must not be lost).
     heard_peer: bool,
@@ -165,6 +170,8 @@ impl Component {
             param_queue: VecDeque::new(),
             next_param_us: 0,
             texts: VecDeque::new(),
+            recent_texts: VecDeque::new(),
+            texts_said: 0,
             heard_peer: false,
             last_gps: None,
             last_live: None,
@@ -195,7 +202,19 @@ impl Component {
         if self.texts.len() >= 20 {
             self.texts.pop_front();
         }
-        self.texts.push_back((severity, text.into()));
+        let text = text.into();
+        self.texts_said += 1;
+        if self.recent_texts.len() >= 20 {
+            self.recent_texts.pop_front();
+        }
+        self.recent_texts
+            .push_back((self.texts_said, severity, text.clone()));
+        self.texts.push_back((severity, text));
+    }
+
+    /// The newest raw GPS fix and its time on the measurement clock, s.
+    pub fn last_gps(&self) -> Option<(GpsFix, f64)> {
+        self.last_gps
     }
 
     /// A GPS fix as received at `t_s` of the measurement clock and `now_us` of the unit's: for
