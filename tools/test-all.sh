@@ -10,6 +10,10 @@ cd "$(dirname "$0")/.."
 missing=""
 command -v socat >/dev/null 2>&1 || missing="$missing socat"
 [ -e /usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1 ] || missing="$missing faketime"
+# Headless Chromium and its driver: the web page's tests (tests/mavlink/test_web.py) run a real
+# browser, the Debian one rather than a driver Selenium would download.
+command -v chromium >/dev/null 2>&1 || missing="$missing chromium"
+command -v chromedriver >/dev/null 2>&1 || missing="$missing chromium-driver"
 if [ -n "$missing" ]; then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
   $sudo apt-get update -qq && $sudo apt-get install -y -qq $missing >/dev/null
