@@ -137,6 +137,10 @@ pub enum Command {
         /// Do not serve the web page.
         #[arg(long)]
         no_http: bool,
+        /// Print the web page's write token and exit: with a [signing] key in --config, a
+        /// parameter write over HTTP needs it (SHA-256 of "sans-http-token:" and the key).
+        #[arg(long, requires = "config")]
+        print_http_token: bool,
     },
     /// Replay a log through the filter as fast as the machine allows: a recording of
     /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog); or, with

@@ -118,8 +118,21 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             out,
             http,
             no_http,
+            print_http_token,
         } => {
             let bad = |message: String| Failure { code: 2, message };
+            if print_http_token {
+                let path = config.as_deref().expect("clap requires --config");
+                let loaded = sans::config::Config::load(path).map_err(|e| bad(e.to_string()))?;
+                let Some(key) = loaded.signing_key else {
+                    return Err(bad(format!(
+                        "{}: no [signing] key, so web writes need no token",
+                        path.display()
+                    )));
+                };
+                println!("{}", sans::web::write_token(&key.0));
+                return Ok(());
+            }
             if !(speedup.is_finite() && speedup > 0.0 && speedup <= 10_000.0) {
                 return Err(bad(format!(
                     "--speedup {speedup} is not a number in (0, 10000]"

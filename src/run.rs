@@ -975,7 +975,10 @@ fn answer_web(web: &mut crate::web::WebIn, component: &Component, before: &Param
         .map(|_| component.params.get(&name));
     // A value equal to the one held is applied too (PARAM_SET answers it with PARAM_VALUE).
     let same = crate::params::index_of(&name).is_some()
-        && component.recent_texts.back().is_none_or(|(n, _, _)| *n <= web.texts_before);
+        && component
+            .recent_texts
+            .back()
+            .is_none_or(|(n, _, _)| *n <= web.texts_before);
     let applied = changed.or(same.then(|| component.params.get(&name)));
     let texts: Vec<(u64, String)> = component
         .recent_texts

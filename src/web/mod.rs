@@ -401,7 +401,10 @@ fn state_json(app: &App, s: &Snapshot, sent: &mut Sent) -> serde_json::Value {
         let t = app.track.lock().expect("track lock");
         let reset = sent.generation != Some(t.generation);
         if reset {
-            *sent = Sent { generation: Some(t.generation), ..NOTHING_SENT };
+            *sent = Sent {
+                generation: Some(t.generation),
+                ..NOTHING_SENT
+            };
         }
         let track = t.points[sent.points.min(t.points.len())..].to_vec();
         let fixes = t.fixes[sent.fixes.min(t.fixes.len())..].to_vec();
@@ -465,7 +468,9 @@ fn state_json(app: &App, s: &Snapshot, sent: &mut Sent) -> serde_json::Value {
 
 /// Server-sent events: the state at the core's publishing rate (a slow page skips states,
 /// it never holds the core up: the watch keeps only the newest).
-async fn events(State(app): State<App>) -> Sse<impl futures_util::Stream<Item = Result<Event, Infallible>>> {
+async fn events(
+    State(app): State<App>,
+) -> Sse<impl futures_util::Stream<Item = Result<Event, Infallible>>> {
     let rx = app.snap.clone();
     let stream = futures_util::stream::unfold(
         (app, rx, NOTHING_SENT, true),
@@ -528,7 +533,11 @@ fn refuse(code: StatusCode, name: &str, error: String) -> Response {
 }
 
 /// A parameter write: checked for the credential here, applied by the core as a PARAM_SET.
-async fn set_param(State(app): State<App>, headers: HeaderMap, Json(w): Json<ParamWrite>) -> Response {
+async fn set_param(
+    State(app): State<App>,
+    headers: HeaderMap,
+    Json(w): Json<ParamWrite>,
+) -> Response {
     if let Some(token) = &app.token {
         let given = headers
             .get(header::AUTHORIZATION)
@@ -554,14 +563,26 @@ async fn set_param(State(app): State<App>, headers: HeaderMap, Json(w): Json<Par
         })
         .is_err()
     {
-        return refuse(StatusCode::SERVICE_UNAVAILABLE, &name, "busy: too many writes in flight".into());
+        return refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            &name,
+            "busy: too many writes in flight".into(),
+        );
     }
     match tokio::time::timeout(Duration::from_secs(5), answer).await {
         Ok(Ok(outcome)) => {
-            let code = if outcome.error.is_some() { StatusCode::UNPROCESSABLE_ENTITY } else { StatusCode::OK };
+            let code = if outcome.error.is_some() {
+                StatusCode::UNPROCESSABLE_ENTITY
+            } else {
+                StatusCode::OK
+            };
             (code, Json(outcome)).into_response()
         }
-        _ => refuse(StatusCode::SERVICE_UNAVAILABLE, &name, "the unit did not answer".into()),
+        _ => refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            &name,
+            "the unit did not answer".into(),
+        ),
     }
 }
 
@@ -571,21 +592,34 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 
 async fn download(path: &Option<PathBuf>, what: &str, mime: &'static str) -> Response {
     let Some(path) = path else {
-        return (StatusCode::NOT_FOUND, format!("no {what}: `sans run` was not given one")).into_response();
+        return (
+            StatusCode::NOT_FOUND,
+            format!("no {what}: `sans run` was not given one"),
+        )
+            .into_response();
     };
     match tokio::fs::read(path).await {
         Ok(bytes) => {
-            let name = path.file_name().map_or("download".into(), |n| n.to_string_lossy().into_owned());
+            let name = path
+                .file_name()
+                .map_or("download".into(), |n| n.to_string_lossy().into_owned());
             (
                 [
                     (header::CONTENT_TYPE, mime.to_string()),
-                    (header::CONTENT_DISPOSITION, format!("attachment; filename=\"{name}\"")),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"{name}\""),
+                    ),
                 ],
                 bytes,
             )
                 .into_response()
         }
-        Err(e) => (StatusCode::NOT_FOUND, format!("{what} {}: {e}", path.display())).into_response(),
+        Err(e) => (
+            StatusCode::NOT_FOUND,
+            format!("{what} {}: {e}", path.display()),
+        )
+            .into_response(),
     }
 }
 
@@ -604,8 +638,9 @@ mod tests {
     #[test]
     fn the_write_token_is_the_documented_hash() {
         // Same as: (printf 'sans-http-token:'; printf '11%.0s' $(seq 32) | xxd -r -p) | sha256sum
-        let t = write_token(&[0x11; 32]);
-        assert_eq!(t.len(), 64);
-        assert_ne!(t, write_token(&[0x12; 32]));
+        assert_eq!(
+            write_token(&[0x11; 32]),
+            "d310e9b9c10ba87fd2a5768e66948dd2cf5705295207a9fdca82b41b14b39049"
+        );
     }
 }

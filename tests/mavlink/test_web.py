@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import shutil
+import subprocess
 import time
 import urllib.error
 import urllib.request
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import mavutil, wait_param
+from conftest import BIN, wait_param
 
 pytest.importorskip("selenium")
 if not (shutil.which("chromium") and shutil.which("chromedriver")):
@@ -148,6 +149,8 @@ def test_with_signing_a_write_needs_the_token_derived_from_the_key(tmp_path, uni
     shot(browser, tmp_path, "refused")
     # The documented derivation: SHA-256 of "sans-http-token:" and the key's bytes.
     token = hashlib.sha256(b"sans-http-token:" + KEY).hexdigest()
+    printed = subprocess.run([str(BIN), "run", "--config", str(cfg), "--print-http-token"], capture_output=True, text=True, check=True)
+    assert printed.stdout.strip() == token
     ok = set_param(browser, "SANS_K1", 0.5, token=token)
     assert ok.startswith("set to 0.5"), ok
     assert abs(read_param(c, "SANS_K1") - 0.5) < 1e-6
