@@ -341,6 +341,7 @@ async fn serve(
     };
     let router = Router::new()
         .route("/", get(page))
+        .route("/register_service", get(register_service))
         .route("/api/events", get(events))
         .route("/api/state", get(state))
         .route("/api/params", get(param_defs))
@@ -361,6 +362,26 @@ async fn serve(
 }
 
 const PAGE_HTML: &str = include_str!("page.html");
+
+/// BlueOS's extension discovery: its helper (core/services/helper/main.py) scans the TCP ports
+/// listening on 0.0.0.0 or ::, reads the title of `/`, then takes this JSON as its
+/// ServiceMetadata (name, description, icon, company, version, webpage and api are required
+/// strings) and lists the page in BlueOS's menu.
+async fn register_service() -> Json<serde_json::Value> {
+    Json(serde_json::json!({
+        "name": "SANS navigation",
+        "description": "Navigation unit for small underwater vehicles: track, attitude, water current, sensor health and parameters",
+        "icon": "mdi-compass-outline",
+        "company": "SANS",
+        "version": env!("CARGO_PKG_VERSION"),
+        // No public address of the project is known to the binary; BlueOS shows nothing then.
+        "webpage": "",
+        "api": "",
+        "route": "/",
+        "new_page": false,
+        "works_in_relative_paths": true,
+    }))
+}
 
 async fn page() -> Html<&'static str> {
     Html(PAGE_HTML)
