@@ -656,6 +656,48 @@ async fn download_out(State(app): State<App>) -> Response {
 mod tests {
     use super::*;
 
+    fn snapshot(t_s: f64, last_gps_t_s: Option<f64>) -> Snapshot {
+        use crate::estimator::Estimator;
+        let mut nav = crate::estimator::ComplementaryFilter::new(Default::default()).state();
+        nav.t_s = t_s;
+        nav.last_gps_t_s = last_gps_t_s;
+        Snapshot {
+            wall_s: t_s,
+            ticks: 0,
+            nav,
+            params: Vec::new(),
+            texts: Vec::new(),
+            last_fix: None,
+            inputs: Vec::new(),
+            sent_dropped: 0,
+            received_dropped: 0,
+            params_saved: true,
+            simulated: true,
+        }
+    }
+
+    #[test]
+    fn the_track_marks_dead_reckoning_as_sans_plot_does_and_stays_bounded() {
+        let mut t = Track::default();
+        t.add(&snapshot(1.0, Some(0.5)));
+        t.add(&snapshot(1.0, Some(0.5))); // the same instant again: not a new point
+        t.add(&snapshot(
+            1.0 + crate::plot::figures::DR_GAP_S + 1.0,
+            Some(0.5),
+        ));
+        t.add(&snapshot(20.0, None));
+        let dr: Vec<bool> = t.points.iter().map(|p| p.dr).collect();
+        assert_eq!(dr, [false, true, true]);
+        for i in 0..TRACK_MAX_POINTS as u32 {
+            t.add(&snapshot(21.0 + f64::from(i), Some(0.0)));
+        }
+        assert!(t.points.len() <= TRACK_MAX_POINTS && t.points.len() > TRACK_MAX_POINTS / 2);
+        assert_eq!(
+            t.generation, 1,
+            "a page is told to take the thinned track whole"
+        );
+    }
+
     #[test]
     fn the_write_token_is_the_documented_hash() {
         // Same as: (printf 'sans-http-token:'; printf '11%.0s' $(seq 32) | xxd -r -p) | sha256sum

@@ -154,3 +154,34 @@ def test_with_signing_a_write_needs_the_token_derived_from_the_key(tmp_path, uni
     ok = set_param(browser, "SANS_K1", 0.5, token=token)
     assert ok.startswith("set to 0.5"), ok
     assert abs(read_param(c, "SANS_K1") - 0.5) < 1e-6
+
+
+def test_the_recording_in_progress_and_the_output_csv_download_from_the_page(tmp_path, unit_factory, browser):
+    import contextlib
+
+    from test_inputs import NmeaFeeder, UdpOut, free_port, write_config
+
+    port = free_port()
+    rec, out_csv = tmp_path / "run.rec", tmp_path / "out.csv"
+    cfg = write_config(tmp_path, [dict(name="gps", url=f"udpin:127.0.0.1:{port}", format="nmea")])
+    http = free_tcp_port()
+    u = unit_factory("--config", str(cfg), "--record", str(rec), "--out", str(out_csv), "--http", f"127.0.0.1:{http}")
+    with contextlib.ExitStack() as stack:
+        out = UdpOut(port)
+        stack.callback(out.close)
+        feeder = NmeaFeeder(out.write).start()
+        stack.callback(feeder.stop)
+        open_page(browser, f"http://127.0.0.1:{http}/")
+        # The input live on the page, with counts, before anything is fetched.
+        wait_for(browser, lambda d: "gps" in text(d, "inputs") and int(text(d, "inputs").split("\n")[1].split()[3]) > 20, 20, "the input's counts never showed")
+        rec_href = browser.find_element("id", "dl-recording").get_attribute("href")
+        csv_href = browser.find_element("id", "dl-out").get_attribute("href")
+        recording = urllib.request.urlopen(rec_href, timeout=10).read().decode()
+        rows = urllib.request.urlopen(csv_href, timeout=10).read().decode()
+        # While the unit runs: what it has received so far (flushed while the page is served).
+        assert u.proc.poll() is None
+        # The recording holds the input's bytes in hex: the sentences sent are in it.
+        assert recording.startswith("SANS-RECORD 1\n") and "GGA,".encode().hex() in recording, recording[:300]
+        lines = rows.splitlines()
+        assert lines[0].startswith("t_s,") and len(lines) > 5, rows[:300]
+    shot(browser, tmp_path, "real-inputs")
