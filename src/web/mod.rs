@@ -537,7 +537,19 @@ async fn param_defs() -> Json<serde_json::Value> {
 #[derive(Deserialize)]
 struct ParamWrite {
     name: String,
-    value: f64,
+    /// A number, or the text typed in the page: what is not a number goes on as NaN, so that
+    /// the registry refuses it in its own words ("not a finite number"), as a PARAM_SET's NaN.
+    value: serde_json::Value,
+}
+
+impl ParamWrite {
+    fn value(&self) -> f64 {
+        match &self.value {
+            serde_json::Value::Number(n) => n.as_f64().unwrap_or(f64::NAN),
+            serde_json::Value::String(t) => t.trim().parse().unwrap_or(f64::NAN),
+            _ => f64::NAN,
+        }
+    }
 }
 
 fn refuse(code: StatusCode, name: &str, error: String) -> Response {
@@ -578,8 +590,8 @@ async fn set_param(
     if app
         .writes
         .try_send(WebWrite {
+            value: w.value(),
             name: w.name,
-            value: w.value,
             reply,
         })
         .is_err()

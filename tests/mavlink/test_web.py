@@ -123,6 +123,9 @@ def test_a_bad_value_shows_the_same_error_as_param_set_and_changes_nothing(tmp_p
     assert msg in seen, seen
     assert read_param(c, "SANS_K1") == before
     assert not u.param_file.exists() or "SANS_K1" not in u.param_file.read_text()
+    # Text that is no number: the registry's own refusal, as for a PARAM_SET's NaN.
+    assert set_param(browser, "SANS_K1", "abc") == "SANS_K1: not a finite number"
+    assert read_param(c, "SANS_K1") == before
     # A name the registry lacks (the page has no field for it; a script might send one).
     req = urllib.request.Request(u.url + "api/param", data=json.dumps({"name": "SANS_NOPE", "value": 1}).encode(), headers={"Content-Type": "application/json"})
     with pytest.raises(urllib.error.HTTPError) as e:
