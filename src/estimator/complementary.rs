@@ -471,6 +471,13 @@ impl ComplementaryFilter {
             .speed
             .filter(|h| t_s - h.t_s <= SPEED_TIMEOUT_S)
             .map(|h| h.value * self.core.speed_scale);
+        // Without a water speed or GPS nothing says how fast the unit goes: a steady cruise or a
+        // slow steady turn looks like rest to the IMU, and would put the turn into the biases
+        // (auv-survey without its log: 20.8 m median error at the fixes against 2.0 m). So this
+        // filter detects rest only with one of them.
+        if speed_m_s.is_none() && !self.live(Sensor::Gps) {
+            return;
+        }
         // The velocity means something only with GPS (without it, it is the accelerometers'
         // integral, which wanders).
         let moving = speed_m_s.is_some_and(|u| u > REST_MAX_SPEED_M_S)

@@ -149,11 +149,11 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
         let n = value("BROAD 28", filter, "mag rejected");
         assert!(n > 0.0 && n.fract() == 0.0, "{filter}: {n}");
     }
-    // The log: 18 windows of 192 s, the README's 23.8 m and 60.5 m for the complementary filter
-    // and plain dead reckoning.
+    // The log: 18 windows of 192 s, the README's 19.1 m (the log's calibration learnt online,
+    // configs/sailing-log.toml) and 60.5 m for the complementary filter and plain dead reckoning.
     assert_eq!(
         cell("irene-2014-06-18.nmea", "complementary", "DR 3.2 min m"),
-        "23.8 ± 13.6"
+        "19.1 ± 14.2"
     );
     assert_eq!(
         value(

@@ -66,6 +66,8 @@ struct Run {
     /// What a magnet adds to the field at a time (µT, body axes), given the attitude.
     magnet: fn(f64, &Rotation3<f64>) -> Vector3<f64>,
     with_mag: bool,
+    /// A water-speed log reading 0 m/s at 10 Hz (a moored vehicle).
+    with_log: bool,
 }
 
 impl Run {
@@ -78,6 +80,7 @@ impl Run {
             gyro_bias: |_| Vector3::zeros(),
             magnet: |_, _| Vector3::zeros(),
             with_mag: true,
+            with_log: false,
         }
     }
 
@@ -114,6 +117,12 @@ impl Run {
                     sample: Sample::Magnetometer(MagnetometerSample {
                         field_body: rm.inverse() * field_ned + (self.magnet)(tm, &rm),
                     }),
+                });
+            }
+            if self.with_log && k % 10 == 0 {
+                f.handle(&Measurement {
+                    t_s: t + 0.002,
+                    sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 0.0 }),
                 });
             }
             each(&f.state(), &r);
@@ -254,19 +263,36 @@ fn rest_detected_from_the_imu_learns_a_bias_that_moved_after_the_calibration() {
             Vector3::zeros()
         }
     };
-    for kind in BOTH {
+    // The complementary filter detects rest only with a water speed or GPS to say the unit is
+    // not cruising steadily: here a log reading 0, as on a moored vehicle.
+    for (kind, with_log) in [
+        (FilterKind::Complementary, true),
+        (FilterKind::Kalman, false),
+        (FilterKind::Kalman, true),
+    ] {
         let mut run = Run::new(kind);
         run.duration_s = 60.0;
         run.motion = Motion::Still;
         run.gyro_bias = bias;
         run.with_mag = false;
+        run.with_log = with_log;
         let s = run.go(&mut |_, _| {});
         let err = (s.gyro_bias_rad_s - bias(60.0)).norm().to_degrees();
         run.sets = vec![("SANS_REST_S", 0.0)];
         let off = run.go(&mut |_, _| {});
         let err_off = (off.gyro_bias_rad_s - bias(60.0)).norm().to_degrees();
-        eprintln!("{kind:?}: bias error {err:.4} °/s with rest detection, {err_off:.4} without");
+        eprintln!("{kind:?} (log {with_log}): bias error {err:.4} °/s with rest detection, {err_off:.4} without");
         assert!(err < 0.01, "{kind:?}: {err:.4} °/s");
         assert!(err_off > 0.3, "{kind:?}: {err_off:.4} °/s");
     }
+    // Without a log or GPS the complementary filter cannot tell rest from a steady cruise, and
+    // leaves the biases to its slow low-pass.
+    let mut run = Run::new(FilterKind::Complementary);
+    run.duration_s = 60.0;
+    run.motion = Motion::Still;
+    run.gyro_bias = bias;
+    run.with_mag = false;
+    let s = run.go(&mut |_, _| {});
+    let err = (s.gyro_bias_rad_s - bias(60.0)).norm().to_degrees();
+    assert!(err > 0.3, "learnt {err:.4} °/s without a speed reference");
 }
