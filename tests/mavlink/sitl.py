@@ -22,6 +22,9 @@ from pathlib import Path
 
 from conftest import ROOT, mavutil
 
+# Serialises the switch of pymavlink's global dialect around a SITL connection.
+DIALECT_LOCK = threading.Lock()
+
 ARDUSUB = Path(os.environ.get("SANS_ARDUSUB", ROOT.parent / "shared" / "sitl" / "ardusub"))
 HOW_TO_BUILD = (
     "ArduSub SITL not found at {path} (set SANS_ARDUSUB to it). Build it from ArduPilot: "
@@ -128,9 +131,17 @@ class Sitl:
         while True:
             assert self.proc.poll() is None, f"ardusub exited: {self.output()}"
             try:
-                self.c = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}", source_system=255,
-                                                    source_component=190, retries=0,
-                                                    dialect="ardupilotmega", autoreconnect=True)
+                with DIALECT_LOCK:
+                    try:
+                        self.c = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}", source_system=255,
+                                                            source_component=190, retries=0,
+                                                            dialect="ardupilotmega", autoreconnect=True)
+                    finally:
+                        # mavlink_connection(dialect=...) switches pymavlink's global dialect,
+                        # which every later connection of the session is made with: back to
+                        # conftest's "sans", or the unit's SANS_* messages stop decoding in the
+                        # tests that run after these.
+                        mavutil.set_dialect("sans")
                 break
             except (OSError, socket.error):
                 assert mono_s() < deadline, f"no SITL on TCP {self.port}: {self.output()}"

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from conftest import BIN, ROOT, mavutil
-from sitl import EXTERNAL_NAV, Recorder, Sitl, UdpRelay, free_udp_port
+from sitl import DIALECT_LOCK, EXTERNAL_NAV, Recorder, Sitl, UdpRelay, free_udp_port
 
 RUN_S = 245  # simulated = wall seconds of the unit: the first dive and its surfacing fix
 AP_TYPES = ["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EKF_STATUS_REPORT", "STATUSTEXT", "HEARTBEAT",
@@ -68,8 +68,9 @@ class Pair:
              "--param-file", str(self.dir / "params.toml"), "--duration", str(duration_s)],
             stderr=open(self.dir / "unit.err", "w"),
         )
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.gcs_port}", source_system=254,
-                                          source_component=190)
+        with DIALECT_LOCK:  # made with conftest's "sans" dialect, never a SITL's
+            conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.gcs_port}", source_system=254,
+                                              source_component=190)
         self.me = Recorder(conn, UNIT_TYPES)
         return self
 

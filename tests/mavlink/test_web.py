@@ -61,7 +61,8 @@ def test_the_track_grows_and_attitude_and_current_update(tmp_path, unit_factory,
     u = web_unit(unit_factory)
     open_page(browser, u.url)
     t0 = unit_time_s(browser)
-    points0 = int(browser.find_element("id", "track").get_attribute("data-points"))
+    points0 = int(wait_for(browser, lambda d: d.find_element("id", "track").get_attribute("data-points"), 10,
+                           "no track"))
     first = {k: text(browser, k) for k in ("roll", "pitch", "heading", "current_text", "n_m")}
     # 60 s of the unit's time: fixes every second at the surface, a survey leg under way.
     wait_unit_time(browser, t0 + 60, timeout_s=40)
@@ -78,7 +79,7 @@ def test_the_track_grows_and_attitude_and_current_update(tmp_path, unit_factory,
     assert text(browser, "aligned") == "aligned"
     assert "m/s towards" in later["current_text"]
     # Sensor health: every simulated sensor live, with a rate on the unit's clock.
-    imu = browser.find_element("id", "sensor-imu").text.split()
+    imu = wait_for(browser, lambda d: d.find_element("id", "sensor-imu").text.split(), 10, "no IMU line")
     assert imu[1] == "✔" and 90 <= float(imu[2]) <= 110, imu
     shot(browser, tmp_path, "live")
 
@@ -113,7 +114,8 @@ def test_a_bad_value_shows_the_same_error_as_param_set_and_changes_nothing(tmp_p
     msg = set_param(browser, "SANS_K1", 99)
     # The registry's range, named, in the words a PARAM_SET refusal uses (STATUSTEXT).
     assert msg == "SANS_K1 99 out of [0, 10]", msg
-    assert "err" in browser.find_element("id", "msg-SANS_K1").get_attribute("class")
+    wait_for(browser, lambda d: "err" in d.find_element("id", "msg-SANS_K1").get_attribute("class"), 10,
+             "the error is not marked as one")
     seen = []
     deadline = time.time() + 5
     while time.time() < deadline and msg not in seen:
@@ -177,8 +179,12 @@ def test_the_recording_in_progress_and_the_output_csv_download_from_the_page(tmp
         open_page(browser, f"http://127.0.0.1:{http}/")
         # The input live on the page, with counts, before anything is fetched.
         wait_for(browser, lambda d: "gps" in text(d, "inputs") and int(text(d, "inputs").split("\n")[1].split()[3]) > 20, 20, "the input's counts never showed")
-        rec_href = browser.find_element("id", "dl-recording").get_attribute("href")
-        csv_href = browser.find_element("id", "dl-out").get_attribute("href")
+        # Read through wait_for: the page redraws its panels, and an element found just before
+        # a redraw is stale when it is read.
+        rec_href = wait_for(browser, lambda d: d.find_element("id", "dl-recording").get_attribute("href"), 10,
+                            "no recording link")
+        csv_href = wait_for(browser, lambda d: d.find_element("id", "dl-out").get_attribute("href"), 10,
+                            "no CSV link")
         recording = urllib.request.urlopen(rec_href, timeout=10).read().decode()
         rows = urllib.request.urlopen(csv_href, timeout=10).read().decode()
         # While the unit runs: what it has received so far (flushed while the page is served).
