@@ -22,7 +22,13 @@ fn main() {
     std::fs::create_dir_all(&xml_dir).expect("OUT_DIR is writable");
     for f in XML {
         let text = std::fs::read_to_string(root.join(f)).expect("the dialect XML is readable");
-        std::fs::write(xml_dir.join(f), raw_command_fields(&text)).expect("OUT_DIR is writable");
+        // Written only when it changed: mavlink-bindgen makes cargo watch these copies, and a
+        // copy rewritten at every run is newer than the run, so every build rebuilt the dialect.
+        let copy = xml_dir.join(f);
+        let wanted = raw_command_fields(&text);
+        if std::fs::read_to_string(&copy).ok().as_deref() != Some(wanted.as_str()) {
+            std::fs::write(copy, wanted).expect("OUT_DIR is writable");
+        }
     }
     let bindings = mavlink_bindgen::generate(
         mavlink_bindgen::XmlDefinitions::Files(vec![xml_dir.join("sans.xml")]),
