@@ -297,7 +297,8 @@ impl Default for Params {
 
 impl Params {
     /// Value by name; panics only on a name that is not in the registry, which is a programming
-    /// error (names used in code are checked by the `every_name_used_in_code_exists` test).
+    /// error: every `"SANS_…"` and `"SIM_…"` literal in src/ is checked against the registry by
+    /// the `every_name_used_in_code_exists` test (tests/all/params.rs).
     pub fn get(&self, name: &str) -> f64 {
         match index_of(name) {
             Some(i) => self.values[i],
@@ -335,6 +336,31 @@ impl Params {
     pub fn iter(&self) -> impl Iterator<Item = (&'static ParamDef, f64)> + '_ {
         registry().iter().zip(self.values.iter().copied())
     }
+}
+
+/// A registry entry by the name a user typed: the registry's spelling, or lower case, or
+/// without the `SANS_` prefix (`K1`, `k1` and `SANS_K1` are all `SANS_K1`), as `sans tune
+/// --tune` and `--set` take them. A `SIM_` name has no short form.
+pub fn resolve(typed: &str) -> Option<&'static ParamDef> {
+    let upper = typed.trim().to_ascii_uppercase();
+    index_of(&upper)
+        .or_else(|| index_of(&format!("SANS_{upper}")))
+        .map(|i| &registry()[i])
+}
+
+/// Whether a parameter is the simulator's (`SIM_…`): it changes the simulated sensors, so it
+/// takes effect only where there is a simulation (`sans sim`, `sans compare`, `sans run`
+/// without `[[input]]` tables).
+pub fn is_simulator(name: &str) -> bool {
+    name.starts_with("SIM_")
+}
+
+/// `--set NAME=VALUE` as a user types it: the name resolved as by [`resolve`] (so `K1=0.3`
+/// sets SANS_K1), the value checked against its declaration.
+pub fn parse_set(assignment: &str) -> Result<(&'static str, f64), ParamError> {
+    let (typed, value) = parse_assignment(assignment)?;
+    let def = resolve(typed).ok_or_else(|| ParamError::Unknown(typed.to_string()))?;
+    Ok((def.name, def.validate(value)?))
 }
 
 /// Splits `NAME=VALUE` and parses the number.
@@ -444,6 +470,26 @@ mod tests {
             Err(ParamError::Syntax(_))
         ));
         assert_eq!(p.get("SANS_K1"), 0.3);
+    }
+
+    #[test]
+    fn set_takes_short_and_lower_case_names_as_tune_does() {
+        assert_eq!(parse_set("K1=0.3"), Ok(("SANS_K1", 0.3)));
+        assert_eq!(parse_set("k1 = 0.3"), Ok(("SANS_K1", 0.3)));
+        assert_eq!(parse_set("SANS_KF_GATE=7"), Ok(("SANS_KF_GATE", 7.0)));
+        assert_eq!(parse_set("sim_gps_int=10"), Ok(("SIM_GPS_INT", 10.0)));
+        assert_eq!(
+            parse_set("K9=1"),
+            Err(ParamError::Unknown("K9".to_string()))
+        );
+        assert!(matches!(
+            parse_set("K1=50"),
+            Err(ParamError::OutOfRange {
+                name: "SANS_K1",
+                ..
+            })
+        ));
+        assert!(is_simulator("SIM_GPS_INT") && !is_simulator("SANS_GPS_LAT"));
     }
 
     #[test]

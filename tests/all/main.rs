@@ -11,6 +11,7 @@ mod kalman;
 mod logcal;
 mod mag;
 mod paper;
+mod params;
 mod plot;
 mod properties;
 mod replay;
