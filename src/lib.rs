@@ -3,20 +3,34 @@
 //! Data flows one way:
 //!
 //! ```text
-//! sim (truth + sensor models) --Measurement--> estimator (pure) --NavState--> output (CSV)
+//! sim (truth + sensor models) ---------------Measurement--+
+//! link (sockets) --bytes--> inputs (decoders) --Measurement--+--> estimator (pure) --NavState-->
+//!     rows (CSV), mavlink (telemetry to every link), web (the page)
 //! ```
 //!
 //! * [`measurement`]: timestamped samples in SI units, the estimator's only input;
-//! * [`estimator`]: the paper's complementary filter, pure and deterministic;
+//! * [`estimator`]: the paper's complementary filter and the error-state Kalman filter, pure
+//!   and deterministic;
 //! * [`params`]: the one parameter registry, and [`config`]: the TOML file that sets it;
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
 //! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV;
+//! * [`sensors`]: the stateless decoders of sentences and frames (NMEA 0183, TCM2, the line
+//!   protocol, MAVLink sensor messages) and the magnetometer's arithmetic;
+//! * [`inputs`]: the `[[input]]` tables, and each input's stateful decoder (framing, mounting,
+//!   calibration) from bytes to measurements;
+//! * [`replay`]: logs read into events (a recording, NMEA, .tlog, BROAD) and the runner that puts
+//!   them, or a live run's inputs, through the filter;
 //! * [`compare`]: both filters side by side on the scenarios, a real NMEA log and BROAD;
 //! * [`data`]: where those recordings are found (`--data`, `SANS_DATA`, `tests/data`);
-//! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure);
-//! * [`link`]: the MAVLink links (UDP, TCP, serial), and [`run`]: `sans run`, the wiring;
-//! * [`param_file`]: the parameters persisted atomically ([`atomic_file`]).
-//! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures.
+//! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure), and
+//!   signing (clock and file);
+//! * [`link`]: the MAVLink links and sensor inputs (UDP, TCP, serial), and [`run`]: `sans run`,
+//!   the real-time loop;
+//! * [`web`]: the unit's web page while it runs;
+//! * [`param_file`]: the parameters persisted atomically ([`atomic_file`]);
+//! * [`calibrate`]: `sans calibrate`, the compass deviation table, hard and soft iron, gyro
+//!   biases;
+//! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures;
 //! * [`tune`]: `sans tune`, the gains that minimise an error on a log (Nelder–Mead).
 
 pub mod atomic_file;

@@ -1,4 +1,7 @@
-//! The MAVLink side of the unit: PURE parts only (the sockets are in `crate::link`).
+//! The MAVLink side of the unit. [`component`], [`autopilot`], [`telemetry`], [`covariance`]
+//! and [`frame`] are PURE (messages and the time in, messages out; the sockets are in
+//! `crate::link`). [`signing`] is not: it reads the system clock for its timestamps
+//! ([`signing::now_timestamp`]) and keeps them in a file beside the parameters.
 
 /// The generated dialect: common.xml plus SANS_CURRENT and SANS_FILTER_STATUS (crate
 /// `sans-dialect`, built from dialect/sans.xml).

@@ -1,7 +1,9 @@
 //! Replaying what real sensors said: a recording of `sans run` (bit for bit), an NMEA 0183 log,
-//! a MAVLink telemetry log (.tlog). Each reader turns its file into [`Event`]s on one clock; the
-//! [`Runner`] (PURE) puts them through the filter and makes the output rows, the logged fixes'
-//! errors and the plain dead reckoning they are compared with. A BROAD IMU recording
+//! a MAVLink telemetry log (.tlog). Each reader turns its file into [`Event`]s on one clock
+//! ([`read_log`] and [`broad::read`] read the file; [`record::Recorder`] writes a recording to
+//! any writer); the [`Runner`], PURE (events in, rows out, no I/O and no clock), puts them
+//! through the filter and makes the output rows, the logged fixes' errors and the plain dead
+//! reckoning they are compared with. A BROAD IMU recording
 //! ([`broad`], `--format broad`) has no GPS and is scored by its orientation alone: it goes
 //! straight through the filter to one attitude per sample.
 //!
@@ -99,7 +101,8 @@ pub struct ReplayOutput {
     pub inputs: Vec<(String, crate::inputs::InputStats)>,
 }
 
-/// The filter and everything around it that a replay and `sans run` share. PURE.
+/// The filter and everything around it that a replay and `sans run` share. PURE: it is given
+/// the bytes and their times, and reads no file and no clock.
 pub struct Runner {
     filter: NavFilter,
     base: FilterConfig,
