@@ -1,14 +1,56 @@
-//! The command line (clap definitions only).
+//! The command line: the clap definitions, and [`error_line`], a parse error as one line. What
+//! each value must be is said by its parser ([`seconds`], [`whole`], ...), whose refusal
+//! [`error_line`] turns into `--NAME 'VALUE' is not …`.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+
+/// Any finite or infinite number (ranges are checked where the value is used, with the reason).
+pub fn number(s: &str) -> Result<f64, String> {
+    s.trim().parse().map_err(|_| "a number".to_string())
+}
+
+/// A number of seconds.
+pub fn seconds(s: &str) -> Result<f64, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| "a number of seconds".to_string())
+}
+
+/// A whole number >= 0 (a seed, a count).
+pub fn whole(s: &str) -> Result<u64, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| format!("a whole number from 0 to {}", u64::MAX))
+}
+
+/// A count of threads.
+pub fn threads(s: &str) -> Result<usize, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| "a whole number of threads (1 or more)".to_string())
+}
+
+/// A MAVLink system or component id.
+pub fn mavlink_id(s: &str) -> Result<u8, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| "a whole number from 1 to 255".to_string())
+}
+
+/// An address and port to listen on.
+pub fn socket_addr(s: &str) -> Result<std::net::SocketAddr, String> {
+    s.trim()
+        .parse()
+        .map_err(|_| "ADDR:PORT (an IP address and a port, e.g. 127.0.0.1:8750)".to_string())
+}
 
 /// What `sans sim` and `sans replay` change of a run.
 #[derive(Debug, Args)]
 pub struct Overrides {
     /// A TOML configuration file whose [params] are applied before --set (see configs/).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub config: Option<std::path::PathBuf>,
-    /// Set a parameter, NAME=VALUE (repeatable; see `sans params`).
+    /// Set a parameter, NAME=VALUE (repeatable; see `sans params`; K1 is short for SANS_K1).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     pub sets: Vec<String>,
     /// Withhold GPS from the filter in this window, START_S:END_S: simulated time, or seconds
@@ -67,15 +109,15 @@ pub enum Command {
         /// A scenario name (see `sans scenarios`).
         scenario: String,
         /// Seed of every random error; the same seed gives the same output, bit for bit.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
         seed: u64,
         /// Simulated seconds (default: the scenario's own length).
-        #[arg(long, allow_negative_numbers = true)]
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
         duration: Option<f64>,
         #[command(flatten)]
         overrides: Overrides,
         /// The output CSV ("-" for standard output).
-        #[arg(long, required_unless_present = "record")]
+        #[arg(long, value_name = "FILE.csv", required_unless_present = "record")]
         out: Option<String>,
         /// Also write the simulated sensors' output as a SANS-RECORD recording (the line
         /// protocol for the IMU, compass, water speed and depth; NMEA ZDA and GGA for GPS), for
@@ -86,24 +128,32 @@ pub enum Command {
     /// The main job: the unit as a MAVLink component, on the real sensors of the config's
     /// [[input]] tables, or on its built-in simulation in real time when there are none.
     Run {
-        /// A TOML configuration file whose [params] are applied before the saved parameters.
-        #[arg(long)]
+        /// A TOML configuration file: its [[input]] tables are the real sensors, its [params]
+        /// are applied before the saved parameters and --set.
+        #[arg(long, value_name = "FILE")]
         config: Option<std::path::PathBuf>,
+        /// Set a parameter for this run, NAME=VALUE (repeatable; K1 is short for SANS_K1):
+        /// over --config and over the values saved in --param-file, but not saved itself (a
+        /// later PARAM_SET of the same name wins, and is saved).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        sets: Vec<String>,
         /// A MAVLink link (repeatable): udpout:HOST:PORT, udpin:ADDR:PORT, tcpin:ADDR:PORT,
         /// tcpout:HOST:PORT, serial:DEVICE:BAUD. Default: udpout:127.0.0.1:14550 (QGroundControl).
         #[arg(long = "link", value_name = "URL")]
         links: Vec<String>,
-        /// The scenario to simulate.
-        #[arg(long, default_value = "auv-survey")]
-        sim: String,
-        /// Seed of the simulation.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Simulated seconds per wall-clock second.
-        #[arg(long, default_value_t = 1.0)]
-        speedup: f64,
-        /// Stop after this many simulated seconds (default: until Ctrl-C).
-        #[arg(long, allow_negative_numbers = true)]
+        /// The scenario to simulate when the config has no [[input]] tables (default:
+        /// auv-survey; see `sans scenarios`).
+        #[arg(long, value_name = "SCENARIO")]
+        sim: Option<String>,
+        /// Seed of the simulation (default 1).
+        #[arg(long, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
+        seed: Option<u64>,
+        /// Simulated seconds per wall-clock second (default 1).
+        #[arg(long, value_name = "X", value_parser = number, allow_negative_numbers = true)]
+        speedup: Option<f64>,
+        /// Stop after this many seconds: simulated ones with the simulation, wall-clock ones
+        /// with real sensors (default: until Ctrl-C).
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
         duration: Option<f64>,
         /// Pose as the vehicle (system 1, component 1, MAV_AUTOPILOT_GENERIC, MAV_TYPE_SUBMARINE)
         /// so that a ground station with no autopilot shows it. The default.
@@ -114,15 +164,15 @@ pub enum Command {
         #[arg(long)]
         peripheral: bool,
         /// System id (1-255).
-        #[arg(long)]
+        #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
         sysid: Option<u8>,
         /// Component id in peripheral mode (default 200, MAV_COMP_ID_IMU; never 1).
-        #[arg(long)]
+        #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
         compid: Option<u8>,
         /// Where the values set through MAVLink are kept, over --config and the defaults; only
         /// those, so a changed --config takes effect (default:
         /// ~/.local/state/sans/params.toml).
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         param_file: Option<std::path::PathBuf>,
         /// Record every input as received (with real sensors), for `sans replay`.
         #[arg(long, value_name = "FILE")]
@@ -132,14 +182,14 @@ pub enum Command {
         out: Option<std::path::PathBuf>,
         /// Serve the unit's web page here (default 127.0.0.1:8750, this machine only; an
         /// address beyond loopback shows the page and its parameter writes to that network).
-        #[arg(long, value_name = "ADDR:PORT", conflicts_with = "no_http")]
+        #[arg(long, value_name = "ADDR:PORT", value_parser = socket_addr, conflicts_with = "no_http")]
         http: Option<std::net::SocketAddr>,
         /// Do not serve the web page.
         #[arg(long)]
         no_http: bool,
         /// Print the web page's write token and exit: with a [signing] key in --config, a
         /// parameter write over HTTP needs it (SHA-256 of "sans-http-token:" and the key).
-        #[arg(long, requires = "config")]
+        #[arg(long)]
         print_http_token: bool,
     },
     /// Replay a log through the filter as fast as the machine allows: a recording of
@@ -147,6 +197,7 @@ pub enum Command {
     /// `--format broad`, a BROAD IMU recording (CSV) to its orientation estimates.
     Replay {
         /// The log (its kind is told from its content, unless --format says it).
+        #[arg(value_name = "LOG")]
         log: std::path::PathBuf,
         /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
         /// layout of tests/data/broad/ (where tools/fetch-data.sh puts the BROAD trials;
@@ -160,17 +211,18 @@ pub enum Command {
         #[command(flatten)]
         overrides: Overrides,
         /// The output CSV ("-" for standard output).
-        #[arg(long)]
+        #[arg(long, value_name = "FILE.csv")]
         out: Option<String>,
         /// Dead-reckoning evaluation: withhold GPS in back-to-back windows of this many seconds,
         /// each replayed on its own, and print the filter's and plain dead reckoning's error at
-        /// the end of each.
-        #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
+        /// the end of each (a CSV table on standard output).
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
         dr_windows: Option<f64>,
-        /// Where the first window starts, s from the first fix (the filter needs GPS first to
-        /// learn the current).
-        #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
-        dr_start: f64,
+        /// With --dr-windows: where the first window starts, s on the log's clock (an NMEA
+        /// log's from its first fix; default 300: the filter needs GPS first to learn the
+        /// current).
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+        dr_start: Option<f64>,
     },
     /// Both filters side by side, on the same inputs, as one markdown table on standard output:
     /// every scenario over seeds (attitude, heading, dead reckoning, current, the Kalman
@@ -179,13 +231,13 @@ pub enum Command {
     #[command(after_long_help = sans::compare::METRICS)]
     Compare {
         /// Seeds 1..=N of every scenario (Monte Carlo).
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
         seeds: u64,
         /// The scenarios, comma-separated (default: every one; see `sans scenarios`).
         #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
         scenarios: Vec<String>,
         /// Simulated seconds of every scenario (default: each one's own length).
-        #[arg(long, allow_negative_numbers = true)]
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
         duration: Option<f64>,
         /// The data directory, holding nmea/ and broad/ (default: $SANS_DATA when set, else
         /// tests/data in the current directory, i.e. the repository's when run from its root;
@@ -205,13 +257,13 @@ pub enum Command {
         #[arg(long, conflicts_with = "broad_dir")]
         no_broad: bool,
         /// Worker threads (default: the machine's cores).
-        #[arg(long)]
+        #[arg(long, value_name = "N", value_parser = threads, allow_negative_numbers = true)]
         threads: Option<usize>,
         /// A TOML configuration whose [params] apply to every source (after the scenario's, the
         /// log's or BROAD's own), before --set; SANS_FILTER is then set to 0 and to 1.
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         config: Option<std::path::PathBuf>,
-        /// Set a parameter for every source, NAME=VALUE (repeatable).
+        /// Set a parameter for every source, NAME=VALUE (repeatable; K1 is short for SANS_K1).
         #[arg(long = "set", value_name = "NAME=VALUE")]
         sets: Vec<String>,
     },
@@ -226,7 +278,9 @@ pub enum Command {
     /// SVG: the north/east track, heading, current, attitude and horizontal error. Figures
     /// whose columns the CSV lacks are skipped with a note; the files written are listed.
     Plot {
-        /// The CSV (columns by header name; see "The CSV" in the README).
+        /// The CSV (columns by header name, as `sans sim --out` and `sans replay --out` write
+        /// them; see docs/cli.md).
+        #[arg(value_name = "RUN.csv")]
         csv: std::path::PathBuf,
         /// The directory for the figures (created if need be).
         #[arg(long, value_name = "DIR")]
@@ -251,6 +305,7 @@ pub enum Command {
 #[derive(Debug, Args)]
 pub struct TuneArgs {
     /// The log, as `sans replay` reads it.
+    #[arg(value_name = "LOG")]
     pub log: std::path::PathBuf,
     /// What to minimise: `dr`, the mean dead-reckoning error (m) at the first fix after
     /// each window without GPS; `attitude`, the RMS total attitude error (deg) against
@@ -262,22 +317,13 @@ pub struct TuneArgs {
     #[arg(long = "outage", value_name = "START_S:END_S")]
     pub outages: Vec<String>,
     /// Without --outage: back-to-back windows of this many seconds, each replayed on its
-    /// own, as `sans replay --dr-windows`.
-    #[arg(
-        long,
-        value_name = "SECONDS",
-        default_value_t = 192.0,
-        allow_negative_numbers = true
-    )]
-    pub dr_windows: f64,
-    /// Where the first window starts, s on the log's clock (an NMEA log's from its first fix).
-    #[arg(
-        long,
-        value_name = "SECONDS",
-        default_value_t = 300.0,
-        allow_negative_numbers = true
-    )]
-    pub dr_start: f64,
+    /// own, as `sans replay --dr-windows` (default 192).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub dr_windows: Option<f64>,
+    /// Without --outage: where the first window starts, s on the log's clock (an NMEA log's
+    /// from its first fix; default 300).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub dr_start: Option<f64>,
     /// The reference attitude of --objective attitude: a CSV with t_s and roll_deg,
     /// pitch_deg, yaw_deg (or the true_* columns of a `sans sim --out` CSV).
     #[arg(long, value_name = "FILE.csv")]
@@ -288,15 +334,16 @@ pub struct TuneArgs {
     #[arg(long, value_delimiter = ',', value_name = "K1,K2,...")]
     pub tune: Vec<String>,
     /// Nelder-Mead iterations at most (each replays the log once to three times).
-    #[arg(long, default_value_t = sans::tune::DEFAULT_MAX_ITERS)]
+    #[arg(long, value_name = "N", default_value_t = sans::tune::DEFAULT_MAX_ITERS, value_parser = whole, allow_negative_numbers = true)]
     pub max_iters: u64,
     /// Write the tuned parameters to this file in the [params] format of --config.
     #[arg(long, value_name = "FILE")]
     pub write_params: Option<std::path::PathBuf>,
     /// A TOML configuration whose [params] apply after the log's own, before --set.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub config: Option<std::path::PathBuf>,
-    /// Set a parameter, NAME=VALUE (repeatable): the tuning starts from these values.
+    /// Set a parameter, NAME=VALUE (repeatable; K1 is short for SANS_K1): the tuning starts
+    /// from these values.
     #[arg(long = "set", value_name = "NAME=VALUE")]
     pub sets: Vec<String>,
 }
@@ -311,33 +358,25 @@ pub enum Calibrate {
     /// course over ground at speed (which includes leeway and the current's set).
     Compass {
         /// The swing CSV, or with --from-gps the log.
+        #[arg(value_name = "FILE")]
         file: std::path::PathBuf,
         /// Compare the log's compass readings with GPS course over ground.
         #[arg(long)]
         from_gps: bool,
-        /// --from-gps: fixes slower over ground than this are not used, m/s.
-        #[arg(long, value_name = "M_S", default_value_t = 1.0, requires = "from_gps")]
-        min_speed: f64,
-        /// --from-gps: fixes whose course turns faster than this are not used, deg/s.
-        #[arg(
-            long,
-            value_name = "DEG_S",
-            default_value_t = 3.0,
-            requires = "from_gps"
-        )]
-        max_turn: f64,
+        /// --from-gps: fixes slower over ground than this are not used, m/s (default 1).
+        #[arg(long, value_name = "M_S", value_parser = number, allow_negative_numbers = true)]
+        min_speed: Option<f64>,
+        /// --from-gps: fixes whose course turns faster than this are not used, deg/s
+        /// (default 3).
+        #[arg(long, value_name = "DEG_S", value_parser = number, allow_negative_numbers = true)]
+        max_turn: Option<f64>,
         /// --from-gps: the magnetic declination, degrees east (default: the heading sentence's
         /// variation, else the World Magnetic Model at the fix's position and date).
-        #[arg(
-            long,
-            value_name = "DEG",
-            allow_negative_numbers = true,
-            requires = "from_gps"
-        )]
+        #[arg(long, value_name = "DEG", value_parser = number, allow_negative_numbers = true)]
         decl_deg: Option<f64>,
         /// --from-gps: a config whose first NMEA [[input]] mounts an NMEA log's instruments (as
         /// for `sans replay`).
-        #[arg(long, requires = "from_gps")]
+        #[arg(long, value_name = "FILE")]
         config: Option<std::path::PathBuf>,
         /// Write SANS_DEV_EN = 1 and the table into this config file ([params], as --config
         /// loads it; an existing config keeps its other values).
@@ -350,6 +389,7 @@ pub enum Calibrate {
     /// [[input]] table (corrected = soft_iron · (raw − hard_iron), sensor axes).
     Mag {
         /// The CSV of raw readings.
+        #[arg(value_name = "RAW.csv")]
         file: std::path::PathBuf,
         /// Also write the snippet to this file.
         #[arg(long, value_name = "FILE")]
@@ -360,9 +400,194 @@ pub enum Calibrate {
     /// (sensor axes). Refused when the rates or the specific force say it moved.
     Gyro {
         /// The recording.
+        #[arg(value_name = "LOG")]
         log: std::path::PathBuf,
         /// A config whose [params] give SANS_CAL_S (the unit's own calibration at rest).
-        #[arg(long)]
+        #[arg(long, value_name = "FILE")]
         config: Option<std::path::PathBuf>,
     },
+}
+
+/// The words that name the command being parsed ("sans", "sans sim", "sans calibrate compass"),
+/// read from the arguments as clap would, and that command's definition.
+fn command_of(args: &[String]) -> (String, clap::Command) {
+    use clap::CommandFactory;
+    let mut cmd = Cli::command();
+    cmd.build();
+    let mut words = vec!["sans".to_string()];
+    for a in args.iter().skip(1) {
+        match cmd.find_subcommand(a) {
+            Some(sub) if !a.starts_with('-') => {
+                words.push(a.clone());
+                let sub = sub.clone();
+                cmd = sub;
+            }
+            _ => break,
+        }
+    }
+    (words.join(" "), cmd)
+}
+
+/// `--out <FILE.csv>` as the user types it: `--out FILE.csv`; `<LOG>`: `LOG`.
+fn plain(arg: &str) -> String {
+    arg.replace(['<', '>'], "")
+}
+
+/// The option's name alone (`--out`), or the positional's (`LOG`).
+fn flag(arg: &str) -> String {
+    plain(arg).split(' ').next().unwrap_or("").to_string()
+}
+
+/// The first sentence of an argument's help, lower-cased at its start, as a gloss.
+fn gloss(cmd: &clap::Command, arg: &str) -> Option<String> {
+    let f = flag(arg);
+    let a = cmd.get_arguments().find(|a| match f.strip_prefix("--") {
+        Some(long) => a.get_long() == Some(long),
+        None => {
+            a.is_positional()
+                && a.get_value_names()
+                    .and_then(|v| v.first())
+                    .is_some_and(|v| v.as_str() == f)
+        }
+    })?;
+    let help = a.get_help()?.to_string();
+    let first = help.split(". ").next()?.trim_end_matches('.').to_string();
+    let mut c = first.chars();
+    let head = c.next()?;
+    Some(format!("{}{}", head.to_lowercase(), c.as_str()))
+}
+
+/// The subcommands of `cmd`, without clap's `help`.
+fn subcommands(cmd: &clap::Command) -> Vec<String> {
+    cmd.get_subcommands()
+        .map(|s| s.get_name().to_string())
+        .filter(|n| n != "help")
+        .collect()
+}
+
+/// A parse error of clap as the one line `sans` prints after `sans: error: `: what is wrong,
+/// naming the argument, and what would work. `args` are the program's arguments.
+pub fn error_line(e: &clap::Error, args: &[String]) -> String {
+    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    let (name, cmd) = command_of(args);
+    let get = |k: ContextKind| -> Vec<String> {
+        match e.get(k) {
+            Some(ContextValue::String(s)) => vec![s.clone()],
+            Some(ContextValue::Strings(v)) => v.clone(),
+            Some(ContextValue::StyledStr(s)) => vec![s.to_string()],
+            Some(ContextValue::StyledStrs(v)) => v.iter().map(|s| s.to_string()).collect(),
+            _ => Vec::new(),
+        }
+    };
+    let one = |k: ContextKind| get(k).into_iter().next().unwrap_or_default();
+    let help = format!("`{name} --help`");
+    match e.kind() {
+        ErrorKind::UnknownArgument => {
+            let arg = one(ContextKind::InvalidArg);
+            let mut hints: Vec<String> = get(ContextKind::SuggestedArg)
+                .into_iter()
+                .map(|s| format!("did you mean '{s}'?"))
+                .collect();
+            hints.extend(get(ContextKind::Suggested));
+            if arg.starts_with('-') {
+                hints.push(format!("{help} lists the options"));
+                format!("unknown option '{arg}' for {name} ({})", hints.join(" "))
+            } else {
+                hints.push(format!("{help} says what it takes"));
+                format!(
+                    "unexpected argument '{arg}' for {name} ({})",
+                    hints.join(" ")
+                )
+            }
+        }
+        ErrorKind::InvalidSubcommand => {
+            let bad = one(ContextKind::InvalidSubcommand);
+            let mut hints: Vec<String> = get(ContextKind::SuggestedSubcommand)
+                .into_iter()
+                .map(|s| format!("did you mean '{s}'?"))
+                .collect();
+            hints.push(format!("the commands are {}", subcommands(&cmd).join(", ")));
+            let of = if name == "sans" {
+                String::new()
+            } else {
+                format!(" for {name}")
+            };
+            format!("unknown command '{bad}'{of} ({})", hints.join(" "))
+        }
+        ErrorKind::MissingSubcommand | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            format!(
+                "{name} needs a command: {} ({help} says what each does)",
+                subcommands(&cmd).join(", ")
+            )
+        }
+        ErrorKind::MissingRequiredArgument => {
+            let wanted: Vec<String> = get(ContextKind::InvalidArg)
+                .iter()
+                .map(|a| {
+                    let extra = match (name.as_str(), flag(a).as_str()) {
+                        // `--record` alone is a run too: the recording without the CSV.
+                        ("sans sim", "--out") => ", or --record FILE",
+                        _ => "",
+                    };
+                    match gloss(&cmd, a) {
+                        Some(g) => format!("{}, {g}{extra}", plain(a)),
+                        None => format!("{}{extra}", plain(a)),
+                    }
+                })
+                .collect();
+            format!("{name} needs {}; see {help}", wanted.join("; and "))
+        }
+        ErrorKind::ArgumentConflict => {
+            let (a, b) = (one(ContextKind::InvalidArg), one(ContextKind::PriorArg));
+            if b.is_empty() || flag(&a) == flag(&b) {
+                format!("{} is given more than once; give it once", flag(&a))
+            } else {
+                format!(
+                    "{} cannot be used with {}; give one of them",
+                    flag(&a),
+                    flag(&b)
+                )
+            }
+        }
+        ErrorKind::InvalidValue => {
+            let (arg, value) = (one(ContextKind::InvalidArg), one(ContextKind::InvalidValue));
+            let valid = get(ContextKind::ValidValue);
+            let what = plain(&arg);
+            let value_name = what.split_once(' ').map(|(_, v)| v.to_string());
+            if value.is_empty() && valid.is_empty() {
+                match value_name {
+                    Some(v) => format!("{} needs a value, {v}", flag(&arg)),
+                    None => format!("{} needs a value", flag(&arg)),
+                }
+            } else {
+                let mut line = format!(
+                    "{} '{value}' is not one of: {}",
+                    flag(&arg),
+                    valid.join(", ")
+                );
+                if let Some(s) = get(ContextKind::SuggestedValue).first() {
+                    line += &format!(" (did you mean '{s}'?)");
+                }
+                line
+            }
+        }
+        ErrorKind::ValueValidation => {
+            let (arg, value) = (one(ContextKind::InvalidArg), one(ContextKind::InvalidValue));
+            let why = std::error::Error::source(e)
+                .map(|s| s.to_string())
+                .unwrap_or_else(|| "valid".to_string());
+            format!("{} '{value}' is not {why}", flag(&arg))
+        }
+        ErrorKind::InvalidUtf8 => format!("an argument of {name} is not valid UTF-8"),
+        _ => {
+            // Kinds the definitions above cannot produce; clap's own first line, without its
+            // "error: ".
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("").trim();
+            format!(
+                "{} (see {help})",
+                first.strip_prefix("error: ").unwrap_or(first)
+            )
+        }
+    }
 }

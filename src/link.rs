@@ -1,6 +1,8 @@
-//! MAVLink links, each given as a URL, each a task of its own. A link hands every valid message
-//! it receives to the core and sends whatever the core gives it; it never blocks the core: the
-//! queue toward a link is bounded and a full queue drops the frame (and counts it).
+//! MAVLink links and sensor inputs, each given as a URL, each a task of its own. A link hands
+//! every valid message it receives to the core and sends whatever the core gives it; an input
+//! hands its bytes to the core. Neither side ever waits for the other: every queue is bounded,
+//! and a full one drops what does not fit and counts it ([`LinkStats`]: frames out, frames in,
+//! an input's chunks in).
 //!
 //! | URL | what |
 //! |---|---|
@@ -134,6 +136,8 @@ pub enum Sink {
     Raw {
         input: usize,
         tx: mpsc::Sender<Chunk>,
+        /// The input's counters (its chunks dropped on a full queue), shared with its [`Link`].
+        stats: Arc<LinkStats>,
     },
 }
 
@@ -153,14 +157,14 @@ impl Sink {
                 stats.undecodable(framer.take_undecodable());
                 deliver(tx, stats, *link, msgs)
             }
-            Sink::Raw { input, tx } => raw(tx, *input, bytes, true),
+            Sink::Raw { input, tx, stats } => raw(tx, stats, *input, bytes, true),
         }
     }
 
     /// The state of one byte stream (a TCP connection, a serial port opening).
     fn stream(&self) -> StreamSink {
-        if let Sink::Raw { input, tx } = self {
-            raw(tx, *input, &[], false);
+        if let Sink::Raw { input, tx, stats } = self {
+            raw(tx, stats, *input, &[], false);
         }
         StreamSink {
             sink: self.clone(),
@@ -169,14 +173,18 @@ impl Sink {
     }
 }
 
-fn raw(tx: &mpsc::Sender<Chunk>, input: usize, bytes: &[u8], datagram: bool) {
-    // Never waits: a core that cannot keep up loses input rather than stalling a reader.
-    let _ = tx.try_send(Chunk {
+fn raw(tx: &mpsc::Sender<Chunk>, stats: &LinkStats, input: usize, bytes: &[u8], datagram: bool) {
+    // Never waits: a core that cannot keep up loses input rather than stalling a reader, and
+    // counts what it lost.
+    let sent = tx.try_send(Chunk {
         input,
         arrival: Instant::now(),
         bytes: bytes.to_vec(),
         datagram,
     });
+    if let Err(mpsc::error::TrySendError::Full(_)) = sent {
+        stats.dropped_in.fetch_add(1, Ordering::Relaxed);
+    }
 }
 
 struct StreamSink {
@@ -196,7 +204,7 @@ impl StreamSink {
                 stats.undecodable(self.framer.take_undecodable());
                 deliver(tx, stats, *link, msgs);
             }
-            Sink::Raw { input, tx } => raw(tx, *input, bytes, false),
+            Sink::Raw { input, tx, stats } => raw(tx, stats, *input, bytes, false),
         }
     }
 }
@@ -206,7 +214,8 @@ impl StreamSink {
 pub struct LinkStats {
     /// Outbound frames dropped because the link's queue was full (a slow or absent peer).
     pub dropped_frames: AtomicU64,
-    /// Received frames dropped because the core's queue was full.
+    /// Received frames (a sensor input: chunks of bytes) dropped because the core's queue was
+    /// full.
     pub dropped_in: AtomicU64,
     /// Received frames with a right checksum that the dialect cannot decode (an enum value it
     /// does not list), dropped.
@@ -261,8 +270,7 @@ const BACKOFF_MAX: Duration = Duration::from_secs(5);
 pub async fn open(spec: LinkSpec, sink: Sink) -> Result<Link, LinkError> {
     let (tx, rx) = mpsc::channel::<Arc<[u8]>>(QUEUE);
     let stats = match &sink {
-        Sink::Mavlink { stats, .. } => stats.clone(),
-        Sink::Raw { .. } => Arc::default(),
+        Sink::Mavlink { stats, .. } | Sink::Raw { stats, .. } => stats.clone(),
     };
     let url = spec.to_string();
     let fail = |why: String| LinkError {
@@ -519,6 +527,67 @@ fn spawn_serial(device: String, baud: u32, sink: Sink, mut rx: mpsc::Receiver<Ar
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn what_a_full_core_queue_cannot_take_is_counted_in_and_out() {
+        use crate::mavlink::dialect::sans::{
+            MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
+        };
+        let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        });
+        let frame = crate::mavlink::frame::encode(MavHeader::default(), &heartbeat);
+        // A MAVLink link: three frames in one datagram, room for one.
+        let (tx, mut rx) = mpsc::channel(1);
+        let stats = Arc::new(LinkStats::default());
+        let sink = Sink::Mavlink {
+            link: 0,
+            tx,
+            stats: stats.clone(),
+        };
+        sink.datagram(&frame.repeat(3));
+        assert_eq!(stats.dropped_in.load(Ordering::Relaxed), 2);
+        assert_eq!(stats.dropped_received(), 2);
+        assert!(rx.try_recv().is_ok() && rx.try_recv().is_err());
+        // A sensor input: datagrams and a stream's bytes, room for two chunks.
+        let (tx, mut rx) = mpsc::channel(2);
+        let stats = Arc::new(LinkStats::default());
+        let sink = Sink::Raw {
+            input: 0,
+            tx,
+            stats: stats.clone(),
+        };
+        sink.datagram(b"$GPGGA,1\n");
+        let mut stream = sink.stream();
+        stream.bytes(b"$GPGGA,2\n");
+        stream.bytes(b"$GPGGA,3\n");
+        assert_eq!(stats.dropped_in.load(Ordering::Relaxed), 2);
+        assert_eq!(rx.try_recv().unwrap().bytes, b"$GPGGA,1\n");
+        assert!(
+            rx.try_recv().unwrap().bytes.is_empty(),
+            "the stream's start"
+        );
+        assert!(rx.try_recv().is_err());
+        // A queue with room again takes what comes next, and nothing more is counted.
+        stream.bytes(b"$GPGGA,4\n");
+        assert_eq!(rx.try_recv().unwrap().bytes, b"$GPGGA,4\n");
+        assert_eq!(stats.dropped_in.load(Ordering::Relaxed), 2);
+        // The outbound queue is counted as before.
+        let (out_tx, _out_rx) = mpsc::channel(1);
+        let link = Link {
+            spec: LinkSpec::UdpOut("127.0.0.1:9".into()),
+            tx: out_tx,
+            stats: Arc::default(),
+        };
+        link.send(frame.clone().into());
+        link.send(frame.into());
+        assert_eq!(link.stats.dropped_frames.load(Ordering::Relaxed), 1);
+    }
 
     #[test]
     fn urls_parse_and_bad_ones_say_why() {

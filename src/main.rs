@@ -1,4 +1,6 @@
 //! `sans`: parse the command line, run, map errors to exit codes (2: bad arguments, 1: failure).
+//! Every error is one line `sans: error: …` on standard error; `--help` and `--version` print
+//! and exit 0.
 
 mod cli;
 
@@ -8,8 +10,9 @@ use sans::config::Config;
 use sans::link::LinkSpec;
 use sans::mavlink::component::{Identity, DEFAULT_PERIPHERAL_COMPID};
 use sans::offline::{self, Outage, RunError, RunRequest};
-use sans::params::{parse_assignment, Listing, TomlListing};
+use sans::params::{Listing, TomlListing};
 use sans::run::{RunOptions, StartError};
+use std::io::ErrorKind::BrokenPipe;
 use std::io::Write;
 use std::process::ExitCode;
 
@@ -29,7 +32,22 @@ impl From<RunError> for Failure {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                // What was asked for, wrapped to the terminal; a closed pipe is no failure.
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let args: Vec<String> = std::env::args_os()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect();
+            eprintln!("sans: error: {}", cli::error_line(&e, &args));
+            return ExitCode::from(2);
+        }
+    };
     match dispatch(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {
@@ -50,11 +68,35 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             record,
         } => {
             let mut req = RunRequest::new(&scenario).seed(seed);
+            if let Some(d) = duration {
+                if !(d.is_finite() && d > 0.0 && d <= 30.0 * 86_400.0) {
+                    return Err(bad_args(format!(
+                        "--duration {d} is not a positive number of seconds (at most 30 days)"
+                    )));
+                }
+            }
             req.duration_s = duration;
             let o = read_overrides(&overrides)?;
             req.sets = o.sets;
             req.gps_outages = o.outages;
             req.validate()?;
+            let length_s = match duration {
+                Some(d) => d,
+                None => sans::sim::find_scenario(&scenario)
+                    .map_or(f64::INFINITY, |s| s.build().default_duration_s),
+            };
+            // An outage that cannot withhold anything is refused, not run in silence.
+            if let Some(g) = req.gps_outages.iter().find(|g| g.start_s >= length_s) {
+                return Err(bad_args(format!(
+                    "--gps-outage {}:{} starts at or after the run's end ({length_s:.1} s simulated): it would withhold nothing",
+                    g.start_s, g.end_s
+                )));
+            }
+            if out.is_none() && !req.gps_outages.is_empty() {
+                return Err(bad_args(
+                    "--gps-outage withholds GPS from the filter, which runs only for --out; the recording of --record holds every fix".into(),
+                ));
+            }
             // Open the outputs before running: an unwritable path fails before minutes of simulation.
             let mut sink = out.as_deref().map(open_out).transpose()?;
             if let Some(path) = &record {
@@ -68,9 +110,14 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 code: 1,
                 message: format!("cannot write '{out}': {e}"),
             };
+            // A reader that closed standard output (`| head`) has all it wanted: a quiet stop.
+            let closed = |e: &std::io::Error| out == "-" && closed_pipe(e);
             // Rows are written as they come, not kept: a day's simulation at 10 Hz is 864 000.
-            let mut csv = offline::CsvRows::new(std::io::BufWriter::new(sink), false)
-                .map_err(cannot_write)?;
+            let mut csv = match offline::CsvRows::new(std::io::BufWriter::new(sink), false) {
+                Ok(c) => c,
+                Err(e) if closed(&e) => return Ok(()),
+                Err(e) => return Err(cannot_write(e)),
+            };
             let mut failed = None;
             let (mut n, mut sum_sq_m2, mut last_row) = (0u64, 0.0, None);
             let result = offline::run_each(&req, |row| {
@@ -84,10 +131,11 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 last_row = Some((row.t_s, err_m));
                 true
             })?;
-            if let Some(e) = failed {
-                return Err(cannot_write(e));
+            match failed.map_or_else(|| csv.flush(), Err) {
+                Err(e) if closed(&e) => return Ok(()),
+                Err(e) => return Err(cannot_write(e)),
+                Ok(()) => {}
             }
-            csv.flush().map_err(cannot_write)?;
             let c = &result.counters;
             let (last_t_s, last_err_m) = last_row.unwrap_or((0.0, 0.0));
             eprintln!(
@@ -104,6 +152,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
         }
         Command::Run {
             config,
+            sets,
             links,
             sim,
             seed,
@@ -121,8 +170,13 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             print_http_token,
         } => {
             let bad = |message: String| Failure { code: 2, message };
+            let sets = parse_sets(&sets)?;
             if print_http_token {
-                let path = config.as_deref().expect("clap requires --config");
+                let Some(path) = config.as_deref() else {
+                    return Err(bad(
+                        "--print-http-token needs --config FILE, the config with the [signing] key the token is made from".into(),
+                    ));
+                };
                 let loaded = sans::config::Config::load(path).map_err(|e| bad(e.to_string()))?;
                 let Some(key) = loaded.signing_key else {
                     return Err(bad(format!(
@@ -130,9 +184,38 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                         path.display()
                     )));
                 };
-                println!("{}", sans::web::write_token(&key.0));
-                return Ok(());
+                return print_out(&format!("{}\n", sans::web::write_token(&key.0)));
             }
+            // With [[input]] tables the unit runs on those sensors: the simulation's options
+            // could not take effect.
+            if let Some(path) = &config {
+                let loaded = Config::load(path).map_err(|e| bad(e.to_string()))?;
+                if !loaded.inputs.is_empty() {
+                    let given: Vec<&str> = [
+                        ("--sim", sim.is_some()),
+                        ("--seed", seed.is_some()),
+                        ("--speedup", speedup.is_some()),
+                    ]
+                    .iter()
+                    .filter(|(_, g)| *g)
+                    .map(|(n, _)| *n)
+                    .collect();
+                    if !given.is_empty() {
+                        return Err(bad(format!(
+                            "{} {} for the built-in simulation, but {} has [[input]] tables: the unit runs on those sensors (leave {} out, or use a config without [[input]])",
+                            given.join(", "),
+                            if given.len() == 1 { "is" } else { "are" },
+                            path.display(),
+                            if given.len() == 1 { "it" } else { "them" },
+                        )));
+                    }
+                    no_simulator_sets(
+                        &sets,
+                        &format!("a run on the [[input]] tables of {}", path.display()),
+                    )?;
+                }
+            }
+            let speedup = speedup.unwrap_or(1.0);
             if !(speedup.is_finite() && speedup > 0.0 && speedup <= 10_000.0) {
                 return Err(bad(format!(
                     "--speedup {speedup} is not a number in (0, 10000]"
@@ -178,9 +261,10 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 .map_err(|e| bad(e.to_string()))?;
             let param_file = param_file.unwrap_or_else(default_param_file);
             let opts = RunOptions {
-                scenario: sim,
-                seed,
+                scenario: sim.unwrap_or_else(|| "auv-survey".to_string()),
+                seed: seed.unwrap_or(1),
                 speedup,
+                sets,
                 duration_s: duration,
                 links,
                 identity,
@@ -211,8 +295,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             overrides,
             out,
             dr_windows,
-            ..
-        } => replay_broad(log, &overrides, out, dr_windows),
+            dr_start,
+        } => replay_broad(log, &overrides, out, dr_windows.or(dr_start)),
         Command::Replay {
             log,
             format: cli::LogFormat::Auto,
@@ -242,6 +326,14 @@ fn dispatch(command: Command) -> Result<(), Failure> {
             })?;
             if threads == Some(0) {
                 return Err(bad_args("--threads must be at least 1".into()));
+            }
+            // --data is where the NMEA log and the BROAD trials are looked for by default.
+            let nmea_from_data = !no_nmea && nmea_log.is_none();
+            let broad_from_data = !no_broad && broad_dir.is_none();
+            if data.is_some() && !nmea_from_data && !broad_from_data {
+                return Err(bad_args(
+                    "--data is where the NMEA log and the BROAD trials are found, and neither is read from it here (--nmea-log/--no-nmea and --broad-dir/--no-broad): leave --data out".into(),
+                ));
             }
             let data = sans::data::data_dir(data.as_deref());
             let req = compare::CompareRequest {
@@ -378,14 +470,17 @@ fn read_overrides(o: &cli::Overrides) -> Result<Read, Failure> {
         None => Config::default(),
     };
     let mut sets = config.params.clone();
-    for s in &o.sets {
-        let (name, value) = parse_assignment(s).map_err(RunError::from)?;
-        sets.push((name.to_string(), value));
-    }
+    sets.extend(parse_sets(&o.sets)?);
     let outages = o
         .gps_outages
         .iter()
-        .map(|g| g.parse::<Outage>())
+        .map(|g| {
+            g.parse::<Outage>().map_err(|_| {
+                bad_args(format!(
+                    "--gps-outage '{g}' is not START_S:END_S with 0 <= START_S < END_S"
+                ))
+            })
+        })
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Read {
         sets,
@@ -394,12 +489,88 @@ fn read_overrides(o: &cli::Overrides) -> Result<Read, Failure> {
     })
 }
 
+/// `--set`s as typed: each name resolved (`K1` is SANS_K1) and its value checked.
+fn parse_sets(sets: &[String]) -> Result<Vec<(String, f64)>, Failure> {
+    use sans::params::{parse_set, ParamError};
+    sets.iter()
+        .map(|s| match parse_set(s) {
+            Ok((name, value)) => Ok((name.to_string(), value)),
+            Err(ParamError::Syntax(_)) => Err(bad_args(format!(
+                "--set '{s}' is not NAME=VALUE with a number as VALUE"
+            ))),
+            Err(e) => Err(bad_args(format!("--set {s}: {e}"))),
+        })
+        .collect()
+}
+
+/// Refuses a `--set` of a simulator parameter (`SIM_…`) where there is no simulation for it to
+/// change; `place` says what runs instead ("sans replay").
+fn no_simulator_sets(sets: &[(String, f64)], place: &str) -> Result<(), Failure> {
+    match sets.iter().find(|(n, _)| sans::params::is_simulator(n)) {
+        Some((n, v)) => Err(bad_args(format!(
+            "--set {n}={v}: {n} changes the simulated sensors, and {place} has none (it is for sans sim, sans compare and sans run without [[input]] tables)"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// What a file that `sans replay` could not read as a log looks like, from its first line, and
+/// the command that reads it; `None` when it looks like nothing the program reads.
+fn kind_hint(path: &std::path::Path) -> Option<String> {
+    let mut head = vec![0u8; 4096];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read(&mut f, &mut head))
+        .ok()?;
+    let text = String::from_utf8_lossy(&head[..n]);
+    let first = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))?;
+    let has = |c: &str| first.split(',').any(|h| h.trim() == c);
+    let what = if has("gyr_x_rad_s") {
+        "a BROAD recording: add --format broad"
+    } else if has("t_s") && has("roll_deg") {
+        "the CSV of a run (sans sim or sans replay --out), which `sans plot` draws"
+    } else if has("reference_deg") && has("compass_deg") {
+        "a compass swing, which `sans calibrate compass` fits"
+    } else if (has("mx") && has("my")) || has("mag_x_ut") {
+        "raw magnetometer readings, which `sans calibrate mag` fits"
+    } else {
+        return None;
+    };
+    let shown: String = first.chars().take(60).collect();
+    let more = if first.chars().count() > 60 {
+        "…"
+    } else {
+        ""
+    };
+    Some(format!("its first line '{shown}{more}' says it is {what}"))
+}
+
+/// A log `sans replay` and `sans tune` read, or the one-line error with [`kind_hint`]'s hint.
+fn read_log_or_hint(
+    path: &std::path::Path,
+    params: &sans::params::Params,
+    nmea_mounting: sans::inputs::nmea::NmeaMounting,
+) -> Result<sans::replay::Log, Failure> {
+    sans::replay::read_log(path, params, nmea_mounting).map_err(|e| {
+        let hint = match &e {
+            sans::replay::LogError::Io { .. } => None,
+            _ => kind_hint(path),
+        };
+        bad_args(match hint {
+            Some(h) => format!("{e}; {h}"),
+            None => e.to_string(),
+        })
+    })
+}
+
 fn replay(
     log_path: std::path::PathBuf,
     overrides: &cli::Overrides,
     out: Option<String>,
     dr_windows: Option<f64>,
-    dr_start: f64,
+    dr_start: Option<f64>,
 ) -> Result<(), Failure> {
     use sans::replay;
     let Read {
@@ -407,6 +578,19 @@ fn replay(
         outages,
         config,
     } = read_overrides(overrides)?;
+    no_simulator_sets(&parse_sets(&overrides.sets)?, "sans replay")?;
+    if dr_start.is_some() && dr_windows.is_none() {
+        return Err(bad_args(
+            "--dr-start is where the first --dr-windows window starts: give --dr-windows SECONDS too, or leave --dr-start out".into(),
+        ));
+    }
+    let dr_start = dr_start.unwrap_or(300.0);
+    if out.as_deref() == Some("-") && dr_windows.is_some() {
+        return Err(bad_args(
+            "--out - and --dr-windows would both write to standard output: give --out a file"
+                .into(),
+        ));
+    }
     if let Some(w) = dr_windows {
         if !(w.is_finite() && w > 0.0) {
             return Err(bad_args(format!(
@@ -432,16 +616,45 @@ fn replay(
         params.set(n, *v).map_err(RunError::from)?;
     }
     let mut sink = out.as_deref().map(open_out).transpose()?;
-    let log =
-        replay::read_log(&log_path, &params, nmea_mounting).map_err(|e| bad_args(e.to_string()))?;
+    let log = read_log_or_hint(&log_path, &params, nmea_mounting)?;
     let mut params = sans::params::Params::default();
     for (n, v) in log.params.iter().chain(user.iter()) {
         params
             .set(n, *v)
             .map_err(|e| bad_args(format!("{}: {e}", log_path.display())))?;
     }
-    eprintln!("sans: {} {}: {}", log.kind, log_path.display(), log.summary);
     let result = replay::replay(&log, &params, &outages).map_err(|e| bad_args(e.to_string()))?;
+    // Options that could not take effect on this log are refused before anything is written.
+    let span = match (result.fixes.first(), result.fixes.last()) {
+        (Some(a), Some(b)) => format!(
+            "its {} fixes are from {:.0} s to {:.0} s on its clock",
+            result.fixes.len(),
+            a.t_s,
+            b.t_s
+        ),
+        _ => "it has no GPS fix".to_string(),
+    };
+    if let Some(o) = outages
+        .iter()
+        .find(|o| !result.fixes.iter().any(|f| o.contains(f.t_s)))
+    {
+        return Err(bad_args(format!(
+            "--gps-outage {}:{} withholds no fix of {}: {span}",
+            o.start_s,
+            o.end_s,
+            log_path.display()
+        )));
+    }
+    if let Some(length_s) = dr_windows {
+        let last_fix_s = result.fixes.last().map_or(f64::NEG_INFINITY, |f| f.t_s);
+        if dr_start + length_s >= last_fix_s {
+            return Err(bad_args(format!(
+                "no {length_s} s window from {dr_start} s (--dr-windows, --dr-start) ends before the last fix of {}: {span}; give a smaller --dr-windows or --dr-start",
+                log_path.display()
+            )));
+        }
+    }
+    eprintln!("sans: {} {}: {}", log.kind, log_path.display(), log.summary);
     if let Some(sink) = sink.as_mut() {
         // A recording's CSV is laid out as its live run's; a raw log's has GPS if it had fixes.
         let gps = if log.inputs.is_empty() {
@@ -449,12 +662,17 @@ fn replay(
         } else {
             replay::gps_columns(&log.inputs)
         };
-        offline::write_csv(&result.rows, gps, std::io::BufWriter::new(sink)).map_err(|e| {
-            Failure {
-                code: 1,
-                message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
+        match offline::write_csv(&result.rows, gps, std::io::BufWriter::new(sink)) {
+            // A reader that closed standard output (`| head`) has all it wanted.
+            Err(e) if closed_pipe(&e) && out.as_deref() == Some("-") => return Ok(()),
+            Err(e) => {
+                return Err(Failure {
+                    code: 1,
+                    message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
+                })
             }
-        })?;
+            Ok(()) => {}
+        }
     }
     let c = &result.last.counters;
     let errs: Vec<f64> = result
@@ -488,6 +706,11 @@ fn replay(
     if let Some(length_s) = dr_windows {
         let windows = replay::dr_windows(&log, &params, dr_start, length_s)
             .map_err(|e| bad_args(e.to_string()))?;
+        if windows.is_empty() {
+            return Err(bad_args(format!(
+                "no {length_s} s window from {dr_start} s (--dr-windows, --dr-start) has a fix before it and one after it: {span}"
+            )));
+        }
         let mut table =
             String::from("window_start_s,window_end_s,distance_m,filter_err_m,plain_dr_err_m\n");
         for w in &windows {
@@ -531,9 +754,10 @@ fn replay_broad(
     // A BROAD recording has no GPS to withhold.
     if !outages.is_empty() || dr_windows.is_some() {
         return Err(bad_args(
-            "--gps-outage and --dr-windows need GPS; a BROAD recording has none".into(),
+            "--gps-outage, --dr-windows and --dr-start need GPS; a BROAD recording has none".into(),
         ));
     }
+    no_simulator_sets(&parse_sets(&overrides.sets)?, "sans replay")?;
     let mut params = sans::params::Params::default();
     for (n, v) in broad::DEFAULT_PARAMS {
         params.set(n, v).map_err(RunError::from)?;
@@ -542,13 +766,32 @@ fn replay_broad(
         params.set(n, *v).map_err(RunError::from)?;
     }
     let mut sink = out.as_deref().map(open_out).transpose()?;
-    let trial = broad::read(&log_path).map_err(|e| bad_args(e.to_string()))?;
+    let trial = broad::read(&log_path).map_err(|e| {
+        // A log of another kind read as BROAD: the kind it is, told as `sans replay` tells it.
+        let other = match std::fs::read(&log_path) {
+            Ok(b) if b.starts_with(sans::replay::record::MAGIC.as_bytes()) => Some("a recording"),
+            Ok(b) if b.first().is_some_and(|c| *c == b'$' || *c == b'!') => Some("an NMEA log"),
+            // A .tlog: each frame after its 8-byte time, a MAVLink 2 or 1 start byte.
+            Ok(b) if matches!(b.get(8), Some(0xFD | 0xFE)) => Some("a .tlog"),
+            _ => None,
+        };
+        bad_args(match other {
+            Some(kind) => format!("{e}; it looks like {kind}: leave --format broad out"),
+            None => e.to_string(),
+        })
+    })?;
     let q_es = broad::replay(&trial, &params);
     if let Some(sink) = sink.as_mut() {
-        broad::write_estimates(&trial.t_s, &q_es, sink).map_err(|e| Failure {
-            code: 1,
-            message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
-        })?;
+        match broad::write_estimates(&trial.t_s, &q_es, sink) {
+            Err(e) if closed_pipe(&e) && out.as_deref() == Some("-") => return Ok(()),
+            Err(e) => {
+                return Err(Failure {
+                    code: 1,
+                    message: format!("cannot write '{}': {e}", out.as_deref().unwrap_or("")),
+                })
+            }
+            Ok(()) => {}
+        }
     }
     let span_s = trial.t_s.last().unwrap_or(&0.0) - trial.t_s[0];
     eprintln!(
@@ -608,6 +851,25 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
             write_params,
         } => {
             let shown = file.display().to_string();
+            if !from_gps {
+                let given: Vec<&str> = [
+                    ("--min-speed", min_speed.is_some()),
+                    ("--max-turn", max_turn.is_some()),
+                    ("--decl-deg", decl_deg.is_some()),
+                    ("--config", config.is_some()),
+                ]
+                .iter()
+                .filter(|(_, g)| *g)
+                .map(|(n, _)| *n)
+                .collect();
+                if let Some(first) = given.first() {
+                    return Err(bad_args(format!(
+                        "{first} is for --from-gps (a log's compass against GPS course over ground): add --from-gps, or leave {} out for a swing CSV",
+                        given.join(", ")
+                    )));
+                }
+            }
+            let (min_speed, max_turn) = (min_speed.unwrap_or(1.0), max_turn.unwrap_or(3.0));
             let pairs = if from_gps {
                 for (name, v) in [("--min-speed", min_speed), ("--max-turn", max_turn)] {
                     if !(v.is_finite() && v > 0.0) {
@@ -627,8 +889,7 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
                     .find(|i| i.format == sans::inputs::Format::Nmea)
                     .map(|i| i.mounting.nmea())
                     .unwrap_or_default();
-                let log = sans::replay::read_log(&file, &params, nmea_mounting)
-                    .map_err(|e| bad_args(e.to_string()))?;
+                let log = read_log_or_hint(&file, &params, nmea_mounting)?;
                 let opts = compass::GpsOptions {
                     min_speed_m_s: min_speed,
                     max_turn_deg_s: max_turn,
@@ -643,7 +904,23 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
                 eprintln!("sans: caveat: course over ground includes leeway and the current's set; they are fitted as deviation");
                 points
             } else {
-                compass::read_swing(&file).map_err(fail)?
+                compass::read_swing(&file).map_err(|e| {
+                    let wrong_kind = match &e {
+                        CalibError::Read(sans::replay::LogError::Content { why, .. }) => {
+                            why.starts_with("no column")
+                        }
+                        // Not text: a .tlog, say.
+                        CalibError::Read(sans::replay::LogError::Io { source, .. }) => {
+                            source.kind() == std::io::ErrorKind::InvalidData
+                        }
+                        _ => false,
+                    };
+                    let mut f = fail(e);
+                    if wrong_kind {
+                        f.message += "; a swing CSV has the columns reference_deg and compass_deg, and a log (NMEA, a recording, a .tlog) needs --from-gps";
+                    }
+                    f
+                })?
             };
             let f = compass::fit(&pairs)
                 .map_err(|e| fail(CalibError::Data(format!("{shown}: {e}"))))?;
@@ -721,8 +998,7 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
                     "the file's sensor axes",
                 )
             } else {
-                let l = sans::replay::read_log(&log, &params, Default::default())
-                    .map_err(|e| bad_args(e.to_string()))?;
+                let l = read_log_or_hint(&log, &params, Default::default())?;
                 (
                     gyro::from_log(&l, &params).map_err(fail)?,
                     "body FRD, after the inputs' mounting",
@@ -737,11 +1013,20 @@ fn calibrate(what: cli::Calibrate) -> Result<(), Failure> {
     }
 }
 
+/// Whether a write failed because its reader closed the pipe (`| head`), however wrapped (the
+/// csv crate wraps an I/O error in its own).
+fn closed_pipe(e: &std::io::Error) -> bool {
+    e.kind() == BrokenPipe
+        || e.get_ref()
+            .and_then(|inner| inner.downcast_ref::<csv::Error>())
+            .is_some_and(|c| matches!(c.kind(), csv::ErrorKind::Io(i) if i.kind() == BrokenPipe))
+}
+
 /// Standard output, where a closed pipe (`| head`) is not a failure and never a panic.
 fn print_out(text: &str) -> Result<(), Failure> {
     let mut out = std::io::stdout().lock();
     match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Failure {
+        Err(e) if !closed_pipe(&e) => Err(Failure {
             code: 1,
             message: format!("cannot write to standard output: {e}"),
         }),
@@ -787,6 +1072,7 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         sets: a.sets.clone(),
         gps_outages: Vec::new(),
     })?;
+    no_simulator_sets(&parse_sets(&a.sets)?, "sans tune")?;
     let names = if a.tune.is_empty() {
         match a.objective {
             cli::TuneObjective::Dr => vec!["SANS_K3".to_string(), "SANS_K4".to_string()],
@@ -819,16 +1105,27 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
     if objective_kind == cli::TuneObjective::Dr && a.reference.is_some() {
         return Err(bad_args("--reference is for --objective attitude".into()));
     }
-    if !(a.dr_windows.is_finite() && a.dr_windows > 0.0) {
+    let back_to_back = a.dr_windows.is_some() || a.dr_start.is_some();
+    if back_to_back && objective_kind == cli::TuneObjective::Attitude {
+        return Err(bad_args(
+            "--dr-windows and --dr-start are for --objective dr; attitude is measured with GPS"
+                .into(),
+        ));
+    }
+    if back_to_back && !outages.is_empty() {
+        return Err(bad_args(
+            "--dr-windows and --dr-start place back-to-back windows, which --outage replaces: give one or the other".into(),
+        ));
+    }
+    let (dr_windows, dr_start) = (a.dr_windows.unwrap_or(192.0), a.dr_start.unwrap_or(300.0));
+    if !(dr_windows.is_finite() && dr_windows > 0.0) {
         return Err(bad_args(format!(
-            "--dr-windows {} is not a positive number of seconds",
-            a.dr_windows
+            "--dr-windows {dr_windows} is not a positive number of seconds"
         )));
     }
-    if !(a.dr_start.is_finite() && a.dr_start >= 0.0) {
+    if !(dr_start.is_finite() && dr_start >= 0.0) {
         return Err(bad_args(format!(
-            "--dr-start {} is not a number of seconds >= 0",
-            a.dr_start
+            "--dr-start {dr_start} is not a number of seconds >= 0"
         )));
     }
     let reference = match (objective_kind, &a.reference) {
@@ -868,8 +1165,7 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         .find(|i| i.format == sans::inputs::Format::Nmea)
         .map(|i| i.mounting.nmea())
         .unwrap_or_default();
-    let log = sans::replay::read_log(&a.log, &check, nmea_mounting)
-        .map_err(|e| bad_args(e.to_string()))?;
+    let log = read_log_or_hint(&a.log, &check, nmea_mounting)?;
     let mut start = sans::params::Params::default();
     for (n, v) in log.params.iter().chain(user.iter()) {
         start
@@ -884,8 +1180,8 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         },
         None if !outages.is_empty() => Objective::DeadReckoning(DrWindows::Outages(outages)),
         None => Objective::DeadReckoning(DrWindows::BackToBack {
-            first_s: a.dr_start,
-            length_s: a.dr_windows,
+            first_s: dr_start,
+            length_s: dr_windows,
         }),
     };
     let decoded = sans::replay::predecode(&log, &start);
@@ -927,16 +1223,17 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
             result.samples
         ),
     };
-    println!("{:<16} {:>12} {:>12}", "parameter", "before", "after");
+    let mut table = format!("{:<16} {:>12} {:>12}\n", "parameter", "before", "after");
     for (name, before, after) in &result.values {
-        println!("{name:<16} {before:>12} {after:>12}");
+        table += &format!("{name:<16} {before:>12} {after:>12}\n");
     }
-    println!(
-        "{:<16} {:>12} {:>12}",
+    table += &format!(
+        "{:<16} {:>12} {:>12}\n",
         format!("error, {unit}"),
         significant(result.error_before),
         significant(result.error_after)
     );
+    print_out(&table)?;
     eprintln!(
         "sans: {what}: {} -> {} {unit}{}; {} iterations, {} replays in {:.1} s, {}",
         significant(result.error_before),
@@ -951,6 +1248,9 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         started.elapsed().as_secs_f64(),
         result.stopped
     );
+    for w in tune_warnings(&result, &req.objective) {
+        eprintln!("sans: warning: {w}");
+    }
     if let Some(path) = &a.write_params {
         let header = format!(
             "SANS parameters tuned by `sans tune {}` ({what}: {} -> {} {unit}).\nLoad with --config FILE (sans replay, sans sim, sans tune) or as sans run's --param-file.",
@@ -965,6 +1265,33 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         eprintln!("sans: wrote {}", path.display());
     }
     Ok(())
+}
+
+/// What makes a tuning result doubtful: a gain that ended on a bound of its search range (the
+/// best value may lie beyond it, or the error not depend on it), an error measured on one
+/// window (gains fitted to one window's errors).
+fn tune_warnings(result: &sans::tune::Tuned, objective: &sans::tune::Objective) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, _, after) in &result.values {
+        let Some(def) = sans::params::resolve(name) else {
+            continue;
+        };
+        // Within 1 % of the range: the logistic search never reaches a bound itself, and
+        // there its steps in the value have shrunk a hundredfold.
+        let near = |b: f64| (after - b).abs() <= 1e-2 * (def.max - def.min);
+        if let Some(bound) = [def.min, def.max].into_iter().find(|b| near(*b)) {
+            out.push(format!(
+                "{name} ended at {after}, within 1 % of its range [{}, {}] from the bound {bound}: the best value may lie beyond it, or the error not depend on {name}",
+                def.min, def.max
+            ));
+        }
+    }
+    if matches!(objective, sans::tune::Objective::DeadReckoning(_)) && result.samples == 1 {
+        out.push(
+            "the error is one window's: the gains fit that window and may not hold on others; give more windows (a smaller --dr-windows or --dr-start, or more --outage)".into(),
+        );
+    }
+    out
 }
 
 /// An error figure to 4 significant digits (0.3349, 12.71, 8.123e-5).

@@ -1,6 +1,9 @@
-//! `sans run`, the main job: wiring only. One core task owns the simulation, the filter and the
-//! MAVLink component; links are tasks of their own that it talks to through bounded queues, so
-//! a slow or absent peer never stalls the filter.
+//! `sans run`, the main job: the real-time loop around the pure parts (the filter, the replay's
+//! [`Runner`], the MAVLink [`Component`]). It owns what they do not: the clock, the parameter
+//! layers and the parameter file, the recording and `--out`, signing's timestamps, the web page
+//! and the log. One core task owns the simulation or the real inputs' runner, the filter and
+//! the component; links and inputs are tasks of their own that it talks to through bounded
+//! queues, so a slow or absent peer never stalls the filter.
 //!
 //! ```text
 //! sim (real time × speedup) --Measurement--> filter --NavState--> component.tick --> every link
@@ -34,6 +37,11 @@ pub struct RunOptions {
     pub seed: u64,
     /// Simulated seconds per wall-clock second.
     pub speedup: f64,
+    /// `--set NAME=VALUE`, checked: applied over the config and over the values saved in the
+    /// parameter file (at the start, and whenever the layers are applied again: a reset or a
+    /// load of the file), never saved themselves. With the simulation, `SIM_…` values shape
+    /// the simulated sensors.
+    pub sets: Vec<(String, f64)>,
     /// Stop after this many simulated seconds; `None`: run until Ctrl-C.
     pub duration_s: Option<f64>,
     pub links: Vec<LinkSpec>,
@@ -182,23 +190,36 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     }
     // The parameters the saved file is applied over: the scenario's (registry defaults, the
     // experiment's values) with the simulation, the registry's with real sensors; then the
-    // config file.
-    let req = RunRequest::new(&opts.scenario).seed(opts.seed);
+    // config file and --set (which is applied over the saved file too). The simulation is
+    // built with them, so that a SIM_ value of either shapes its sensors.
+    let mut req = RunRequest::new(&opts.scenario).seed(opts.seed);
+    req.sets = config.params.iter().chain(&opts.sets).cloned().collect();
     let prepared = if real { None } else { Some(prepare(&req)?) };
-    let mut base = prepared
-        .as_ref()
-        .map_or_else(Params::default, |p| p.params.clone());
-    for (name, value) in &config.params {
-        base.set(name, *value)
-            .expect("Config::load validated every value");
-    }
+    let base = match &prepared {
+        Some(p) => p.params.clone(),
+        None => {
+            let mut p = Params::default();
+            for (name, value) in &req.sets {
+                p.set(name, *value)
+                    .expect("Config::load and the command line validated every value");
+            }
+            p
+        }
+    };
     let param_file = ParamFile::new(&opts.param_file);
     let mut component = Component::new(opts.identity, base.clone());
     // The values set through MAVLink, the parameter file's, over the base (param_file.rs has
     // the layers); `dirty` when the file does not hold them yet (a save failed).
     let mut saved = Saved::new();
     let mut dirty = false;
-    load_saved(&param_file, &base, &mut saved, &mut component, true);
+    load_saved(
+        &param_file,
+        &base,
+        &opts.sets,
+        &mut saved,
+        &mut component,
+        true,
+    );
     // With a key: our frames signed, the timestamps kept beside the parameter file.
     let mut signer = match &config.signing_key {
         Some(key) => Some(
@@ -243,6 +264,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                 let sink = Sink::Raw {
                     input: i,
                     tx: chunk_tx.clone(),
+                    stats: Default::default(),
                 };
                 inputs.push(
                     link::open(url.clone(), sink).await.map_err(|e| {
@@ -495,7 +517,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                     Core::Real(_) => Some((nav.t_s.max(0.0) * 1e6) as u64),
                     Core::Sim { .. } => None,
                 };
-                drops.report(&links, &mut component);
+                drops.report(&links, &inputs, &mut component);
                 let out = component.tick(now.as_micros() as u64, &nav);
                 send(&mut component, &links, &mut signer, out);
                 ticks += 1;
@@ -579,7 +601,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
                             true
                         }
                         Effect::LoadParams => {
-                            load_saved(&param_file, &base, &mut saved, &mut component, false);
+                            load_saved(&param_file, &base, &opts.sets, &mut saved, &mut component, false);
                             true
                         }
                         Effect::SaveParams => {
@@ -653,13 +675,18 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let dropped = count(|s| s.dropped_frames.load(Relaxed));
     let undecodable = count(|s| s.undecodable.load(Relaxed));
     let dropped_in = count(|s| s.dropped_in.load(Relaxed));
+    let input_chunks_dropped: u64 = inputs
+        .iter()
+        .map(|l| l.stats.dropped_in.load(Relaxed))
+        .sum();
     let ran = match &core {
         Core::Sim { sim_t_s, .. } => format!("{sim_t_s:.1} s simulated"),
         Core::Real(_) => format!("{:.1} s", boot.elapsed().as_secs_f64()),
     };
     eprintln!(
         "sans: stopped after {ran}; {saved}; inputs rejected {}; frames dropped on full link queues {dropped}; \
-         received frames dropped: {undecodable} undecodable (a value the dialect lacks), {dropped_in} on a full queue",
+         received frames dropped: {undecodable} undecodable (a value the dialect lacks), {dropped_in} on a full queue; \
+         sensor input chunks dropped on a full queue {input_chunks_dropped}",
         c.total_rejected(),
     );
     if let Core::Real(mut r) = core {
@@ -685,20 +712,35 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     Ok(())
 }
 
-/// Frames the links received and dropped, reported on the log and as STATUSTEXT when their
-/// counts change: the first time at once, then at most every [`LOG_EVERY`].
+/// Frames the links received and dropped, and chunks of bytes the sensor inputs received and
+/// dropped, reported on the log (and an undecodable frame as STATUSTEXT) when their counts
+/// change: the first time at once, then at most every [`LOG_EVERY`].
 #[derive(Default)]
 struct DropReport {
     /// Per link: undecodable and queue-full counts as last reported.
     shown: Vec<(u64, u64)>,
+    /// Per sensor input with a URL: queue-full count as last reported.
+    shown_inputs: Vec<u64>,
     last: Option<Instant>,
 }
 
 impl DropReport {
-    fn report(&mut self, links: &[Link], component: &mut Component) {
+    fn report(&mut self, links: &[Link], inputs: &[Link], component: &mut Component) {
         component.received_dropped = links.iter().map(|l| l.stats.dropped_received()).sum();
         if self.last.is_some_and(|t| t.elapsed() < LOG_EVERY) {
             return;
+        }
+        self.shown_inputs.resize(inputs.len(), 0);
+        for (i, l) in inputs.iter().enumerate() {
+            let now = l.stats.dropped_in.load(Relaxed);
+            if now != self.shown_inputs[i] {
+                self.last = Some(Instant::now());
+                eprintln!(
+                    "sans: input {}: {now} received chunks dropped on a full queue so far (the core fell behind)",
+                    l.spec
+                );
+                self.shown_inputs[i] = now;
+            }
         }
         self.shown.resize(links.len(), (0, 0));
         for (i, l) in links.iter().enumerate() {
@@ -808,11 +850,13 @@ fn note_set(saved: &mut Saved, before: &Params, after: &Params) {
 }
 
 /// The parameter file read (at the start, and on MAV_CMD_PREFLIGHT_STORAGE "read"): its values
-/// over `base` become the component's; what overrides the config is said on standard error. A
-/// corrupt file has been moved aside: where to is said there and as STATUSTEXT.
+/// over `base` become the component's, and `sets` (`--set`) over them; what overrides the
+/// config is said on standard error. A corrupt file has been moved aside: where to is said
+/// there and as STATUSTEXT.
 fn load_saved(
     file: &ParamFile,
     base: &Params,
+    sets: &[(String, f64)],
     saved: &mut Saved,
     component: &mut Component,
     at_start: bool,
@@ -825,11 +869,29 @@ fn load_saved(
                 p.set(name, *value)
                     .expect("ParamFile::load validated every value");
             }
-            if !values.is_empty() {
+            let (hidden, used): (Saved, Saved) = values
+                .iter()
+                .cloned()
+                .partition(|(n, _)| sets.iter().any(|(s, _)| s == n));
+            if !used.is_empty() {
                 eprintln!(
                     "sans: {shown} holds {} value(s) set through MAVLink, used over the config and defaults: {}",
-                    values.len(),
-                    param_file::describe(&values, base).join(", ")
+                    used.len(),
+                    param_file::describe(&used, base).join(", ")
+                );
+            }
+            for (name, value) in sets {
+                p.set(name, *value)
+                    .expect("the command line validated every --set");
+            }
+            if at_start && !hidden.is_empty() {
+                let over: Vec<String> = hidden
+                    .iter()
+                    .map(|(n, v)| format!("{n} = {} (over {v})", p.get(n)))
+                    .collect();
+                eprintln!(
+                    "sans: --set for this run over the value(s) set through MAVLink in {shown}, which stay saved: {}",
+                    over.join(", ")
                 );
             }
             component.params = p;
@@ -866,6 +928,7 @@ fn load_saved(
                 );
             }
             if at_start {
+                // base holds the --set values already.
                 component.params = base.clone();
                 saved.clear();
             }

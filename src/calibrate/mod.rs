@@ -6,8 +6,10 @@
 //!   `hard_iron` and `soft_iron` keys of an `[[input]]` table;
 //! * [`gyro`]: the gyro biases of a stationary recording.
 //!
-//! PURE except for the file helpers here ([`read_csv`], [`write_atomic`]): every fit takes
-//! numbers and returns numbers or a [`CalibError`] that says what is wrong with the data.
+//! Every fit is PURE: it takes numbers and returns numbers or a [`CalibError`] that says what is
+//! wrong with the data. The files are read by [`read_csv`] (through `compass::read_swing`,
+//! `mag::read_raw` and `gyro::from_csv`) and by `sans replay`'s readers, and written by
+//! [`write_atomic`] and [`write_params`].
 
 pub mod compass;
 pub mod gyro;
@@ -77,6 +79,8 @@ pub fn parse_csv(text: &str, path: &str, columns: &[&[&str]]) -> Result<Table, C
     let (_, header) = lines
         .next()
         .ok_or_else(|| content("empty: expected a header row and data rows".into()))?;
+    // Matched in lower case, shown as the file has it.
+    let shown_header = header;
     let header: Vec<String> = header
         .split(',')
         .map(|h| h.trim().to_ascii_lowercase())
@@ -89,9 +93,8 @@ pub fn parse_csv(text: &str, path: &str, columns: &[&[&str]]) -> Result<Table, C
             .find_map(|a| header.iter().position(|h| h == a).map(|i| (i, *a)));
         let (i, name) = found.ok_or_else(|| {
             content(format!(
-                "no column {} in the header ({})",
+                "no column {} in the header ({shown_header})",
                 alternatives.join(" or "),
-                header.join(",")
             ))
         })?;
         index.push(i);
@@ -243,6 +246,13 @@ mod tests {
             e.to_string(),
             "'s.csv': no column c or d in the header (a,b)"
         );
+        // Names match in any case; the header is shown as the file has it.
+        let e = parse_csv("$IIRMC,1,A\n", "x.nmea", &[&["reference_deg"]]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "'x.nmea': no column reference_deg in the header ($IIRMC,1,A)"
+        );
+        assert!(parse_csv("A, B\n1,2\n", "s.csv", &[&["a"], &["b"]]).is_ok());
     }
 
     #[test]

@@ -181,7 +181,7 @@ fn too_little_or_poorly_covered_or_wrong_swing_data_is_refused_clearly() {
     assert_eq!(
         stderr(&o).trim(),
         format!(
-            "sans: error: '{}': no column reference_deg in the header (heading,compass_deg)",
+            "sans: error: '{}': no column reference_deg in the header (heading,compass_deg); a swing CSV has the columns reference_deg and compass_deg, and a log (NMEA, a recording, a .tlog) needs --from-gps",
             bad.display()
         )
     );
