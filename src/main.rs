@@ -1082,6 +1082,12 @@ fn tune_command(a: cli::TuneArgs) -> Result<(), Failure> {
         a.tune.clone()
     };
     let tuned = tune::resolve_names(&names).map_err(|e| bad_args(e.to_string()))?;
+    if let Some(d) = tuned.iter().find(|d| sans::params::is_simulator(d.name)) {
+        return Err(bad_args(format!(
+            "--tune {}: a simulator parameter, and a log replays no simulation: the error cannot depend on it",
+            d.name
+        )));
+    }
     if a.max_iters == 0 {
         return Err(bad_args("--max-iters must be at least 1".into()));
     }

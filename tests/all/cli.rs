@@ -584,6 +584,10 @@ fn options_that_cannot_take_effect_are_refused() {
         (vec!["replay", log, "--set", "SIM_GPS_INT=10"], no_sim("sans replay")),
         (vec!["tune", log, "--set", "SIM_GPS_INT=10"], no_sim("sans tune")),
         (
+            vec!["tune", log, "--tune", "K1,SIM_GPS_INT"],
+            l("--tune SIM_GPS_INT: a simulator parameter, and a log replays no simulation: the error cannot depend on it"),
+        ),
+        (
             vec!["run", "--config", &cfg, "--set", "SIM_GPS_INT=10", "--param-file", pf],
             no_sim(&format!("a run on the [[input]] tables of {cfg}")),
         ),
