@@ -13,6 +13,7 @@ mod mag;
 mod paper;
 mod plot;
 mod properties;
+mod reference;
 mod replay;
 mod robustness;
 mod tune;
