@@ -174,7 +174,7 @@ pub enum Command {
     },
     /// Both filters side by side, on the same inputs, as one markdown table on standard output:
     /// every scenario over seeds (attitude, heading, dead reckoning, current, the Kalman
-    /// filter's 1σ honesty), the real NMEA log's dead-reckoning windows, the BROAD recordings
+    /// filter's 1σ honesty), the real NMEA logs' dead-reckoning windows, the BROAD recordings
     /// with the published peers' figures.
     #[command(after_long_help = sans::compare::METRICS)]
     Compare {
@@ -192,10 +192,10 @@ pub enum Command {
         /// tools/fetch-data.sh puts the BROAD trials there).
         #[arg(long, value_name = "DIR")]
         data: Option<std::path::PathBuf>,
-        /// The NMEA log (default: DATA/nmea/irene-2014-06-18.nmea, DATA as for --data).
+        /// An NMEA log (repeatable; default: every DATA/nmea/*.nmea, DATA as for --data).
         #[arg(long, value_name = "FILE")]
-        nmea_log: Option<std::path::PathBuf>,
-        /// The directory of the three BROAD trials (default: DATA/broad, DATA as for --data).
+        nmea_log: Vec<std::path::PathBuf>,
+        /// The directory of the nine BROAD trials (default: DATA/broad, DATA as for --data).
         #[arg(long, value_name = "DIR")]
         broad_dir: Option<std::path::PathBuf>,
         /// Leave the NMEA log out.

@@ -34,42 +34,102 @@ pub const CURRENT_CONVERGED_M_S: f64 = 0.15;
 /// current and the log's scale first), as in the README's sailing-log table.
 pub const NMEA_WINDOW_S: f64 = 192.0;
 pub const NMEA_FIRST_WINDOW_S: f64 = 300.0;
-/// The NMEA log and the BROAD trials in the data directory ([`crate::data::data_dir`]).
+/// The NMEA logs' folder and the BROAD trials' in the data directory
+/// ([`crate::data::data_dir`]); every `*.nmea` of the first is compared.
+pub const NMEA_DIR: &str = "nmea";
+/// The log of the README's first sailing-log figures (tests use it).
 pub const NMEA_LOG: &str = "nmea/irene-2014-06-18.nmea";
 pub const BROAD_DIR: &str = "broad";
-pub const BROAD_TRIALS: [&str; 3] = [
-    "01_undisturbed_slow_rotation_A",
-    "07_undisturbed_fast_rotation_B",
-    "28_disturbed_stationary_magnet_A",
+/// The nine shared BROAD trials, and whether each is in the tuning set (values were chosen on
+/// it) or in the report set (never looked at for a choice): the fixed split of the README.
+pub const BROAD_TRIALS: [(&str, Split); 9] = [
+    ("01_undisturbed_slow_rotation_A", Split::Tuning),
+    ("06_undisturbed_fast_rotation_A", Split::Report),
+    ("07_undisturbed_fast_rotation_B", Split::Tuning),
+    ("16_undisturbed_fast_translation_B", Split::Report),
+    ("26_disturbed_phone_vibration_A", Split::Report),
+    ("28_disturbed_stationary_magnet_A", Split::Tuning),
+    ("30_disturbed_stationary_magnet_C", Split::Report),
+    ("32_disturbed_attached_magnet_1cm", Split::Tuning),
+    ("35_disturbed_attached_magnet_4cm", Split::Report),
 ];
+
+/// Which side of the fixed split a BROAD trial is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    Tuning,
+    Report,
+}
+
+impl Split {
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Tuning => "tuning set",
+            Split::Report => "report set",
+        }
+    }
+}
+
 /// The peers' RMSEs (total, heading, inclination, degrees) per trial in [`BROAD_TRIALS`]'s
 /// order, from `tests/data/broad/README.md` ("Reference numbers").
-pub const BROAD_PEERS: [(&str, [[f64; 3]; 3]); 3] = [
+pub const BROAD_PEERS: [(&str, [[f64; 3]; 9]); 3] = [
     (
         "VQF offline 9D (peer)",
         [
             [3.372, 3.351, 0.371],
+            [4.108, 4.039, 0.752],
             [1.710, 1.415, 0.959],
+            [0.576, 0.386, 0.427],
+            [1.470, 1.377, 0.515],
             [2.383, 2.243, 0.805],
+            [4.299, 4.184, 0.986],
+            [1.713, 1.672, 0.373],
+            [1.410, 1.342, 0.432],
         ],
     ),
     (
         "VQF online 9D (peer)",
         [
             [1.986, 1.893, 0.599],
+            [4.034, 3.953, 0.804],
             [1.755, 1.426, 1.023],
+            [0.742, 0.510, 0.539],
+            [1.754, 1.662, 0.561],
             [4.042, 3.858, 1.206],
+            [2.574, 2.250, 1.250],
+            [7.673, 7.652, 0.560],
+            [1.086, 0.864, 0.658],
         ],
     ),
     (
         "gyro-only strapdown from truth (peer)",
         [
             [10.560, 7.258, 7.683],
+            [2.229, 0.680, 2.123],
             [4.223, 2.418, 3.462],
+            [4.209, 0.661, 4.157],
+            [2.559, 1.855, 1.763],
             [10.199, 6.776, 7.631],
+            [14.010, 10.990, 8.710],
+            [4.302, 4.223, 0.823],
+            [6.281, 5.844, 2.304],
         ],
     ),
 ];
+
+/// Every `*.nmea` file of a folder, sorted by name (an unreadable folder gives none, and the
+/// caller's existence check names it).
+pub fn nmea_logs_in(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "nmea"))
+        .collect();
+    v.sort();
+    v
+}
 /// The parameters the NMEA log is replayed with (README, "Dead reckoning on a real sailing
 /// log").
 const SAILING_LOG_TOML: &str = include_str!("../configs/sailing-log.toml");
@@ -115,16 +175,18 @@ seeds; one simulation feeds both filters the same measurements, sampled at SANS_
                    (uncertainty.pose), both axes pooled; ≈ 68 % is honest
   1σ heading       the same for the yaw error against the yaw's σ
   1σ current       the same for the north and east current errors (uncertainty.current_ne)
-NMEA log (irene-2014-06-18.nmea, configs/sailing-log.toml's parameters):
+NMEA logs (every DATA/nmea/*.nmea, configs/sailing-log.toml's parameters):
   DR 3.2 min       the error at the first fix after each back-to-back 192 s window without
                    GPS (from 300 s on; `sans replay LOG --dr-windows 192`), mean ± standard
-                   deviation over the windows; also plain dead reckoning (the log's heading and
-                   water speed from the last fix, no current)
-BROAD (three trials; BROAD's own metric, `sans replay --format broad`):
+                   deviation over the windows, then the median and its ratio to plain dead
+                   reckoning's median (the log's heading and water speed from the last fix, no
+                   current); \"sailing logs\": the median of those ratios and the worst log's
+BROAD (the nine trials; BROAD's own metric, `sans replay --format broad`):
   attitude, heading, inclination RMS are BROAD's total, heading (the rotation of the error
   about the vertical) and inclination RMSE over the movement samples; the peers' rows are the
   figures published with the data (VQF 2.1.2 offline and online, gyro-only from the truth);
-  \"BROAD mean\" is the mean over the three trials
+  the means: over the tuning set (01 07 28 32, where values were chosen), over the report set
+  (06 16 26 30 35, never used for a choice), and \"BROAD mean\" over all nine
   mag rejected     magnetometer samples not fused because the field was disturbed (its
                    strength or dip off the reference: the reason \"magnetic disturbance\")";
 
@@ -140,8 +202,8 @@ pub struct CompareRequest {
     /// Parameters applied to every source after its own (a config's, then `--set`);
     /// SANS_FILTER is then set to 0 and 1.
     pub sets: Vec<(String, f64)>,
-    /// The NMEA log; `None`: not compared.
-    pub nmea_log: Option<PathBuf>,
+    /// The NMEA logs (none: not compared).
+    pub nmea_logs: Vec<PathBuf>,
     /// The directory of the BROAD trials; `None`: not compared.
     pub broad_dir: Option<PathBuf>,
     /// Worker threads (the jobs are scenario seeds, the NMEA log per filter, BROAD trials).
@@ -548,6 +610,17 @@ fn mean(v: &[f64]) -> f64 {
 
 /// "mean ± standard deviation" (n − 1 in the denominator) to `decimals`; the mean alone for
 /// one value; "—" for none.
+/// The median (the mean of the middle two for an even count); NaN for none.
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
 fn stat(v: &[f64], decimals: usize) -> String {
     match v.len() {
         0 => NONE.into(),
@@ -613,7 +686,7 @@ fn dr_only(dr: String) -> Vec<String> {
 /// One unit of work for the threads.
 enum Job {
     Seed { scenario: usize, seed: u64 },
-    Nmea { filter: f64 },
+    Nmea { log: usize, filter: f64 },
     Broad { trial: usize },
 }
 
@@ -654,13 +727,13 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             )))
         }
     };
-    if let Some(p) = &req.nmea_log {
+    for p in &req.nmea_logs {
         exists(p, "NMEA log")?;
     }
     let broad_paths: Vec<PathBuf> = match &req.broad_dir {
         Some(d) => BROAD_TRIALS
             .iter()
-            .map(|t| d.join(format!("{t}.csv")))
+            .map(|(t, _)| d.join(format!("{t}.csv")))
             .collect(),
         None => Vec::new(),
     };
@@ -675,8 +748,8 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             jobs.push(Job::Seed { scenario: i, seed });
         }
     }
-    if req.nmea_log.is_some() {
-        jobs.extend([0.0, 1.0].map(|filter| Job::Nmea { filter }));
+    for log in 0..req.nmea_logs.len() {
+        jobs.extend([0.0, 1.0].map(|filter| Job::Nmea { log, filter }));
     }
     jobs.extend((0..broad_paths.len()).map(|trial| Job::Broad { trial }));
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -693,12 +766,9 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
                             .map(Done::Seed)
                             .map_err(CompareError::from)
                     }
-                    Job::Nmea { filter } => nmea_windows(
-                        req.nmea_log.as_deref().expect("an NMEA job has a log"),
-                        &req.sets,
-                        *filter,
-                    )
-                    .map(Done::Nmea),
+                    Job::Nmea { log, filter } => {
+                        nmea_windows(&req.nmea_logs[*log], &req.sets, *filter).map(Done::Nmea)
+                    }
                     Job::Broad { trial } => {
                         broad_trial(&broad_paths[*trial], &req.sets).map(Done::Broad)
                     }
@@ -735,33 +805,61 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             });
         }
     }
-    if let Some(p) = &req.nmea_log {
+    // Per log: each filter's windows (mean ± sd, the median and its ratio to plain dead
+    // reckoning's median, the issue's target), plain's; then the ratios over the logs.
+    let mut ratios: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for p in &req.nmea_logs {
         let source = p
             .file_name()
             .map_or_else(|| p.display().to_string(), |f| f.to_string_lossy().into());
-        let mut plain = Vec::new();
-        for (k, d) in results.by_ref().take(2).enumerate() {
-            if let Done::Nmea((filter_m, plain_m)) = d {
-                table.rows.push(TableRow {
-                    source: source.clone(),
-                    filter: FILTER_NAMES[k].into(),
-                    cells: dr_only(stat(&filter_m, 1)),
-                });
-                plain = plain_m;
-            }
+        let runs: Vec<(Vec<f64>, Vec<f64>)> = results
+            .by_ref()
+            .take(2)
+            .filter_map(|d| match d {
+                Done::Nmea(w) => Some(w),
+                _ => None,
+            })
+            .collect();
+        let plain = runs.first().map(|r| r.1.clone()).unwrap_or_default();
+        let plain_median = median(&plain);
+        for (k, (filter_m, _)) in runs.iter().enumerate() {
+            let ratio = median(filter_m) / plain_median;
+            ratios[k].push(ratio);
+            table.rows.push(TableRow {
+                source: source.clone(),
+                filter: FILTER_NAMES[k].into(),
+                cells: dr_only(format!(
+                    "{} (median {:.1}, {ratio:.2} × plain)",
+                    stat(filter_m, 1),
+                    median(filter_m)
+                )),
+            });
         }
         table.rows.push(TableRow {
             source,
             filter: "plain dead reckoning".into(),
-            cells: dr_only(stat(&plain, 1)),
+            cells: dr_only(format!("{} (median {plain_median:.1})", stat(&plain, 1))),
         });
+    }
+    if !req.nmea_logs.is_empty() {
+        for (k, r) in ratios.iter().enumerate() {
+            let worst = r.iter().copied().fold(f64::NAN, f64::max);
+            table.rows.push(TableRow {
+                source: format!("sailing logs ({})", r.len()),
+                filter: FILTER_NAMES[k].into(),
+                cells: dr_only(format!(
+                    "{:.2} × plain (median ratio; worst log {worst:.2})",
+                    median(r)
+                )),
+            });
+        }
     }
     // Per estimator, the (total, heading, inclination) of each trial, for the mean rows.
     let mut ours: [Vec<[f64; 3]>; 2] = [Vec::new(), Vec::new()];
     let f3 = |v: f64| format!("{v:.3}");
     for (t, d) in results.enumerate() {
         let Done::Broad(r) = d else { continue };
-        let source = format!("BROAD {}", &BROAD_TRIALS[t][..2]);
+        let source = format!("BROAD {}", &BROAD_TRIALS[t].0[..2]);
         for (k, (rmse, rejected)) in r.iter().enumerate() {
             let v = [rmse.total_deg, rmse.heading_deg, rmse.inclination_deg];
             ours[k].push(v);
@@ -784,18 +882,34 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
     }
     if ours[0].len() == BROAD_TRIALS.len() {
         let peers = BROAD_PEERS.map(|(name, f)| (name, f.to_vec()));
-        let rows = FILTER_NAMES
+        let rows: Vec<(&str, Vec<[f64; 3]>)> = FILTER_NAMES
             .iter()
             .zip(ours.iter())
             .map(|(n, v)| (*n, v.clone()))
-            .chain(peers);
-        for (name, v) in rows {
-            let m = |i: usize| f3(v.iter().map(|x| x[i]).sum::<f64>() / v.len() as f64);
-            table.rows.push(TableRow {
-                source: "BROAD mean".into(),
-                filter: name.into(),
-                cells: attitude_only(m(0), m(1), m(2)),
-            });
+            .chain(peers)
+            .collect();
+        // The split's two means, then all nine: a figure of the tuning set was chosen on it.
+        for split in [Some(Split::Tuning), Some(Split::Report), None] {
+            let trials: Vec<usize> = (0..BROAD_TRIALS.len())
+                .filter(|&t| split.is_none_or(|s| BROAD_TRIALS[t].1 == s))
+                .collect();
+            let source = match split {
+                Some(s) => {
+                    let ids: Vec<&str> = trials.iter().map(|&t| &BROAD_TRIALS[t].0[..2]).collect();
+                    format!("BROAD mean, {} ({})", s.name(), ids.join(" "))
+                }
+                None => "BROAD mean".into(),
+            };
+            for (name, v) in &rows {
+                let m = |i: usize| {
+                    f3(trials.iter().map(|&t| v[t][i]).sum::<f64>() / trials.len() as f64)
+                };
+                table.rows.push(TableRow {
+                    source: source.clone(),
+                    filter: name.to_string(),
+                    cells: attitude_only(m(0), m(1), m(2)),
+                });
+            }
         }
     }
     Ok(table)

@@ -256,7 +256,11 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 seeds,
                 duration_s: duration,
                 sets: o.sets,
-                nmea_log: (!no_nmea).then(|| nmea_log.unwrap_or(data.join(compare::NMEA_LOG))),
+                nmea_logs: match (no_nmea, nmea_log.is_empty()) {
+                    (true, _) => Vec::new(),
+                    (false, true) => compare::nmea_logs_in(&data.join(compare::NMEA_DIR)),
+                    (false, false) => nmea_log,
+                },
                 broad_dir: (!no_broad).then(|| broad_dir.unwrap_or(data.join(compare::BROAD_DIR))),
                 threads: threads
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
@@ -268,8 +272,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 "sans: compared {} scenario(s) over seeds 1..={}{}{} in {:.1} s",
                 req.scenarios.len(),
                 req.seeds,
-                if req.nmea_log.is_some() {
-                    ", the NMEA log"
+                if !req.nmea_logs.is_empty() {
+                    ", the NMEA logs"
                 } else {
                     ""
                 },

@@ -18,7 +18,7 @@ fn table() -> &'static str {
         // Each file checked here first, so that a missing one fails with the command that gets
         // it rather than with the table's absence.
         let log = crate::common::data_file(sans::compare::NMEA_LOG);
-        for t in sans::compare::BROAD_TRIALS {
+        for (t, _) in sans::compare::BROAD_TRIALS {
             crate::common::data_file(&format!("{}/{t}.csv", sans::compare::BROAD_DIR));
         }
         let data = log
@@ -103,14 +103,35 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
         assert_eq!(l.matches('|').count(), COLUMNS.len() + 1, "{l}");
     }
     let names: Vec<(String, String)> = rows().into_iter().map(|(s, f, _)| (s, f)).collect();
-    let mut want = vec![
-        ("auv-survey", "complementary"),
-        ("auv-survey", "Kalman"),
-        ("irene-2014-06-18.nmea", "complementary"),
-        ("irene-2014-06-18.nmea", "Kalman"),
-        ("irene-2014-06-18.nmea", "plain dead reckoning"),
-    ];
-    for source in ["BROAD 01", "BROAD 07", "BROAD 28", "BROAD mean"] {
+    let mut want = vec![("auv-survey", "complementary"), ("auv-survey", "Kalman")];
+    // Every shared log, by name, then the ratios over them.
+    for log in [
+        "irene-2013-08-01.nmea",
+        "irene-2014-06-18.nmea",
+        "psaros33-2014-06-24.nmea",
+        "psaros33-2014-08-21.nmea",
+    ] {
+        for filter in ["complementary", "Kalman", "plain dead reckoning"] {
+            want.push((log, filter));
+        }
+    }
+    want.push(("sailing logs (4)", "complementary"));
+    want.push(("sailing logs (4)", "Kalman"));
+    // Every shared trial, then the split's two means and the mean of all nine.
+    for source in [
+        "BROAD 01",
+        "BROAD 06",
+        "BROAD 07",
+        "BROAD 16",
+        "BROAD 26",
+        "BROAD 28",
+        "BROAD 30",
+        "BROAD 32",
+        "BROAD 35",
+        "BROAD mean, tuning set (01 07 28 32)",
+        "BROAD mean, report set (06 16 26 30 35)",
+        "BROAD mean",
+    ] {
         for filter in [
             "complementary",
             "Kalman",
@@ -151,10 +172,8 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
     }
     // The log: 18 windows of 192 s, the README's 19.1 m (the log's calibration learnt online,
     // configs/sailing-log.toml) and 60.5 m for the complementary filter and plain dead reckoning.
-    assert_eq!(
-        cell("irene-2014-06-18.nmea", "complementary", "DR 3.2 min m"),
-        "19.1 ± 14.2"
-    );
+    let c = cell("irene-2014-06-18.nmea", "complementary", "DR 3.2 min m");
+    assert!(c.starts_with("19.1 ± 14.2 (median "), "{c}");
     assert_eq!(
         value(
             "irene-2014-06-18.nmea",
@@ -164,6 +183,30 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
         60.5
     );
     assert!(value("irene-2014-06-18.nmea", "Kalman", "DR 3.2 min m").is_finite());
+    // The logs' row is the median of the four ratios of median errors shown per log.
+    for filter in ["complementary", "Kalman"] {
+        let mut r: Vec<f64> = [
+            "irene-2013-08-01.nmea",
+            "irene-2014-06-18.nmea",
+            "psaros33-2014-06-24.nmea",
+            "psaros33-2014-08-21.nmea",
+        ]
+        .iter()
+        .map(|log| {
+            let c = cell(log, filter, "DR 3.2 min m");
+            let ratio = c.split(", ").nth(1).and_then(|x| x.split(' ').next());
+            ratio
+                .and_then(|x| x.parse().ok())
+                .unwrap_or_else(|| panic!("{log}: {c}"))
+        })
+        .collect();
+        r.sort_by(f64::total_cmp);
+        let all = value("sailing logs (4)", filter, "DR 3.2 min m");
+        assert!(
+            (all - 0.5 * (r[1] + r[2])).abs() <= 0.01,
+            "{filter}: {all} {r:?}"
+        );
+    }
     // BROAD: the peers as published, the mean of the causal VQF being the Kalman filter's target.
     assert_eq!(
         value("BROAD 01", "VQF offline 9D (peer)", "attitude RMS °"),
@@ -171,9 +214,17 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
     );
     assert_eq!(
         value("BROAD mean", "VQF online 9D (peer)", "attitude RMS °"),
-        2.594
+        2.850
     );
-    for source in ["BROAD 01", "BROAD 07", "BROAD 28", "BROAD mean"] {
+    assert_eq!(
+        value(
+            "BROAD mean, report set (06 16 26 30 35)",
+            "VQF online 9D (peer)",
+            "attitude RMS °"
+        ),
+        2.038
+    );
+    for source in ["BROAD 01", "BROAD 35", "BROAD mean"] {
         for filter in ["complementary", "Kalman"] {
             for column in &COLUMNS[2..5] {
                 assert!(value(source, filter, column).is_finite());
