@@ -1,7 +1,14 @@
 """Shared by tools/sans_params.py and tools/live_current.py: pymavlink with the SANS dialect
-(generated from dialect/sans.xml into target/pymavlink when missing), and a connection to a
-running unit that speaks first (a unit on udpin only answers peers it has heard)."""
+(generated from dialect/sans.xml when missing), and a connection to a running unit that speaks
+first (a unit on udpin only answers peers it has heard).
 
+Two layouts: a checkout (the dialect generated into target/pymavlink, pymavlink from the
+project's .venv through tools/py), and the Debian package's /usr/share/sans/{tools,dialect},
+which its users cannot write: there the dialect is generated into the user's cache
+($XDG_CACHE_HOME or ~/.cache, sans/pymavlink-HASH, HASH of the XML so that an upgrade with a
+changed dialect generates it again), and pymavlink comes from a venv of the user's."""
+
+import hashlib
 import os
 import subprocess
 import sys
@@ -11,7 +18,20 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 1 unless told before import
 
 ROOT = Path(__file__).resolve().parents[1]
-DIALECT_DIR = ROOT / "target" / "pymavlink"
+CHECKOUT = (ROOT / "Cargo.toml").exists()
+
+
+def _dialect_dir() -> Path:
+    if CHECKOUT:
+        return ROOT / "target" / "pymavlink"
+    digest = hashlib.sha256()
+    for xml in sorted((ROOT / "dialect").glob("*.xml")):
+        digest.update(xml.name.encode() + b"\0" + xml.read_bytes())
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "sans" / f"pymavlink-{digest.hexdigest()[:12]}"
+
+
+DIALECT_DIR = _dialect_dir()
 
 
 def _dialect() -> None:
@@ -21,6 +41,13 @@ def _dialect() -> None:
     except ImportError:
         # The system's python3 has no pymavlink: say how to run the tool rather than a traceback.
         script = os.path.relpath(sys.argv[0], ROOT) if sys.argv and sys.argv[0] else "tools/TOOL.py"
+        if not CHECKOUT:
+            req = ROOT / "tools" / "requirements-tools.txt"
+            tool = Path(sys.argv[0]).resolve() if sys.argv and sys.argv[0] else ROOT / script
+            sys.exit(f"{tool.name}: no pymavlink in {sys.executable}; make a venv with it once:\n"
+                     f"  python3 -m venv ~/.local/share/sans/venv\n"
+                     f"  ~/.local/share/sans/venv/bin/pip install -r {req}\n"
+                     f"then run: ~/.local/share/sans/venv/bin/python {tool} ...")
         sys.exit(f"{script}: no pymavlink in {sys.executable}; run it with the project's Python, "
                  f"from {ROOT}: tools/py {script} ... (tools/py installs tools/requirements.txt "
                  f"into .venv on its first run)")
