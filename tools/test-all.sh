@@ -14,6 +14,10 @@ command -v socat >/dev/null 2>&1 || missing="$missing socat"
 # browser, the Debian one rather than a driver Selenium would download.
 command -v chromium >/dev/null 2>&1 || missing="$missing chromium"
 command -v chromedriver >/dev/null 2>&1 || missing="$missing chromium-driver"
+# The Debian package's test (tests/mavlink/test_deb.py): dpkg-shlibdeps computes its Depends,
+# systemd-analyze verifies its unit file (a minimal Debian, as its container images, has neither).
+command -v dpkg-shlibdeps >/dev/null 2>&1 || missing="$missing dpkg-dev"
+command -v systemd-analyze >/dev/null 2>&1 || missing="$missing systemd"
 if [ -n "$missing" ]; then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
   $sudo apt-get update -qq && $sudo apt-get install -y -qq $missing >/dev/null
@@ -32,6 +36,12 @@ else
   tools/fetch-data.sh
 fi
 cargo build --release
+# cargo-deb builds the Debian package from that binary in tests/mavlink/test_deb.py: this
+# version, from the crates registry, into target/tools (not the user's ~/.cargo).
+CARGO_DEB_VERSION=3.8.0
+if ! target/tools/bin/cargo-deb deb --version 2>/dev/null | grep -qx "cargo-deb $CARGO_DEB_VERSION"; then
+  cargo install --quiet --locked cargo-deb --version "$CARGO_DEB_VERSION" --root target/tools
+fi
 cargo test --release --all-targets
 # The fuzz targets (their own crate, outside the workspace) still build against the library;
 # running them needs nightly and cargo-fuzz (README, "Fuzzing and property tests").
