@@ -37,10 +37,12 @@ else
 fi
 cargo build --release
 # cargo-deb builds the Debian package from that binary in tests/mavlink/test_deb.py: this
-# version, from the crates registry, into target/tools (not the user's ~/.cargo).
+# version, from the crates registry, into a root of its own under the cargo home (kept across
+# checkouts and CI runs, off the PATH, so a cargo-deb of the user's is left alone).
 CARGO_DEB_VERSION=3.8.0
-if ! target/tools/bin/cargo-deb deb --version 2>/dev/null | grep -qx "cargo-deb $CARGO_DEB_VERSION"; then
-  cargo install --quiet --locked cargo-deb --version "$CARGO_DEB_VERSION" --root target/tools
+cargo_deb_root="${CARGO_HOME:-$HOME/.cargo}/sans-tools"
+if ! "$cargo_deb_root/bin/cargo-deb" deb --version 2>/dev/null | grep -qx "cargo-deb $CARGO_DEB_VERSION"; then
+  cargo install --quiet --locked cargo-deb --version "$CARGO_DEB_VERSION" --root "$cargo_deb_root"
 fi
 cargo test --release --all-targets
 # The fuzz targets (their own crate, outside the workspace) still build against the library;

@@ -4,7 +4,7 @@ systemd unit (with the packaged /etc/default/sans) on the packaged /etc/sans/san
 the packaged Python tools setting its parameters, against an emulated autopilot; the unit file
 passes `systemd-analyze verify`.
 
-cargo-deb is installed by tools/test-all.sh (pinned, into target/tools); dpkg-dev
+cargo-deb is installed by tools/test-all.sh (pinned, into ~/.cargo/sans-tools); dpkg-dev
 (dpkg-shlibdeps, for the Depends field) and systemd (systemd-analyze) by its apt step. Without
 systemd-analyze the unit-file test is skipped, and says so; without cargo-deb everything fails,
 naming the command that installs it."""
@@ -50,12 +50,13 @@ def cargo_version() -> str:
 
 def cargo_deb_env() -> dict:
     """PATH with the cargo-deb that tools/test-all.sh installs, checked to be the pinned one."""
-    env = {**os.environ, "PATH": f"{ROOT / 'target' / 'tools' / 'bin'}{os.pathsep}{os.environ['PATH']}"}
+    tools = Path(os.environ.get("CARGO_HOME") or Path.home() / ".cargo") / "sans-tools"
+    env = {**os.environ, "PATH": f"{tools / 'bin'}{os.pathsep}{os.environ['PATH']}"}
     found = shutil.which("cargo-deb", path=env["PATH"])
     pin = pinned_cargo_deb_version()
     if found is None:
         pytest.fail(f"cargo-deb is not installed: tools/test-all.sh installs it "
-                    f"(cargo install --locked cargo-deb --version {pin} --root target/tools)")
+                    f"(cargo install --locked cargo-deb --version {pin} --root {tools})")
     v = subprocess.run(["cargo", "deb", "--version"], env=env, capture_output=True, text=True, cwd=ROOT)
     assert v.returncode == 0 and pin in v.stdout, f"{found}: {v.stdout}{v.stderr} (pinned: {pin})"
     return env
