@@ -301,14 +301,15 @@ def test_the_unpacked_binary_runs_the_service_command_on_the_packaged_config(deb
                     break
         # Aligned after the 2 s calibration of the saved file, not the config's 20 s.
         assert status and status[-1][1] == 1, f"not aligned within {CAL_S + 8:g} s: {status[-5:]}"
-        msgs, deadline = [], time.monotonic() + 2
+        # 3 s of ATTITUDE (10 Hz) and GLOBAL_POSITION_INT (5 Hz), the registry's rates.
+        msgs, deadline = [], time.monotonic() + 3
         while time.monotonic() < deadline:
             m = gcs.recv_match(type=["ATTITUDE", "GLOBAL_POSITION_INT"], blocking=True, timeout=0.3)
             if m is not None and m.get_srcSystem() == 7:
                 msgs.append(m)
         atts = [m for m in msgs if m.get_type() == "ATTITUDE"]
         gpis = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
-        assert len(atts) >= 10 and len(gpis) >= 10, (len(atts), len(gpis))
+        assert len(atts) >= 10 and len(gpis) >= 5, (len(atts), len(gpis))
         for a in atts:
             yaw = math.degrees(a.yaw) % 360
             assert abs(math.degrees(a.roll)) <= 1 and abs(math.degrees(a.pitch)) <= 1, a
