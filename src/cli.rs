@@ -244,6 +244,9 @@ pub enum Command {
         /// Print a configuration file of every default instead (as configs/default.toml).
         #[arg(long)]
         toml: bool,
+        /// Print the Markdown reference page instead (as docs/parameters.md).
+        #[arg(long, conflicts_with = "toml")]
+        markdown: bool,
     },
 }
 

@@ -8,7 +8,7 @@ use sans::config::Config;
 use sans::link::LinkSpec;
 use sans::mavlink::component::{Identity, DEFAULT_PERIPHERAL_COMPID};
 use sans::offline::{self, Outage, RunError, RunRequest};
-use sans::params::{parse_assignment, Listing, TomlListing};
+use sans::params::{parse_assignment, Listing, MarkdownListing, TomlListing};
 use sans::run::{RunOptions, StartError};
 use std::io::Write;
 use std::process::ExitCode;
@@ -292,8 +292,10 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 .collect();
             print_out(&list)
         }
-        Command::Params { toml } => {
-            if toml {
+        Command::Params { toml, markdown } => {
+            if markdown {
+                print_out(&MarkdownListing.to_string())
+            } else if toml {
                 print_out(&TomlListing.to_string())
             } else {
                 print_out(&Listing.to_string())

@@ -402,6 +402,61 @@ impl fmt::Display for TomlListing {
     }
 }
 
+/// `sans params --markdown`: the registry as the Markdown page docs/parameters.md (a test keeps
+/// the committed page equal to this output, as configs/default.toml is kept equal to
+/// [`TomlListing`]). One table row per parameter; a `|` in a description is escaped so that it
+/// cannot split a cell.
+pub struct MarkdownListing;
+
+impl fmt::Display for MarkdownListing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "# Parameters")?;
+        writeln!(f)?;
+        writeln!(
+            f,
+            "Every parameter of the unit, from its one registry (`src/params.rs`). This page is the"
+        )?;
+        writeln!(
+            f,
+            "output of `sans params --markdown`; a test (`tests/all/docs.rs`) fails when it differs, so"
+        )?;
+        writeln!(
+            f,
+            "regenerate it with `cargo run --release -- params --markdown > docs/parameters.md`. How a"
+        )?;
+        writeln!(
+            f,
+            "value is chosen (defaults, scenario, `--config`, `--set`, the parameter file) is in"
+        )?;
+        writeln!(
+            f,
+            "[configuration.md](configuration.md). Every value travels on MAVLink as REAL32; \"integer\""
+        )?;
+        writeln!(f, "parameters take whole numbers only (flags are 0 or 1).")?;
+        writeln!(f)?;
+        writeln!(f, "| name | default | range | unit | kind | description |")?;
+        writeln!(f, "|---|---:|---|---|---|---|")?;
+        for d in registry() {
+            let kind = match d.kind {
+                ParamKind::Real => "real",
+                ParamKind::Integer => "integer",
+            };
+            writeln!(
+                f,
+                "| `{}` | {} | [{}, {}] | {} | {} | {} |",
+                d.name,
+                d.default,
+                d.min,
+                d.max,
+                d.unit,
+                kind,
+                d.description.replace('|', "\\|")
+            )?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
