@@ -5,6 +5,7 @@ mod calibrate;
 mod cli;
 mod common;
 mod compare;
+mod docs;
 mod estimator;
 mod faults;
 mod kalman;

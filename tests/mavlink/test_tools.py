@@ -95,9 +95,11 @@ def test_live_current_headless_prints_the_current_for_a_few_seconds(unit_factory
 
 
 def readme_python_commands():
-    """The README's shell commands that run a Python script by its path (tools/sans_params.py,
-    tests/data/broad/broad_error.py), as written: each one's words up to the script."""
-    text = (ROOT / "README.md").read_text()
+    """The shell commands of README.md and docs/*.md that run a Python script by its path
+    (tools/sans_params.py, tests/data/broad/broad_error.py), as written: each one's words up to
+    the script."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    text = "\n".join(p.read_text() for p in pages)
     commands = []
     for block in re.findall(r"```sh\n(.*?)```", text, re.S):
         for line in block.replace("\\\n", " ").splitlines():
@@ -134,7 +136,7 @@ def test_the_readmes_python_commands_run_as_written_without_the_venv_on_the_path
     ran = 0
     for words in dict.fromkeys(map(tuple, commands)):  # each form once, in order
         script = (ROOT / words[-1]).resolve()
-        assert script.exists(), f"the README runs {words[-1]}, which is not in the repository"
+        assert script.exists(), f"the documentation runs {words[-1]}, which is not in the repository"
         r = subprocess.run([*words, "--help"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, f"{shlex.join(words)} --help: {r.stderr}"
         assert r.stdout.startswith("usage:"), f"{shlex.join(words)} --help: {r.stdout}"
