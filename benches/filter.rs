@@ -2,7 +2,7 @@
 //!
 //! Targets (issue 2, on the 2-core CI machine): at most 300 ns per IMU step of the complementary
 //! filter, and a 1-hour mission at 100 Hz simulated and filtered in under 1 s; the Kalman
-//! filter's figures beside them. The README holds the measured figures.
+//! filter's figures beside them. docs/performance.md holds the measured figures.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;

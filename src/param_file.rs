@@ -1,8 +1,8 @@
 //! The persisted parameters: the values set through MAVLink, kept in a TOML file in the
 //! configuration's `[params]` format, and nothing else.
 //!
-//! The parameters a unit runs with are layered, each layer over the one before (README,
-//! "Parameters: where a value comes from"):
+//! The parameters a unit runs with are layered, each layer over the one before
+//! (docs/configuration.md, "Where a value comes from"):
 //!
 //! 1. the registry's defaults (`sans params`);
 //! 2. the scenario's values, with the built-in simulation;
@@ -152,7 +152,7 @@ fn fresh_document() -> toml_edit::DocumentMut {
     let mut doc = toml_edit::DocumentMut::new();
     doc.decor_mut().set_prefix(
         "# SANS parameters set through MAVLink, saved by the unit when one is set. Every other\n\
-         # parameter comes from --config, the scenario or the defaults (README, \"Parameters\").\n",
+         # parameter comes from --config, the scenario or the defaults (docs/configuration.md).\n",
     );
     doc
 }

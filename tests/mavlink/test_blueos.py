@@ -2,7 +2,7 @@
 <title> of `/`, then `/register_service` as its ServiceMetadata), and blueos/Dockerfile's labels
 parse as the BlueOS extensions repository reads them (blueos_repository/extension/extension.py:
 the image config's Labels, JSON5 for authors, links, tags, company and permissions). No Docker
-daemon runs on the build machines, so the image itself is not built here (README, "BlueOS")."""
+daemon runs on the build machines, so the image itself is not built here (docs/web.md, "BlueOS")."""
 
 import json
 import re
