@@ -22,7 +22,7 @@ EXPOSE 8750/tcp
 # 0.0.0.0: BlueOS's helper only lists servers it can reach from outside (0.0.0.0 or ::).
 # udpin:0.0.0.0:14660: BlueOS's MAVLink router is given this as a UDP client endpoint in its
 # Vehicle setup page; the unit joins the autopilot as a peripheral (component 200).
-ENTRYPOINT ["/usr/bin/sans", "run", "--http", "0.0.0.0:8750", "--param-file", "/data/params.toml"]
+ENTRYPOINT ["/usr/bin/sans", "run", "--config", "/etc/sans/examples/companion.toml", "--http", "0.0.0.0:8750", "--param-file", "/data/params.toml"]
 CMD ["--peripheral", "--link", "udpin:0.0.0.0:14660"]
 
 ARG REPO_URL=https://github.com/OWNER/sans

@@ -132,6 +132,11 @@ def test_the_dockerfile_labels_parse_as_blueos_reads_them():
     assert f"{port}/tcp" in perms["HostConfig"]["PortBindings"]
     assert any(b.endswith(":/data") for b in perms["HostConfig"]["Binds"])
     assert "/data/" in entrypoint[entrypoint.index("--param-file") + 1]
+    # A config with the autopilot's sensors: without one `sans run` simulates, which on a real
+    # vehicle would be a fake navigation beside the real one.
+    config = entrypoint[entrypoint.index("--config") + 1]
+    assert config == "/etc/sans/examples/companion.toml"
+    assert (ROOT / "configs" / "companion.toml").exists()
 
 
 def test_the_lexer_reads_quotes_as_docker_does():
