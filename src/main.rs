@@ -10,7 +10,7 @@ use sans::config::Config;
 use sans::link::LinkSpec;
 use sans::mavlink::component::{Identity, DEFAULT_PERIPHERAL_COMPID};
 use sans::offline::{self, Outage, RunError, RunRequest};
-use sans::params::{Listing, TomlListing};
+use sans::params::{Listing, MarkdownListing, TomlListing};
 use sans::run::{RunOptions, StartError};
 use std::io::ErrorKind::BrokenPipe;
 use std::io::Write;
@@ -328,7 +328,7 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 return Err(bad_args("--threads must be at least 1".into()));
             }
             // --data is where the NMEA log and the BROAD trials are looked for by default.
-            let nmea_from_data = !no_nmea && nmea_log.is_none();
+            let nmea_from_data = !no_nmea && nmea_log.is_empty();
             let broad_from_data = !no_broad && broad_dir.is_none();
             if data.is_some() && !nmea_from_data && !broad_from_data {
                 return Err(bad_args(
@@ -348,7 +348,11 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 seeds,
                 duration_s: duration,
                 sets: o.sets,
-                nmea_log: (!no_nmea).then(|| nmea_log.unwrap_or(data.join(compare::NMEA_LOG))),
+                nmea_logs: match (no_nmea, nmea_log.is_empty()) {
+                    (true, _) => Vec::new(),
+                    (false, true) => compare::nmea_logs_in(&data.join(compare::NMEA_DIR)),
+                    (false, false) => nmea_log,
+                },
                 broad_dir: (!no_broad).then(|| broad_dir.unwrap_or(data.join(compare::BROAD_DIR))),
                 threads: threads
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
@@ -360,8 +364,8 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 "sans: compared {} scenario(s) over seeds 1..={}{}{} in {:.1} s",
                 req.scenarios.len(),
                 req.seeds,
-                if req.nmea_log.is_some() {
-                    ", the NMEA log"
+                if !req.nmea_logs.is_empty() {
+                    ", the NMEA logs"
                 } else {
                     ""
                 },
@@ -384,8 +388,10 @@ fn dispatch(command: Command) -> Result<(), Failure> {
                 .collect();
             print_out(&list)
         }
-        Command::Params { toml } => {
-            if toml {
+        Command::Params { toml, markdown } => {
+            if markdown {
+                print_out(&MarkdownListing.to_string())
+            } else if toml {
                 print_out(&TomlListing.to_string())
             } else {
                 print_out(&Listing.to_string())
