@@ -11,7 +11,7 @@
 //! * **the BROAD recordings**: [`crate::replay::broad`], BROAD's orientation metric, with the
 //!   peers' published figures beside ours.
 //!
-//! Every metric is defined in [`METRICS`] (the command's help and the README say the same).
+//! Every metric is defined in [`METRICS`] (the command's help and docs/compare.md say the same).
 
 use crate::config::Config;
 use crate::estimator::angles::wrap_pi;
@@ -31,17 +31,17 @@ pub const DR_HORIZONS_S: [f64; 3] = [60.0, 192.0, 600.0];
 /// current: what knowing nothing about it gives).
 pub const CURRENT_CONVERGED_M_S: f64 = 0.15;
 /// The NMEA log's dead-reckoning windows, s, and where the first starts (the filters learn the
-/// current and the log's scale first), as in the README's sailing-log table.
+/// current and the log's scale first), as in docs/results.md's sailing-log table.
 pub const NMEA_WINDOW_S: f64 = 192.0;
 pub const NMEA_FIRST_WINDOW_S: f64 = 300.0;
 /// The NMEA logs' folder and the BROAD trials' in the data directory
 /// ([`crate::data::data_dir`]); every `*.nmea` of the first is compared.
 pub const NMEA_DIR: &str = "nmea";
-/// The log of the README's first sailing-log figures (tests use it).
+/// The log of the first sailing-log figures of docs/results.md (tests use it).
 pub const NMEA_LOG: &str = "nmea/irene-2014-06-18.nmea";
 pub const BROAD_DIR: &str = "broad";
 /// The nine shared BROAD trials, and whether each is in the tuning set (values were chosen on
-/// it) or in the report set (never looked at for a choice): the fixed split of the README.
+/// it) or in the report set (never looked at for a choice): the fixed split of docs/results.md.
 pub const BROAD_TRIALS: [(&str, Split); 9] = [
     ("01_undisturbed_slow_rotation_A", Split::Tuning),
     ("06_undisturbed_fast_rotation_A", Split::Report),
@@ -130,8 +130,8 @@ pub fn nmea_logs_in(dir: &Path) -> Vec<PathBuf> {
     v.sort();
     v
 }
-/// The parameters the NMEA log is replayed with (README, "Dead reckoning on a real sailing
-/// log").
+/// The parameters the NMEA logs are replayed with (docs/results.md, "Dead reckoning on the
+/// sailing logs").
 const SAILING_LOG_TOML: &str = include_str!("../configs/sailing-log.toml");
 
 /// The table's columns, in order.
@@ -152,7 +152,7 @@ pub const COLUMNS: [&str; 14] = [
     "mag rejected",
 ];
 
-/// What each column means (the command's long help and the README carry the same text).
+/// What each column means (the command's long help and docs/compare.md carry the same text).
 pub const METRICS: &str = "\
 Scenarios (the simulator; seeds 1..=N, each cell the mean ± the standard deviation over the
 seeds; one simulation feeds both filters the same measurements, sampled at SANS_OUT_HZ):

@@ -46,7 +46,7 @@ if ! "$cargo_deb_root/bin/cargo-deb" deb --version 2>/dev/null | grep -qx "cargo
 fi
 cargo test --release --all-targets
 # The fuzz targets (their own crate, outside the workspace) still build against the library;
-# running them needs nightly and cargo-fuzz (README, "Fuzzing and property tests").
+# running them needs nightly and cargo-fuzz (docs/testing.md, "Fuzzing").
 cargo check --quiet --manifest-path fuzz/Cargo.toml --target-dir target/fuzz-check
 # The real-client tests: pymavlink, MAVProxy and MAVSDK against `sans run` on loopback, and a
 # serial link through socat's pseudo-terminals.
