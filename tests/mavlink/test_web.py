@@ -60,24 +60,40 @@ def shot(driver, tmp_path, name):
 def test_the_track_grows_and_attitude_and_current_update(tmp_path, unit_factory, browser):
     u = web_unit(unit_factory)
     open_page(browser, u.url)
-    t0 = unit_time_s(browser)
-    points0 = int(wait_for(browser, lambda d: d.find_element("id", "track").get_attribute("data-points"), 10,
-                           "no track"))
-    first = {k: text(browser, k) for k in ("roll", "pitch", "heading", "current_text", "n_m")}
-    # 60 s of the unit's time: fixes every second at the surface, a survey leg under way.
-    wait_unit_time(browser, t0 + 60, timeout_s=40)
+    # auv-survey's own timeline (src/sim/scenarios.rs): at rest to 30 s, the first leg north at
+    # the surface to 90 s, the dive to 210 s (nose down, then level at 5 m), the ascent to 235 s,
+    # the turn east. The page is watched from 80 s to 250 s of the unit's time, so what must
+    # change does so whenever the page was opened: a snapshot at two wall-clock instants could
+    # fall on the same heading and pitch.
+    keys = ("roll", "pitch", "heading", "current_text", "n_m")
+    wait_unit_time(browser, 80, timeout_s=60)
+    points0 = int(browser.find_element("id", "track").get_attribute("data-points"))
+    seen = {k: set() for k in keys}
+    headings = []
+    deadline = time.monotonic() + 240  # only bounds the wait: the test judges the unit's time
+    while unit_time_s(browser) < 250:
+        for k in keys:
+            seen[k].add(text(browser, k))
+        try:
+            headings.append(float(text(browser, "heading").rstrip("°").split()[0]))
+        except ValueError:
+            pass
+        assert time.monotonic() < deadline, "the unit's clock on the page stopped before 250 s"
+        time.sleep(0.2)
     track = browser.find_element("id", "track")
     points1 = int(track.get_attribute("data-points"))
     fixes1 = int(track.get_attribute("data-fixes"))
-    later = {k: text(browser, k) for k in first}
-    # Published every 0.2 s of wall clock = 2 s of the unit's at 10x: about 30 points in 60 s.
-    assert points1 >= points0 + 20, (points0, points1)
+    # Published every 0.2 s of wall clock = 2 s of the unit's at 10x: about 85 points in 170 s.
+    assert points1 >= points0 + 40, (points0, points1)
     assert fixes1 > 0
-    for k in first:
-        assert later[k] != first[k], f"{k} did not change: {first[k]!r}"
+    for k in keys:
+        assert len(seen[k]) >= 2, f"{k} did not change from 80 s to 250 s: {seen[k]!r}"
+    # North on the dive, then the turn east at the end of the window.
+    assert any(h <= 20 or h >= 340 for h in headings), headings[:10]
+    assert any(60 <= h <= 120 for h in headings), headings[-10:]
     assert text(browser, "filter") in ("complementary", "kalman")
     assert text(browser, "aligned") == "aligned"
-    assert "m/s towards" in later["current_text"]
+    assert "m/s towards" in text(browser, "current_text")
     # Sensor health: every simulated sensor live, with a rate on the unit's clock.
     imu = wait_for(browser, lambda d: d.find_element("id", "sensor-imu").text.split(), 10, "no IMU line")
     assert imu[1] == "✔" and 90 <= float(imu[2]) <= 110, imu
