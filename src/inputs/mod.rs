@@ -160,7 +160,13 @@ fn sensors_of(format: Format) -> Vec<Sensor> {
             Sensor::Depth,
             Sensor::WaterSpeed,
         ],
-        Format::Mavlink => vec![Sensor::Imu, Sensor::Compass, Sensor::Depth, Sensor::Gps],
+        Format::Mavlink => vec![
+            Sensor::Imu,
+            Sensor::Compass,
+            Sensor::Depth,
+            Sensor::WaterSpeed,
+            Sensor::Gps,
+        ],
     }
 }
 
@@ -787,6 +793,12 @@ impl InputDecoder {
             MavReading::Gps(fix) => out.push(Measurement {
                 t_s: t_s - tuning.gps_latency_s,
                 sample: Sample::Gps(fix),
+            }),
+            MavReading::WaterSpeed { speed_m_s } => out.push(Measurement {
+                t_s,
+                sample: Sample::WaterSpeed(WaterSpeedSample {
+                    speed_m_s: speed_m_s * self.spec.mounting.speed_scale,
+                }),
             }),
         }
     }

@@ -1,12 +1,20 @@
 //! A MAVLink telemetry log (.tlog), as QGroundControl, MAVProxy and Mission Planner write it:
 //! each record is the time it was received (8 bytes, big-endian, µs since 1970) and one
 //! MAVLink 1 or 2 frame. Its sensor messages (HIGHRES_IMU, SCALED_IMU*, RAW_IMU,
-//! SCALED_PRESSURE*, GPS_RAW_INT) are decoded as a `mavlink` input with the default mounting
-//! would be; everything else is skipped. Times count from the first GPS fix.
+//! SCALED_PRESSURE*, GPS_RAW_INT, AIRSPEED as the speed through the water) are decoded as a
+//! `mavlink` input with the default mounting would be; everything else is skipped. Times count
+//! from the first GPS fix.
+//!
+//! RAW_IMU's counts are the sender's choice: a log with an ArduPilot autopilot's HEARTBEAT in
+//! it is scaled as ArduPilot fills RAW_IMU (mG, mrad/s, mgauss: [`RawImuScaling::ARDUPILOT`]),
+//! so that a QGroundControl log of an ArduSub replays on its own IMU.
 
 use super::{Event, Log, LogError};
 use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Source, Tuning};
+use crate::mavlink::dialect::sans::{MavAutopilot, MavMessage};
+use crate::mavlink::frame::Framer;
 use crate::measurement::{FixType, Sample, Sensor};
+use crate::sensors::mavlink_in::RawImuScaling;
 
 /// A frame's whole length from its first bytes, or `None` if it is not a frame start.
 fn frame_len(b: &[u8]) -> Option<usize> {
@@ -19,39 +27,70 @@ fn frame_len(b: &[u8]) -> Option<usize> {
     }
 }
 
-pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError> {
-    let spec = InputSpec {
-        name: "tlog".into(),
-        url: Source::Log,
-        format: Format::Mavlink,
-        feeds: vec![Sensor::Imu, Sensor::Compass, Sensor::Depth, Sensor::Gps],
-        mounting: Mounting::default(),
-        table: toml::Table::new(),
-    };
-    let mut decoder = InputDecoder::new(spec);
+/// The records of a log: (receive time, s since 1970; the frame's bytes), and how many bytes
+/// between them were not a record (a truncated write, garbage: skipped byte by byte).
+fn records(bytes: &[u8]) -> (Vec<(f64, &[u8])>, u64) {
     let mut out = Vec::new();
     let mut p = 0;
-    let mut records = 0u64;
     let mut skipped_bytes = 0u64;
-    let mut first_t: Option<f64> = None;
     while p + 8 < bytes.len() {
         let stamp = u64::from_be_bytes(bytes[p..p + 8].try_into().expect("8 bytes"));
         let t_s = stamp as f64 * 1e-6;
         let plausible = (946_684_800.0..4_102_444_800.0).contains(&t_s); // 2000..2100
         match frame_len(&bytes[p + 8..]).filter(|n| plausible && p + 8 + n <= bytes.len()) {
             Some(n) => {
-                first_t.get_or_insert(t_s);
-                // A frame on its own, as a datagram: a bad one never swallows the next record.
-                decoder.feed(t_s, &bytes[p + 8..p + 8 + n], true, tuning, &mut out);
-                records += 1;
+                out.push((t_s, &bytes[p + 8..p + 8 + n]));
                 p += 8 + n;
             }
             None => {
-                // Not a record here (a truncated write, garbage): resynchronise byte by byte.
                 skipped_bytes += 1;
                 p += 1;
             }
         }
+    }
+    (out, skipped_bytes)
+}
+
+/// True if an ArduPilot autopilot's HEARTBEAT is among the frames.
+fn from_ardupilot(frames: &[(f64, &[u8])]) -> bool {
+    frames.iter().any(|(_, frame)| {
+        let mut framer = Framer::new();
+        framer.push(frame);
+        matches!(
+            framer.next_message_in_complete_input(),
+            Some((_, MavMessage::HEARTBEAT(hb), _))
+                if hb.autopilot == MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+        )
+    })
+}
+
+pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError> {
+    let (frames, skipped_bytes) = records(bytes);
+    let mut mounting = Mounting::default();
+    if from_ardupilot(&frames) {
+        mounting.raw_imu = RawImuScaling::ARDUPILOT;
+    }
+    let spec = InputSpec {
+        name: "tlog".into(),
+        url: Source::Log,
+        format: Format::Mavlink,
+        feeds: vec![
+            Sensor::Imu,
+            Sensor::Compass,
+            Sensor::Depth,
+            Sensor::WaterSpeed,
+            Sensor::Gps,
+        ],
+        mounting,
+        table: toml::Table::new(),
+    };
+    let mut decoder = InputDecoder::new(spec);
+    let mut out = Vec::new();
+    let records = frames.len() as u64;
+    let first_t = frames.first().map(|(t, _)| *t);
+    for (t_s, frame) in &frames {
+        // A frame on its own, as a datagram: a bad one never swallows the next record.
+        decoder.feed(*t_s, frame, true, tuning, &mut out);
     }
     if records == 0 {
         return Err(LogError::Content {

@@ -14,6 +14,7 @@
 //! | RAW_IMU                            | IMU, magnetometer: counts × [`RawImuScaling`]     |
 //! | SCALED_PRESSURE, 2, 3              | pressure (hPa), temperature (cdegC), instance 0, 1, 2 |
 //! | GPS_RAW_INT                        | GPS fix                                           |
+//! | AIRSPEED                           | speed through the water (a log's, m/s), unless flagged unhealthy |
 //!
 //! Every other message gives nothing. A reading with a value that is not finite (a NaN in a
 //! float field) is left out; nothing else here judges plausibility (the estimator does).
@@ -21,7 +22,8 @@
 //! caller's choice, by message: readings do not say which message they came from.
 
 use crate::mavlink::dialect::sans::{
-    GpsFixType, HighresImuUpdatedFlags, MavMessage, GPS_RAW_INT_DATA, HIGHRES_IMU_DATA,
+    AirspeedSensorFlags, GpsFixType, HighresImuUpdatedFlags, MavMessage, AIRSPEED_DATA,
+    GPS_RAW_INT_DATA, HIGHRES_IMU_DATA,
 };
 use crate::measurement::{FixType, GpsFix};
 
@@ -89,6 +91,10 @@ pub enum MavReading {
     /// mean sea level, course rad clockwise from true north, speed m/s, UTC s since 1970.
     /// A fix the receiver marks as no fix is returned too, with `fix: NoFix`.
     Gps(GpsFix),
+    /// Speed through the fluid the vehicle moves in, m/s, from AIRSPEED: MAVLink has no
+    /// water-speed message, and a log (paddle wheel, impeller) on a MAVLink network measures
+    /// for a submarine what an airspeed sensor measures for an aircraft.
+    WaterSpeed { speed_m_s: f64 },
 }
 
 /// Decodes one message; RAW_IMU's counts are scaled with `scaling`.
@@ -132,6 +138,7 @@ pub fn decode(msg: &MavMessage, scaling: &RawImuScaling) -> Vec<MavReading> {
         MavMessage::SCALED_PRESSURE2(m) => pressure(m.press_abs, m.temperature, 1, &mut out),
         MavMessage::SCALED_PRESSURE3(m) => pressure(m.press_abs, m.temperature, 2, &mut out),
         MavMessage::GPS_RAW_INT(m) => out.push(gps(m)),
+        MavMessage::AIRSPEED(m) => water_speed(m, &mut out),
         _ => {}
     }
     out
@@ -230,6 +237,20 @@ fn pressure(press_abs_hpa: f32, temperature_cdeg: i16, instance: u8, out: &mut V
             temperature_c: Some(temperature_cdeg as f64 / 100.0),
             instance,
         });
+    }
+}
+
+/// A reading the sensor itself marks unhealthy is left out, as is one that is not finite or
+/// negative (a log measures speed, not velocity).
+fn water_speed(m: &AIRSPEED_DATA, out: &mut Vec<MavReading>) {
+    let speed_m_s = m.airspeed as f64;
+    if speed_m_s.is_finite()
+        && speed_m_s >= 0.0
+        && !m
+            .flags
+            .contains(AirspeedSensorFlags::AIRSPEED_SENSOR_UNHEALTHY)
+    {
+        out.push(MavReading::WaterSpeed { speed_m_s });
     }
 }
 
@@ -646,6 +667,34 @@ mod tests {
             ..Default::default()
         });
         assert!(decode(&att, &s).is_empty());
+    }
+
+    #[test]
+    fn airspeed_is_the_speed_through_the_water_unless_unhealthy_or_not_a_speed() {
+        let s = RawImuScaling::default();
+        let msg = |airspeed: f32, flags| {
+            MavMessage::AIRSPEED(AIRSPEED_DATA {
+                id: 0,
+                airspeed,
+                temperature: i16::MAX,
+                raw_press: f32::NAN,
+                flags,
+            })
+        };
+        let ok = AirspeedSensorFlags::empty();
+        assert_eq!(
+            decode(&msg(1.25, ok), &s),
+            vec![MavReading::WaterSpeed { speed_m_s: 1.25 }]
+        );
+        assert_eq!(
+            decode(&msg(1.25, AirspeedSensorFlags::AIRSPEED_SENSOR_USING), &s).len(),
+            1
+        );
+        for bad in [f32::NAN, f32::INFINITY, -0.5] {
+            assert!(decode(&msg(bad, ok), &s).is_empty(), "{bad}");
+        }
+        let unhealthy = AirspeedSensorFlags::AIRSPEED_SENSOR_UNHEALTHY;
+        assert!(decode(&msg(1.25, unhealthy), &s).is_empty());
     }
 
     #[test]

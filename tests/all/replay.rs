@@ -600,3 +600,106 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
         yaw_err.to_degrees()
     );
 }
+
+/// An ArduSub's .tlog as QGroundControl writes it: the autopilot's HEARTBEAT, its RAW_IMU (which
+/// ArduPilot fills in mG, mrad/s and mgauss, not counts) and a water-speed log's AIRSPEED. The
+/// IMU is scaled as ArduPilot's and the log's speed reaches the filter.
+#[test]
+fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
+    use sans::mavlink::frame::encode;
+    let spec = sans::sim::find_scenario("auv-survey").unwrap().build();
+    let mut sim = sans::sim::Simulation::new(spec, 1);
+    let t0_us: u64 = 1_718_700_000_000_000;
+    let mut tlog = Vec::new();
+    let mut push = |t_s: f64, msg: MavMessage| {
+        tlog.extend_from_slice(&(t0_us + (t_s * 1e6) as u64).to_be_bytes());
+        tlog.extend(encode(Default::default(), &msg));
+    };
+    push(
+        0.0,
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_SUBMARINE,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            ..Default::default()
+        }),
+    );
+    let mut buf = Vec::new();
+    let mut last_truth = None;
+    let (mut speeds, mut imus) = (0u64, 0u64);
+    let field_ned = nalgebra::Vector3::new(0.2, 0.0, 0.45);
+    let milli = |v: f64| (v * 1000.0).round() as i16;
+    for _ in 0..(80.0 / sim.dt_s()) as usize {
+        buf.clear();
+        let truth = sim.step(&mut buf);
+        let e = truth.vehicle.euler_rad;
+        for m in &buf {
+            match &m.sample {
+                Sample::Imu(s) => {
+                    let b = nalgebra::Rotation3::from_euler_angles(e.x, e.y, e.z).transpose()
+                        * field_ned;
+                    let a = s.accel_m_s2 / 9.80665;
+                    imus += 1;
+                    push(
+                        m.t_s,
+                        MavMessage::RAW_IMU(RAW_IMU_DATA {
+                            xacc: milli(a.x),
+                            yacc: milli(a.y),
+                            zacc: milli(a.z),
+                            xgyro: milli(s.gyro_rad_s.x),
+                            ygyro: milli(s.gyro_rad_s.y),
+                            zgyro: milli(s.gyro_rad_s.z),
+                            xmag: milli(b.x),
+                            ymag: milli(b.y),
+                            zmag: milli(b.z),
+                            ..Default::default()
+                        }),
+                    )
+                }
+                Sample::WaterSpeed(w) => {
+                    speeds += 1;
+                    push(
+                        m.t_s,
+                        MavMessage::AIRSPEED(AIRSPEED_DATA {
+                            airspeed: w.speed_m_s as f32,
+                            temperature: i16::MAX,
+                            raw_press: f32::NAN,
+                            id: 0,
+                            flags: AirspeedSensorFlags::empty(),
+                        }),
+                    )
+                }
+                _ => {}
+            }
+        }
+        last_truth = Some(truth);
+    }
+    let path = std::env::temp_dir().join(format!("sans-ardupilot-{}.tlog", std::process::id()));
+    std::fs::write(&path, &tlog).unwrap();
+    let mut params = Params::default();
+    params.set("SANS_DECL_AUTO", 0.0).unwrap();
+    let log = replay::read_log(&path, &params, Default::default()).unwrap();
+    let out = replay::replay(&log, &params, &[]).unwrap();
+    let c = out.last.counters;
+    assert!(
+        c.of(Sensor::Imu).accepted as f64 > 0.99 * imus as f64,
+        "{c:?}"
+    );
+    assert!(
+        speeds > 300 && c.of(Sensor::WaterSpeed).accepted as f64 > 0.9 * speeds as f64,
+        "{c:?}"
+    );
+    // Read as MPU6000 counts (the default) the heading would not hold: the gyro would be 0.06
+    // of the truth and gravity 0.5 g. Here it is the truth's within the compass's 2°.
+    let truth = last_truth.unwrap();
+    let yaw_err = sans::estimator::angles::wrap_pi(out.last.yaw_rad - truth.vehicle.euler_rad.z);
+    assert!(
+        yaw_err.abs().to_degrees() < 2.0,
+        "yaw error {:.2}°",
+        yaw_err.to_degrees()
+    );
+    let tilt = (out.last.roll_rad - truth.vehicle.euler_rad.x)
+        .abs()
+        .to_degrees();
+    assert!(tilt < 2.0, "roll error {tilt:.2}°");
+    std::fs::remove_file(&path).ok();
+}
