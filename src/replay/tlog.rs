@@ -8,6 +8,14 @@
 //! RAW_IMU's counts are the sender's choice: a log with an ArduPilot autopilot's HEARTBEAT in
 //! it is scaled as ArduPilot fills RAW_IMU (mG, mrad/s, mgauss: [`RawImuScaling::ARDUPILOT`]),
 //! so that a QGroundControl log of an ArduSub replays on its own IMU.
+//!
+//! One fix once: a ground station logs every component, and a navigation unit (this one
+//! among them) sends on the last fix it received as its own GPS_RAW_INT, once a second, also
+//! long after it (under water). A GPS_RAW_INT whose UTC time is not after the newest fix
+//! taken, or (without a UTC time) with the latitude and longitude of one taken less than
+//! [`RELAYED_WITHIN_S`] before, is such a repeat, and skipped: fused again, the surface fix
+//! repeated through each dive pulled the replay 22 m (95th percentile) off the live run it
+//! logged, against 0.4 m without.
 
 use super::{Event, Log, LogError};
 use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Source, Tuning};
@@ -15,6 +23,11 @@ use crate::mavlink::dialect::sans::{MavAutopilot, MavMessage};
 use crate::mavlink::frame::Framer;
 use crate::measurement::{FixType, Sample, Sensor};
 use crate::sensors::mavlink_in::RawImuScaling;
+
+/// A fix relayed by another component arrives within this of the original, s.
+const RELAYED_WITHIN_S: f64 = 1.5;
+/// 2000-01-01 in µs since 1970: a GPS_RAW_INT time before it is a boot time, not UTC.
+const UNIX_2000_US: u64 = 946_684_800_000_000;
 
 /// A frame's whole length from its first bytes, or `None` if it is not a frame start.
 fn frame_len(b: &[u8]) -> Option<usize> {
@@ -88,7 +101,29 @@ pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError>
     let mut out = Vec::new();
     let records = frames.len() as u64;
     let first_t = frames.first().map(|(t, _)| *t);
+    let mut recent_fixes: Vec<(f64, i32, i32)> = Vec::new();
+    let mut newest_utc_us = 0u64;
+    let mut relayed = 0u64;
     for (t_s, frame) in &frames {
+        let mut framer = Framer::new();
+        framer.push(frame);
+        if let Some((_, MavMessage::GPS_RAW_INT(g), _)) = framer.next_message_in_complete_input() {
+            recent_fixes.retain(|f| t_s - f.0 < RELAYED_WITHIN_S);
+            let utc = g.time_usec >= UNIX_2000_US;
+            let repeat = if utc {
+                g.time_usec <= newest_utc_us
+            } else {
+                recent_fixes.iter().any(|f| (f.1, f.2) == (g.lat, g.lon))
+            };
+            if repeat {
+                relayed += 1;
+                continue;
+            }
+            if utc {
+                newest_utc_us = g.time_usec;
+            }
+            recent_fixes.push((*t_s, g.lat, g.lon));
+        }
         // A frame on its own, as a datagram: a bad one never swallows the next record.
         decoder.feed(*t_s, frame, true, tuning, &mut out);
     }
@@ -120,7 +155,7 @@ pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError>
         utc_at_t0_s: Some(first_fix_s),
         kind: "MAVLink telemetry log",
         summary: format!(
-            "{records} frames: {} with sensor data, {} other messages, {} malformed; {skipped_bytes} bytes between records skipped",
+            "{records} frames: {} with sensor data, {} other messages, {} malformed, {relayed} GPS_RAW_INT repeating a fix taken; {skipped_bytes} bytes between records skipped",
             s.used, s.unused, s.malformed
         ),
     })

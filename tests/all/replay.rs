@@ -625,7 +625,7 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
     );
     let mut buf = Vec::new();
     let mut last_truth = None;
-    let (mut speeds, mut imus) = (0u64, 0u64);
+    let (mut speeds, mut imus, mut fixes) = (0u64, 0u64, 0u64);
     let field_ned = nalgebra::Vector3::new(0.2, 0.0, 0.45);
     let milli = |v: f64| (v * 1000.0).round() as i16;
     for _ in 0..(80.0 / sim.dt_s()) as usize {
@@ -668,6 +668,24 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
                         }),
                     )
                 }
+                Sample::Gps(g) => {
+                    // The fix, then a navigation unit's repeat of it a second later (same
+                    // UTC time): one fix once.
+                    fixes += 1;
+                    let raw = GPS_RAW_INT_DATA {
+                        time_usec: t0_us + (m.t_s * 1e6) as u64,
+                        fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
+                        lat: (g.lat_deg * 1e7).round() as i32,
+                        lon: (g.lon_deg * 1e7).round() as i32,
+                        eph: 90,
+                        satellites_visible: 9,
+                        vel: u16::MAX,
+                        cog: u16::MAX,
+                        ..Default::default()
+                    };
+                    push(m.t_s, MavMessage::GPS_RAW_INT(raw.clone()));
+                    push(m.t_s + 1.0, MavMessage::GPS_RAW_INT(raw));
+                }
                 _ => {}
             }
         }
@@ -688,6 +706,14 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
         speeds > 300 && c.of(Sensor::WaterSpeed).accepted as f64 > 0.9 * speeds as f64,
         "{c:?}"
     );
+    assert!(fixes > 20, "{fixes} fixes");
+    assert!(
+        log.summary
+            .contains(&format!("{fixes} GPS_RAW_INT repeating a fix taken")),
+        "{}",
+        log.summary
+    );
+    assert!(c.of(Sensor::Gps).accepted <= fixes, "{c:?}");
     // Read as MPU6000 counts (the default) the heading would not hold: the gyro would be 0.06
     // of the truth and gravity 0.5 g. Here it is the truth's within the compass's 2°.
     let truth = last_truth.unwrap();
