@@ -108,7 +108,7 @@ class Sitl:
     SIMSTATE are not in the unit's)."""
 
     def __init__(self, tmp_path: Path, serial1: str, instance: int | None = None, speedup: int = 1,
-                 home="36.61,-121.89,0,0", sysid: int = 1):
+                 home="36.61,-121.89,0,0", sysid: int = 1, extra_args=()):
         assert ARDUSUB.exists(), HOW_TO_BUILD.format(path=ARDUSUB)
         self.instance = free_instance() if instance is None else instance
         self.dir = tmp_path / f"sitl-{self.instance}"
@@ -117,7 +117,7 @@ class Sitl:
         # The same arguments on a reboot (the process re-executes itself): no --wipe, so what
         # was set stays in eeprom.bin.
         args = [str(ARDUSUB), "--model", "vectored", "--speedup", str(speedup), f"-I{self.instance}",
-                "--home", home, "--defaults", str(SUB_PARM), "--serial1", serial1, "--sysid", str(sysid)]
+                "--home", home, "--defaults", str(SUB_PARM), "--serial1", serial1, "--sysid", str(sysid), *extra_args]
         self.log = open(self.dir / "ardusub.out", "w")
         # Its own process group, so that stop() ends it and nothing else.
         self.proc = subprocess.Popen(args, cwd=self.dir, stdout=self.log, stderr=subprocess.STDOUT,

@@ -14,7 +14,9 @@ test's thresholds are on the autopilot's and the unit's own timestamps, never on
 import json
 import math
 import statistics
+import signal
 import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -22,6 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from conftest import BIN, ROOT, mavutil
+from closed_loop import POSHOLD
 from sitl import DIALECT_LOCK, EXTERNAL_NAV, Recorder, Sitl, UdpRelay, free_udp_port
 
 RUN_S = 245  # simulated = wall seconds of the unit: the first dive and its surfacing fix
@@ -313,6 +316,14 @@ def runs(tmp_path_factory):
     faults.sitl.stop()
     faults.sitl = Sitl(faults.dir, f"udpclient:127.0.0.1:{faults.relay.port}", sysid=12)
     fault_log = {}
+    # The closed loop (closed_loop.py) in the same period, in a process of its own: its own
+    # SITL and two units. The EKF takes the unit's position and its own IMU's velocity
+    # (EK3_SRC1_VELXY = 0): in POSHOLD at the surface it wandered 6.6 m with it, 11.6 m with
+    # the unit's velocity (6).
+    loop_dir = tmp_path / "loop"
+    loop = subprocess.Popen([sys.executable, str(ROOT / "tests" / "mavlink" / "closed_loop.py"), str(loop_dir),
+                             json.dumps({"EK3_SRC1_VELXY": 0})],
+                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "loop.err", "w"))
     try:
         # Configured at once: each is a parameter round and a reboot.
         with ThreadPoolExecutor(len(pairs)) as ex:
@@ -322,6 +333,14 @@ def runs(tmp_path_factory):
         for p in pairs:
             p.wait()
         driver.join(timeout=5)
+        try:
+            loop.wait(timeout=420)  # its schedule is some 260 s; a bound only
+        except subprocess.TimeoutExpired:
+            loop.send_signal(signal.SIGINT)
+            loop.wait(timeout=30)
+        result = loop_dir / "result.json"
+        out_loop = (json.loads(result.read_text()) if result.exists()
+                    else {"error": (tmp_path / "loop.err").read_text()[-2000:]})
         for p in pairs:
             # The autopilot's origin now, read by the recorder.
             p.ap.conn.mav.command_long_send(p.sitl.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -329,6 +348,7 @@ def runs(tmp_path_factory):
         time.sleep(2)
         out = {p.name: summarise(p) for p in pairs}
         out["faults"]["log"] = fault_summary(faults, fault_log)
+        out["closed_loop"] = out_loop
         (tmp_path / "summary.json").write_text(json.dumps(out, indent=1, default=str))
         print(json.dumps({k: {kk: vv for kk, vv in v.items() if kk not in ("ap_texts", "unit_texts")}
                           for k, v in out.items()}, indent=1, default=str))
@@ -337,6 +357,9 @@ def runs(tmp_path_factory):
         for p in pairs:
             p.stop()
         faults.relay.stop()
+        if loop.poll() is None:
+            loop.send_signal(signal.SIGINT)  # it stops its SITL and units on the way out
+            loop.wait(timeout=30)
 
 
 def fault_summary(p, log):
@@ -514,3 +537,67 @@ def test_a_dropped_link_and_a_rebooted_autopilot_and_its_clock_jumping(runs):
         t.startswith("autopilot clock jumped -1.") for t in pause["unit_texts"]), f
     assert pause["origin_sets"] == [] and len(pause["reset_counters"]) == 1, f
     assert abs(pause["settled_clock_diff_ms"]) < 60, f
+
+
+def test_closed_loop_the_unit_navigates_from_ardusubs_own_sensors_through_two_dives(runs):
+    """Both filters on ArduSub's IMU, compass and pressure, a water-speed log and surface GPS
+    (closed_loop.py), the vehicle driven through two survey dives; unit A's navigation is the
+    autopilot's."""
+    c = runs["closed_loop"]
+    assert c["error"] is None, c
+    assert len(c["dives"]) == 2, c
+    for d in c["dives"]:
+        # The error the first fix after the dive corrects, against SIM_STATE's truth, for
+        # the complementary (A) and the Kalman (B) filter. Measured (three runs, 38-64 m
+        # dives of 67-86 s): A 6.4-14.0 m, B 1.2-22.5 m (15.0 and 15.1 m once the surface leg
+        # was there): 20 m is a third of a dive, 2x the unit's own auv-survey figure after
+        # 3.2 min of dead reckoning (9.0 m, README), as these filters have only 40 s at the
+        # surface to learn the current (there is none) beside the log's 5 % scale error.
+        assert d["length_m"] > 20 and d["fix_after_s"] < 12, d
+        assert d["err_A_m"] < 20 and d["err_B_m"] < 20, d
+    # The autopilot navigates on the unit's: its LOCAL_POSITION_NED within 0.43 m (median) of
+    # the unit's ODOMETRY at the same instant of its clock, 1.7 m (95 %) (measured).
+    assert "EKF3 IMU0 is using external nav data" in c["ap_texts"], c
+    assert c["ap_vs_unit_m"]["n"] > 1000 and c["ap_vs_unit_m"]["median"] < 1.5 and c["ap_vs_unit_m"]["p95"] < 4, c
+
+
+def test_closed_loop_poshold_holds_at_the_surface_and_runs_away_submerged(runs):
+    """POSHOLD with the unit as the only position source (GPS1_TYPE = 0)."""
+    h = runs["closed_loop"]["poshold"]
+    s, u = h["surface"], h["submerged"]
+    assert s["modes"] == [POSHOLD] and u["modes"] == [POSHOLD], h
+    # At the surface the fixes come through the unit every second: the true vehicle stayed
+    # within 6.6 m of where it was (11.6 m with EK3_SRC1_VELXY = 6), chasing each fix's
+    # correction, over 40 s (measured).
+    assert s["seconds"] > 20 and s["wander_max_m"] < 15, s
+    # Submerged, the log measures only forward speed through the water: motion sideways or
+    # astern is invisible to the unit, so the position controller's push goes unanswered and
+    # the sub sails off at full speed (measured: 1.9 m/s, 107-112 m in 60 s) while the unit
+    # and the autopilot think it holds. This is what a BlueROV2 owner must know: no POSHOLD
+    # under water on this navigation without a sensor of sideways motion (a DVL).
+    assert u["seconds"] > 15 and u["wander_end_m"] > 15 and u["unit_err_end_m"] > 15, u
+    assert 2.5 < u["depth_m"][0] and u["depth_m"][1] < 4.5, u
+
+
+def test_closed_loop_when_the_feed_stops_ekf3_drops_position_and_nothing_else_happens(runs):
+    """Unit A stopped in POSHOLD; times on the autopilot's clock from the last ODOMETRY."""
+    a = runs["closed_loop"]["after_feed"]
+    # Horizontal position flags gone at 7.0-7.4 s, "stopped aiding" at 15.0-15.2 s (measured);
+    # then constant-position mode (0xa7). ArduSub's EKF failsafe, set to disarm
+    # (FS_EKF_ACTION = 2), does not fire: it looks at the velocity and compass variances,
+    # which stay under FS_EKF_THRESH; the sub stays armed in POSHOLD.
+    assert a["pos_flag_lost_after_s"] is not None and 5 < a["pos_flag_lost_after_s"] < 10, a
+    stopped = [t for t, x in a["texts"] if x == "EKF3 IMU0 stopped aiding"]
+    assert stopped and 12 < stopped[0] < 18, a
+    assert a["disarmed_after_s"] is None and a["mode_change"] is None, a
+
+
+def test_closed_loop_tlog_replays_to_the_live_position(runs):
+    """The session's .tlog (the ground station's link and the feeder's messages, as
+    QGroundControl behind a router logs them) through `sans replay`: GPS only where the live
+    unit had it (the feeder's fixes; the units' own repeats of their last fix are skipped)."""
+    r = runs["closed_loop"]["replay"]
+    # Measured: median 0.09 m, 95 % 0.39 m, worst 4.5 m (at a fix, where a few ms of
+    # different arrival put the step at a different row) from the live unit A.
+    assert r["n"] > 0.9 * r["live_rows"] and r["n"] > 1500, r
+    assert r["median_m"] < 0.3 and r["p95_m"] < 1.0 and r["max_m"] < 6.0, r
