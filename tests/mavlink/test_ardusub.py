@@ -548,9 +548,9 @@ def test_closed_loop_the_unit_navigates_from_ardusubs_own_sensors_through_two_di
     assert len(c["dives"]) == 2, c
     for d in c["dives"]:
         # The error the first fix after the dive corrects, against SIM_STATE's truth, for
-        # the complementary (A) and the Kalman (B) filter. Measured (three runs, 38-64 m
-        # dives of 67-86 s): A 6.4-14.0 m, B 1.2-22.5 m (15.0 and 15.1 m once the surface leg
-        # was there): 20 m is a third of a dive, 2x the unit's own auv-survey figure after
+        # the complementary (A) and the Kalman (B) filter. Measured (four runs, 25-64 m
+        # dives of 54-86 s): A 3.1-14.0 m, B 1.2-22.5 m (at most 15.1 m once the surface leg
+        # was there; 4.5 and 10.1 m, 3.1 and 3.9 m on this schedule): 20 m is a third of a dive, 2x the unit's own auv-survey figure after
         # 3.2 min of dead reckoning (9.0 m, README), as these filters have only 40 s at the
         # surface to learn the current (there is none) beside the log's 5 % scale error.
         assert d["length_m"] > 20 and d["fix_after_s"] < 12, d
