@@ -4,17 +4,19 @@
 //!
 //! Nominal state: attitude as a unit quaternion q (body FRD → NED, so no attitude is
 //! singular), ground velocity north/east, position north/east, water current north/east, gyro
-//! biases, the wandering GPS error north/east, and the water-speed scale. The filter tracks the
-//! 15 errors of that state (attitude error as a small rotation in NED, `δθ`, with
-//! `q_true = exp(δθ) ⊗ q`) and their covariance P. Depth, measured directly by the pressure
-//! sensor, is a scalar of its own.
+//! biases, the wandering GPS error north/east, the water-speed scale, and the magnetometer's
+//! hard-iron offset in body axes. The filter tracks the 18 errors of that state (attitude error
+//! as a small rotation in NED, `δθ`, with `q_true = exp(δθ) ⊗ q`) and their covariance P. Depth,
+//! measured directly by the pressure sensor, is a scalar of its own.
 //!
 //! * Propagation: the gyro (less its bias) turns q, the accelerometer (gravity removed, turned
 //!   to NED) is the control input of the velocity, the position integrates the ground
 //!   velocity (carried forward: defect 1), the current and the GPS error are first-order
 //!   Gauss–Markov with physical time constants (current slow, GPS error faster: defect 2).
-//! * Each measurement is fused when it arrives, at its own rate: a compass heading or a
-//!   magnetometer (heading only, so a disturbed field never tilts the attitude), the water
+//! * Each measurement is fused when it arrives, at its own rate: a compass heading, or a
+//!   magnetometer's whole field vector with the hard-iron offset (SANS_KF_MAGB; it corrects
+//!   the yaw, the gyro biases and the offset, never the tilt, so a disturbed field never tilts
+//!   the attitude; a disturbed field proven fixed to the body is a new offset), the water
 //!   speed with the vehicle's sideways water velocity taken as zero, a GPS fix with a real noise
 //!   (defect 3), all in Joseph form. Roll and pitch come from the accelerometer through the
 //!   velocity, as in an aided inertial system: a tilt error makes the velocity grow at g·δθ,
@@ -28,8 +30,12 @@
 //!   snapshots of itself and the measurements since, goes back, fuses the fix, and takes the
 //!   later measurements again.
 //!
+//! * Without GPS the current, the water-speed scale and the GPS error are not corrected
+//!   ([`GPS_ONLY_STATES`]): only an absolute position observes them.
+//!
 //! Choices beyond the thesis: the accelerometer as a control input (defect 4); current and GPS
 //! error are separated by the history of fixes and the manoeuvres (defect 5), not at one fix.
+//! `docs/kalman-accuracy.md` gives the figures of the magnetometer and outage choices.
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
@@ -45,7 +51,7 @@ use nalgebra::{Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitQuaternion, Vect
 use std::collections::VecDeque;
 
 /// Error-state size and the index of each block.
-const N: usize = 15;
+const N: usize = 18;
 const TH: usize = 0;
 const VEL: usize = 3;
 const POS: usize = 5;
@@ -53,12 +59,40 @@ const CUR: usize = 7;
 const BG: usize = 9;
 const BP: usize = 12;
 const SC: usize = 14;
+const MB: usize = 15;
+
+/// Which states a measurement may correct: bit i for error state i (see [`KalmanFilter::fuse`]).
+const ALL_STATES: u32 = (1 << N) - 1;
+const fn states(first: usize, count: usize) -> u32 {
+    ((1 << count) - 1) << first
+}
+/// What only an absolute position reference (GPS) observes: the current (ground velocity less
+/// water velocity), the water-speed scale and the GPS's own error. Without GPS a water speed
+/// measures ground velocity less current, and the inertial velocity it is compared with drifts
+/// at g·tilt: the filter would take that drift, and a wheel's lag on a start, for a current and
+/// carry it through the whole outage (golf-cart-dr: 0.06 m/s, 13 m in 3.2 min). These states
+/// are then "consider" states: their covariance and correlations are kept (the Joseph form holds
+/// for any gain), their values are not corrected.
+const GPS_ONLY_STATES: u32 = states(CUR, 2) | states(SC, 1) | states(BP, 2);
+/// What the magnetometer corrects: the rotation about the vertical, the gyro biases and the
+/// hard-iron offset. Never the tilt (a disturbed field must not tilt the attitude; roll and
+/// pitch are the accelerometers'), nor velocity or position through their correlations.
+const MAG_STATES: u32 = states(TH + 2, 1) | states(BG, 3) | states(MB, 3);
+/// A hard-iron offset is bounded at this many times the Earth's field strength (a magnet that
+/// close saturates a MEMS magnetometer).
+const MAG_BIAS_BOUND: f64 = 2.0;
+/// A candidate new offset is judged over at least this many 20 ms windows.
+const MAG_OFFSET_MIN_WINDOWS: u32 = 25;
+/// ... and is an offset fixed to the body when the excesses' scatter about their mean in body
+/// axes is below this fraction of their scatter about their mean in NED (a field fixed in the
+/// world, or an attitude error, is one vector in NED and turns in body axes).
+const MAG_OFFSET_SCATTER_RATIO: f64 = 0.25;
 
 type Mat = SMatrix<f64, N, N>;
 
 /// The covariance is propagated, the magnetometer fused and (a unit with no log or GPS) the
 /// velocity held near zero, at most this often (s): the mean field over 20 ms is a better
-/// heading than one noisy sample, and a 15×15 propagation at every 285 Hz IMU sample would be
+/// heading than one noisy sample, and an 18×18 propagation at every 285 Hz IMU sample would be
 /// most of the filter's work.
 const COV_STEP_S: f64 = 0.02;
 /// A snapshot of the filter every this long (s), to go back to for a late GPS fix.
@@ -132,6 +166,8 @@ struct Nominal {
     /// Depth, m, down, and its variance, m².
     depth_m: f64,
     depth_var_m2: f64,
+    /// The magnetometer's hard-iron offset, body FRD, sensor units (raw = true field + this).
+    mag_bias_body: Vector3<f64>,
 }
 
 impl Nominal {
@@ -146,6 +182,7 @@ impl Nominal {
             && self.speed_scale.is_finite()
             && self.depth_m.is_finite()
             && self.depth_var_m2.is_finite()
+            && self.mag_bias_body.iter().all(|v| v.is_finite())
     }
 }
 
@@ -188,8 +225,15 @@ struct Core {
     mag_window_t_s: Option<f64>,
     /// Whether the field is the Earth's, from its strength and dip against the reference.
     mag_check: MagFieldCheck,
-    /// The magnetometer's hard-iron offset, body axes, sensor units.
+    /// The magnetometer's hard-iron offset, body axes, sensor units: the low-pass, used when
+    /// the offset is not a state (SANS_KF_MAGB = 0).
     hard_iron: HardIron,
+    /// The offset states' prior variance (sensor units²) and the Earth's field strength, known
+    /// once the disturbance check has its reference; 0 before (the states are not estimated).
+    mag_bias_prior_var: f64,
+    mag_field_norm: f64,
+    /// A new offset being proven while the field is judged disturbed.
+    mag_offset: Option<OffsetCandidate>,
     /// Rest detection, and the time of the last rest (zero-rate) update, s.
     rest: RestDetector,
     rest_t_s: Option<f64>,
@@ -205,6 +249,44 @@ struct Core {
     gps_innovation_ne_m: Vector2<f64>,
     ratios: Ratios,
     counters: Counters,
+}
+
+/// A disturbed field's excesses over the Earth's, in body axes and in NED, since they began to
+/// be one vector in body axes.
+#[derive(Debug, Clone, Copy, Default)]
+struct OffsetCandidate {
+    /// Sums of the excesses (sensor units) and of their squared lengths, body and NED; their
+    /// count; the angle turned meanwhile (rad).
+    sum_body: Vector3<f64>,
+    sq_body: f64,
+    sum_ned: Vector3<f64>,
+    sq_ned: f64,
+    n: u32,
+    turned_rad: f64,
+}
+
+impl OffsetCandidate {
+    fn take(&mut self, body: Vector3<f64>, ned: Vector3<f64>, turned_rad: f64) {
+        self.sum_body += body;
+        self.sq_body += body.norm_squared();
+        self.sum_ned += ned;
+        self.sq_ned += ned.norm_squared();
+        self.n += 1;
+        self.turned_rad += turned_rad;
+    }
+
+    fn mean_body(&self) -> Vector3<f64> {
+        self.sum_body / f64::from(self.n.max(1))
+    }
+
+    /// Mean squared distance from the mean, body axes and NED.
+    fn scatter(&self) -> (f64, f64) {
+        let n = f64::from(self.n.max(1));
+        (
+            (self.sq_body / n - (self.sum_body / n).norm_squared()).max(0.0),
+            (self.sq_ned / n - (self.sum_ned / n).norm_squared()).max(0.0),
+        )
+    }
 }
 
 /// The Kalman filter. See the module documentation.
@@ -247,6 +329,7 @@ impl KalmanFilter {
                 speed_scale: 1.0,
                 depth_m: 0.0,
                 depth_var_m2: 100.0,
+                mag_bias_body: Vector3::zeros(),
             },
             p: Mat::zeros(),
             p_pending_s: 0.0,
@@ -267,6 +350,9 @@ impl KalmanFilter {
             mag_window_t_s: None,
             mag_check: MagFieldCheck::default(),
             hard_iron: HardIron::default(),
+            mag_bias_prior_var: 0.0,
+            mag_field_norm: 0.0,
+            mag_offset: None,
             rest: RestDetector::default(),
             rest_t_s: None,
             gps_rejected_since: None,
@@ -306,6 +392,10 @@ impl KalmanFilter {
         c.x.speed_scale = s.speed_scale;
         c.x.depth_m = s.depth_m;
         c.x.depth_var_m2 = DEPTH_SD_M * DEPTH_SD_M;
+        if f.cfg.kalman.mag_bias {
+            // Its covariance opens when the disturbance check has a reference strength.
+            c.x.mag_bias_body = s.mag_hard_iron_body;
+        }
         c.align.done = s.aligned;
         c.heading_known = s.aligned;
         c.frame = s.origin.map(LocalFrame::new).or(c.frame);
@@ -375,6 +465,9 @@ impl KalmanFilter {
         ];
         for (i, sd) in d {
             p[(i, i)] = sd * sd;
+        }
+        for i in 0..3 {
+            p[(MB + i, MB + i)] = self.core.mag_bias_prior_var;
         }
         p
     }
@@ -537,20 +630,43 @@ impl KalmanFilter {
         if k.speed_scale_sd > 0.0 {
             q[SC] = SCALE_RW * SCALE_RW * dt;
         }
+        let prior_var = c.mag_bias_prior_var;
+        if prior_var > 0.0 {
+            // A random walk in proportion to the field (SANS_KF_MAGB_RW), the variance held at
+            // most at the prior's: an offset never seen corrected is as unknown as at the start.
+            let rw2 = k.mag_bias_rw_per_sqrt_s.powi(2) * prior_var / k.mag_bias_sd.powi(2);
+            for i in 0..3 {
+                let j = MB + i;
+                q[j] = (rw2 * dt).min((prior_var - c.p[(j, j)]).max(0.0));
+            }
+        }
         c.p = phi * c.p * phi.transpose() + Mat::from_diagonal(&q);
+    }
+
+    /// The states a measurement other than a GPS fix may correct: all but the current, the
+    /// water-speed scale and the GPS error while there is no GPS ([`GPS_ONLY_STATES`]).
+    fn free_states(&self) -> u32 {
+        if self.live(Sensor::Gps) {
+            ALL_STATES
+        } else {
+            ALL_STATES & !GPS_ONLY_STATES
+        }
     }
 
     // ----- the update -----
 
     /// Fuses a measurement of M values: innovation ν = z − h(x), its Jacobian H and noise R.
     /// Gated per axis (ν_i² ≤ gate² · S_ii); `Err(ratio)` when rejected, `Ok(ratio)` when
-    /// fused, the ratio being the largest ν_i² / (gate² · S_ii).
+    /// fused, the ratio being the largest ν_i² / (gate² · S_ii). Only the states of `free` (bit
+    /// i: error state i) are corrected; the others are consider states (Schmidt): their rows of
+    /// the gain are zero, and the Joseph form keeps P the covariance of that gain.
     fn fuse<const M: usize>(
         &mut self,
         nu: SVector<f64, M>,
         h: SMatrix<f64, M, N>,
         r: SMatrix<f64, M, M>,
         gated: bool,
+        free: u32,
     ) -> Result<f64, f64> {
         self.propagate_covariance();
         let c = &mut self.core;
@@ -566,7 +682,12 @@ impl KalmanFilter {
         let Some(s_inv) = s.try_inverse() else {
             return Err(f64::INFINITY);
         };
-        let kg = pht * s_inv;
+        let mut kg = pht * s_inv;
+        if free != ALL_STATES {
+            for i in (0..N).filter(|i| free & (1 << i) == 0) {
+                kg.row_mut(i).fill(0.0);
+            }
+        }
         let dx = kg * nu;
         // Joseph form: stays symmetric and positive whatever the rounding.
         let ikh = Mat::identity() - kg * h;
@@ -595,6 +716,18 @@ impl KalmanFilter {
         if n > self.cfg.current_max_m_s {
             x.cur_ne_m_s *= self.cfg.current_max_m_s / n;
         }
+        x.mag_bias_body += Vector3::new(dx[MB], dx[MB + 1], dx[MB + 2]);
+        self.bound_mag_bias();
+    }
+
+    /// Holds the hard-iron offset within [`MAG_BIAS_BOUND`] times the field's strength.
+    fn bound_mag_bias(&mut self) {
+        let bound = MAG_BIAS_BOUND * self.core.mag_field_norm;
+        let b = &mut self.core.x.mag_bias_body;
+        let n = b.norm();
+        if bound > 0.0 && n > bound {
+            *b *= bound / n;
+        }
     }
 
     /// Yaw (rad, ZYX) of the nominal attitude, and its Jacobian with respect to δθ.
@@ -620,7 +753,8 @@ impl KalmanFilter {
         h[(1, VEL + 1)] = 1.0;
         let sd = self.cfg.kalman.still_sd_m_s;
         let nu = -self.core.x.vel_ne_m_s;
-        let _ = self.fuse(nu, h, Matrix2::identity() * (sd * sd), false);
+        let free = self.free_states();
+        let _ = self.fuse(nu, h, Matrix2::identity() * (sd * sd), false, free);
     }
 
     /// A heading innovation `nu_rad` (measured − estimated, rad), its Jacobian with respect to
@@ -650,7 +784,8 @@ impl KalmanFilter {
             }
         });
         let r = SMatrix::<f64, 1, 1>::new(sd_rad * sd_rad);
-        match self.fuse(SVector::<f64, 1>::new(nu_rad), h, r, true) {
+        let free = self.free_states();
+        match self.fuse(SVector::<f64, 1>::new(nu_rad), h, r, true, free) {
             Ok(ratio) => {
                 self.core.ratios.heading = ratio;
                 self.core.heading_rejected_since = None;
@@ -692,9 +827,16 @@ impl KalmanFilter {
 
     /// A magnetometer sample: turned to NED with the current attitude and averaged over
     /// [`COV_STEP_S`] (a MEMS magnetometer's noise is a few degrees of heading per sample at
-    /// hundreds of hertz), then fused as a heading.
+    /// hundreds of hertz), less the hard-iron offset, then fused whole ([`Self::fuse_field`],
+    /// SANS_KF_MAGB = 1) or as a heading (SANS_KF_MAGB = 0).
     fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
-        let field = field_body - self.core.hard_iron.offset_body;
+        let states = self.cfg.kalman.mag_bias;
+        let offset = if states {
+            self.core.x.mag_bias_body
+        } else {
+            self.core.hard_iron.offset_body
+        };
+        let field = field_body - offset;
         let norm = field.norm();
         if norm <= 0.0 {
             return Err(Rejection::Absurd);
@@ -728,14 +870,20 @@ impl KalmanFilter {
             .imu
             .map_or(0.0, |h| (h.value.gyro_rad_s - c.x.bias_rad_s).norm());
         // The hard-iron offset: what the raw field has beyond the reference, in body axes.
-        if let Some((n0, d0)) = c.mag_check.reference() {
+        if let (Some((n0, d0)), false) = (c.mag_check.reference(), states) {
             let reference = reference_field_ned(n0, d0, c.decl.rad);
             let tau = self.cfg.mag_hard_iron_tau_s;
             c.hard_iron.update(&field_body, &c.x.q, &reference, dt, tau);
         }
         // A disturbed field (a magnet, a motor, steel nearby) differs in strength or dip from
-        // the Earth's as learnt; it is not used, and the heading coasts on the gyros.
-        if c.mag_check.check(t_s, norm, dip, rate, &self.cfg) == MagVerdict::Disturbed {
+        // the Earth's as learnt; it is not used, and the heading coasts on the gyros. With the
+        // offset a state, what is judged is the field less the offset learnt.
+        let verdict = c.mag_check.check(t_s, norm, dip, rate, &self.cfg);
+        if states {
+            return self.fuse_field(t_s, m_n, norm, dip, dt, rate, verdict);
+        }
+        let c = &mut self.core;
+        if verdict == MagVerdict::Disturbed {
             // Nor is a heading reset to be based on it: a heading must stay away in a field
             // believable all along (a magnet that comes and goes would otherwise pass the
             // check now and then with a wrong heading, and after SANS_KF_RESET_S take it).
@@ -753,6 +901,139 @@ impl KalmanFilter {
         Ok(())
     }
 
+    /// A 20 ms window of the magnetometer with the offset as states (SANS_KF_MAGB): `field_ned`
+    /// the mean of the samples less the offset, turned to NED, of strength `norm` and dip
+    /// `dip_rad`, over `dt_s`, the body turning at `rate_rad_s`, judged `verdict`.
+    ///
+    /// A field judged the Earth's is fused whole: ν = field − reference (NED), with
+    /// ν ≈ [m]×·δθ + R·δb for an attitude error δθ and an offset error δb (body axes, R body →
+    /// NED), noise SANS_KF_HDG_SD × the horizontal strength per axis (the heading's weight is
+    /// the heading-only fusion's); only the yaw, the gyro biases and the offset are corrected.
+    /// A disturbed field is not fused; its excess over the Earth's in body axes is proven as a
+    /// new offset fixed to the body ([`Self::prove_offset`]).
+    #[allow(clippy::too_many_arguments)]
+    fn fuse_field(
+        &mut self,
+        t_s: f64,
+        field_ned: Vector3<f64>,
+        norm: f64,
+        dip_rad: f64,
+        dt_s: f64,
+        rate_rad_s: f64,
+        verdict: MagVerdict,
+    ) -> Result<(), Rejection> {
+        let Some((n0, d0)) = self.core.mag_check.reference() else {
+            return Err(Rejection::MagDisturbed);
+        };
+        let k = self.cfg.kalman;
+        if self.core.mag_bias_prior_var == 0.0 && k.mag_bias_sd > 0.0 {
+            // The first reference: the offset's covariance opens, in proportion to the field.
+            let var = (k.mag_bias_sd * n0).powi(2);
+            self.core.mag_bias_prior_var = var;
+            self.core.mag_field_norm = n0;
+            for i in 0..3 {
+                self.core.p[(MB + i, MB + i)] = var;
+            }
+        }
+        let m_ref = reference_field_ned(n0, d0, self.core.decl.rad);
+        let r_nb = self.core.x.q.to_rotation_matrix().into_inner();
+        if verdict == MagVerdict::Disturbed {
+            // Nor is a heading reset to be based on it (see take_magnetometer).
+            self.core.heading_rejected_since = None;
+            // What the raw field has beyond the Earth's, NED and body axes.
+            let excess_ned = field_ned - m_ref + r_nb * self.core.x.mag_bias_body;
+            let excess_body = r_nb.transpose() * excess_ned;
+            let tol = self.cfg.mag_norm_tol * n0;
+            self.prove_offset(excess_body, excess_ned, rate_rad_s * dt_s, tol);
+            return Err(Rejection::MagDisturbed);
+        }
+        self.core.mag_offset = None;
+        // Magnetic north as the current attitude sees it lies at the declination east of true
+        // north with the right heading: the heading innovation, for the first heading, a reset
+        // and the reports.
+        let nu_heading = wrap_pi(self.core.decl.rad - field_ned.y.atan2(field_ned.x));
+        let sd_heading = k.heading_sd_rad;
+        self.core.compass_innovation_rad = nu_heading;
+        if let Some((yaw, _)) = self.yaw_and_jacobian() {
+            self.core.compass_heading_rad = Some(wrap_2pi(yaw + nu_heading));
+        }
+        if !self.core.heading_known {
+            self.turn_yaw(nu_heading, sd_heading);
+            return Ok(());
+        }
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h.fixed_view_mut::<3, 3>(0, TH).copy_from(&skew(&m_ref));
+        h.fixed_view_mut::<3, 3>(0, MB).copy_from(&r_nb);
+        let sd = (sd_heading * n0 * d0.cos()).max(1e-9);
+        let r = Matrix3::identity() * (sd * sd);
+        match self.fuse(field_ned - m_ref, h, r, true, MAG_STATES) {
+            Ok(ratio) => {
+                self.core.ratios.heading = ratio;
+                self.core.heading_rejected_since = None;
+                self.core.mag_check.learn(norm, dip_rad, dt_s);
+                Ok(())
+            }
+            Err(ratio) => {
+                self.core.ratios.heading = ratio;
+                let since = *self.core.heading_rejected_since.get_or_insert(t_s);
+                if t_s - since >= k.reset_after_s {
+                    // Away for too long in a believable field: the attitude drifted.
+                    self.turn_yaw(nu_heading, sd_heading);
+                    self.core.heading_rejected_since = None;
+                    self.core.counters.resets += 1;
+                    return Ok(());
+                }
+                Err(Rejection::Outlier)
+            }
+        }
+    }
+
+    /// Takes a disturbed field's excess over the Earth's, `excess_body` (body axes, sensor
+    /// units) and `excess_ned` (the same in NED), the body having turned `turned_rad` since the
+    /// last. While the excesses stay within `tol` of their mean in body axes they are one
+    /// candidate. Once the body has turned SANS_KF_MAGB_TURN with it, it is judged: an offset
+    /// fixed to the body (a magnet on the sensor) when its scatter in body axes is both within
+    /// `tol` and well below its scatter in NED ([`MAG_OFFSET_SCATTER_RATIO`]); it then becomes
+    /// the offset states, with a covariance of (tol/3)² per axis. Anything else (a field fixed
+    /// in the world, an attitude error) starts the candidate over, and the offset learnt before
+    /// is kept for when the disturbance goes away.
+    fn prove_offset(
+        &mut self,
+        excess_body: Vector3<f64>,
+        excess_ned: Vector3<f64>,
+        turned_rad: f64,
+        tol: f64,
+    ) {
+        let turn = self.cfg.kalman.mag_offset_turn_rad;
+        if self.core.mag_bias_prior_var == 0.0 || turn <= 0.0 {
+            return;
+        }
+        let c = self.core.mag_offset.get_or_insert_with(Default::default);
+        if c.n > 0 && (excess_body - c.mean_body()).norm() > tol {
+            *c = OffsetCandidate::default();
+        }
+        c.take(excess_body, excess_ned, turned_rad);
+        if c.n < MAG_OFFSET_MIN_WINDOWS || c.turned_rad < turn {
+            return;
+        }
+        let (body, ned) = c.scatter();
+        let offset = c.mean_body();
+        self.core.mag_offset = None;
+        if body > tol * tol || body > MAG_OFFSET_SCATTER_RATIO * ned {
+            return;
+        }
+        self.propagate_covariance();
+        self.core.x.mag_bias_body = offset;
+        self.bound_mag_bias();
+        let p = &mut self.core.p;
+        for i in MB..MB + 3 {
+            p.row_mut(i).fill(0.0);
+            p.column_mut(i).fill(0.0);
+            p[(i, i)] = (tol / 3.0).powi(2);
+        }
+        self.core.counters.resets += 1;
+    }
+
     /// At rest the mean gyro rate (`rate_rad_s`, body axes) is the bias: fused as a
     /// measurement of the bias states, at most every [`COV_STEP_S`].
     fn fuse_rest(&mut self, t_s: f64, rate_rad_s: Vector3<f64>) {
@@ -767,7 +1048,8 @@ impl KalmanFilter {
         let nu = rate_rad_s - self.core.x.bias_rad_s;
         let sd = self.cfg.kalman.rest_bias_sd_rad_s;
         let r = Matrix3::identity() * (sd * sd);
-        let _ = self.fuse(nu, h, r, false);
+        let free = self.free_states();
+        let _ = self.fuse(nu, h, r, false, free);
     }
 
     fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
@@ -817,6 +1099,17 @@ impl KalmanFilter {
         h[(0, TH + 2)] = d_perp.dot(&w) / k;
         h[(0, SC)] = -u_pred / s;
         h[(1, TH + 2)] = -d.dot(&w);
+        let free = self.free_states();
+        if free & GPS_ONLY_STATES == 0 && self.core.gps_fixes_used == 0 {
+            // No GPS yet: the current is only its prior (0 ± a few knots) and the scale 1; they
+            // are held and taken as known here. As consider states their prior's uncertainty
+            // would leave the water speed almost no weight against the drifting inertial
+            // velocity. Once GPS has taught them, they stay consider states through an outage,
+            // and their uncertainty reaches the position's (the 1σ stays honest on a dive).
+            for j in [CUR, CUR + 1, SC] {
+                h.column_mut(j).fill(0.0);
+            }
+        }
         let kf = &self.cfg.kalman;
         // A paddle wheel stalls below about 0.25 m/s: a low reading says little.
         let along = if u < STALL_SPEED_M_S {
@@ -825,7 +1118,7 @@ impl KalmanFilter {
             kf.speed_sd_m_s
         };
         let r = Matrix2::new(along * along, 0.0, 0.0, kf.slip_sd_m_s * kf.slip_sd_m_s);
-        let fused = self.fuse(nu, h, r, true);
+        let fused = self.fuse(nu, h, r, true, free);
         self.core.ratios.speed = fused.unwrap_or_else(|ratio| ratio);
         match (verdict, fused) {
             (LogVerdict::Frozen { .. }, _) => Err(Rejection::Stuck),
@@ -880,7 +1173,7 @@ impl KalmanFilter {
             h[(i, BP + i)] = 1.0;
         }
         let r = Matrix2::identity() * (sd * sd);
-        match self.fuse(nu, h, r, true) {
+        match self.fuse(nu, h, r, true, ALL_STATES) {
             Ok(ratio) => {
                 self.core.ratios.gps = ratio;
                 self.core.gps_rejected_since = None;
@@ -1302,7 +1595,11 @@ impl Estimator for KalmanFilter {
             current_ne_m_s: x.cur_ne_m_s,
             speed_scale: x.speed_scale,
             gyro_bias_rad_s: x.bias_rad_s,
-            mag_hard_iron_body: c.hard_iron.offset_body,
+            mag_hard_iron_body: if self.cfg.kalman.mag_bias {
+                x.mag_bias_body
+            } else {
+                c.hard_iron.offset_body
+            },
             declination_rad: c.decl.rad,
             aligned: c.align.done,
             gps_fixes_used: c.gps_fixes_used,

@@ -60,6 +60,15 @@ pub struct KalmanConfig {
     /// At rest (see [`common::RestDetector`]) the mean gyro rate is fused as the biases with
     /// this 1σ per axis, rad/s, every 20 ms.
     pub rest_bias_sd_rad_s: f64,
+    /// The magnetometer's hard-iron offset is estimated as three body-axis states.
+    pub mag_bias: bool,
+    /// Its prior 1σ per axis, and its random walk per √s, as fractions of the Earth's field
+    /// strength (the reference of the disturbance check).
+    pub mag_bias_sd: f64,
+    pub mag_bias_rw_per_sqrt_s: f64,
+    /// A disturbed field's excess that stays one vector in body axes while the body turns this
+    /// much is a new offset, rad (0: never).
+    pub mag_offset_turn_rad: f64,
 }
 
 /// How the magnetic declination is found.
@@ -168,6 +177,10 @@ impl FilterConfig {
                 still_sd_m_s: p.get("SANS_KF_STILL_SD"),
                 speed_scale_sd: p.get("SANS_KF_SCALE_SD"),
                 rest_bias_sd_rad_s: p.get("SANS_KF_REST_SD").to_radians(),
+                mag_bias: p.get("SANS_KF_MAGB") != 0.0,
+                mag_bias_sd: p.get("SANS_KF_MAGB_SD") / 100.0,
+                mag_bias_rw_per_sqrt_s: p.get("SANS_KF_MAGB_RW") / 100.0,
+                mag_offset_turn_rad: p.get("SANS_KF_MAGB_TURN").to_radians(),
             },
             k1_per_s: p.get("SANS_K1"),
             k2_per_s: p.get("SANS_K2"),
@@ -396,8 +409,8 @@ pub struct NavState {
     pub speed_scale: f64,
     /// Estimated gyro biases (p, q, r), rad/s, body FRD.
     pub gyro_bias_rad_s: Vector3<f64>,
-    /// Estimated hard-iron offset of the magnetometer, body FRD, its units (µT on BROAD);
-    /// zero unless SANS_MAG_HI_TAU > 0.
+    /// Estimated hard-iron offset of the magnetometer, body FRD, its units (µT on BROAD): the
+    /// Kalman filter's states (SANS_KF_MAGB), else the SANS_MAG_HI_TAU low-pass (zero when 0).
     pub mag_hard_iron_body: Vector3<f64>,
     /// Declination in use, rad, east positive.
     pub declination_rad: f64,

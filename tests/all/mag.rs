@@ -296,3 +296,44 @@ fn rest_detected_from_the_imu_learns_a_bias_that_moved_after_the_calibration() {
     let err = (s.gyro_bias_rad_s - bias(60.0)).norm().to_degrees();
     assert!(err > 0.3, "learnt {err:.4} °/s without a speed reference");
 }
+
+#[test]
+fn kalman_offset_states_prove_a_magnet_fixed_to_the_board_and_never_a_magnet_nearby() {
+    // SANS_KF_MAGB with its defaults (the low-pass SANS_MAG_HI_TAU off): a magnet fixed to the
+    // board from 40 s on is disturbed at first, turns with the body, is proven a new offset
+    // and becomes the states; the corrected field is then fused.
+    let mut run = Run::new(FilterKind::Kalman);
+    run.motion = Motion::Tumble;
+    run.duration_s = 240.0;
+    run.magnet = magnet_on_board;
+    let mut worst_late = 0.0f64;
+    let mut resets_40 = 0;
+    let s = run.go(&mut |s, truth| {
+        if s.t_s < 40.0 {
+            resets_40 = s.counters.resets;
+        }
+        if s.t_s > 120.0 {
+            worst_late = worst_late.max(heading_err_deg(s, truth).abs());
+        }
+    });
+    let err = (s.mag_hard_iron_body - Vector3::new(8.0, -5.0, 6.0)).norm();
+    eprintln!(
+        "offset {:.2?} µT ({err:.3} off), heading within {worst_late:.3}° after 120 s, resets {}",
+        s.mag_hard_iron_body,
+        s.counters.resets - resets_40
+    );
+    assert!(err < 1.0, "offset {:?}", s.mag_hard_iron_body);
+    assert!(worst_late < 1.0, "heading {worst_late:.2}° off after 120 s");
+    assert!(s.counters.resets > resets_40, "no offset was proven");
+
+    // A magnet nearby (fixed in the world, see magnet_nearby) is never taken as an offset.
+    let mut run = Run::new(FilterKind::Kalman);
+    run.magnet = magnet_nearby;
+    let mut largest = 0.0f64;
+    run.go(&mut |s, _| largest = largest.max(s.mag_hard_iron_body.norm()));
+    eprintln!("nearby magnet: offset at most {largest:.4} µT");
+    assert!(
+        largest < 0.1,
+        "a world-fixed magnet learnt as {largest:.3} µT"
+    );
+}

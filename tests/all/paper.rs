@@ -342,3 +342,41 @@ fn auv_survey_one_hour_gps_only_at_surfacings_horizontal_rms_within_10_m() {
         );
     }
 }
+
+/// End errors (m) of both filters, the same seed, on golf-cart-dr with GPS withheld throughout.
+fn dead_reckoning_end_m(seed: u64) -> (f64, f64) {
+    let end = |filter: f64| {
+        let rows = dead_reckoning(seed, &[("SANS_FILTER", filter)]);
+        rows.last().expect("rows").horizontal_error_m()
+    };
+    (end(0.0), end(1.0))
+}
+
+#[test]
+fn fig18_the_kalman_filter_ends_dead_reckoning_no_further_off_than_the_papers_filter() {
+    // Issue 16, item 5. Without GPS the current and the water-speed scale are unobservable:
+    // the Kalman filter corrects them only with GPS (consider states otherwise), as the
+    // paper's filter learns its current only from fixes. Before that change it took a wheel's
+    // lag on the start for a current of 0.06 m/s and carried it through the outage (seeds
+    // 1–8: mean end error 10.5 m against the complementary filter's 7.5 m; now 4.2 m, every
+    // seed below the complementary filter's).
+    let (mut comp, mut kalman) = (Vec::new(), Vec::new());
+    for seed in 1..=8 {
+        let (c, k) = dead_reckoning_end_m(seed);
+        eprintln!("seed {seed}: end error complementary {c:.2} m, Kalman {k:.2} m");
+        assert!(
+            k <= c,
+            "seed {seed}: Kalman {k:.2} m, complementary {c:.2} m"
+        );
+        comp.push(c);
+        kalman.push(k);
+    }
+    let (c, k) = (mean(&comp), mean(&kalman));
+    eprintln!("mean end error: complementary {c:.2} m, Kalman {k:.2} m");
+    assert!(k <= c, "Kalman {k:.2} m against complementary {c:.2} m");
+    assert!(
+        max(kalman.iter().copied()) <= 10.0,
+        "Kalman worst end error {:.2} m",
+        max(kalman.iter().copied())
+    );
+}
