@@ -306,6 +306,26 @@ pub struct KalmanFilter {
     instant_base: Option<(Core, usize)>,
 }
 
+/// A sparse N×N matrix: its nonzero entries (row, column, value).
+#[derive(Default)]
+struct Sparse {
+    entries: [(usize, usize, f64); 32],
+    n: usize,
+}
+
+impl Sparse {
+    fn push(&mut self, row: usize, col: usize, v: f64) {
+        if v != 0.0 {
+            self.entries[self.n] = (row, col, v);
+            self.n += 1;
+        }
+    }
+
+    fn entries(&self) -> &[(usize, usize, f64)] {
+        &self.entries[..self.n]
+    }
+}
+
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
@@ -587,26 +607,33 @@ impl KalmanFilter {
         let imu = c
             .imu
             .filter(|h| c.t_s.is_some_and(|t| t - h.t_s <= IMU_HOLD_S * 2.0));
-        let mut phi = Mat::identity();
+        // Φ = I + F with F sparse (at most 24 entries): Φ P Φᵀ = A + A Fᵀ with A = P + F P,
+        // a few rows and columns instead of two dense 18×18 products.
+        let mut f = Sparse::default();
         if let Some(h) = imu {
             // δθ̇ = −R δb; δv̇ = −[f_n]× δθ (north and east rows).
-            phi.fixed_view_mut::<3, 3>(TH, BG).copy_from(&(-r * dt));
             let f_n = r * h.value.accel_m_s2;
             let fx = -skew(&f_n) * dt;
-            phi.fixed_view_mut::<2, 3>(VEL, TH)
-                .copy_from(&fx.fixed_view::<2, 3>(0, 0));
+            for i in 0..3 {
+                for j in 0..3 {
+                    f.push(TH + i, BG + j, -r[(i, j)] * dt);
+                }
+                for j in 0..2 {
+                    f.push(VEL + j, TH + i, fx[(j, i)]);
+                }
+            }
         }
-        phi[(POS, VEL)] = dt;
-        phi[(POS + 1, VEL + 1)] = dt;
+        f.push(POS, VEL, dt);
+        f.push(POS + 1, VEL + 1, dt);
         let cur = (-dt / k.current_tau_s).exp();
         let gb = (-dt / GYRO_BIAS_TAU_S).exp();
         let gpsb = (-dt / k.gps_bias_tau_s).exp();
         for i in 0..2 {
-            phi[(CUR + i, CUR + i)] = cur;
-            phi[(BP + i, BP + i)] = gpsb;
+            f.push(CUR + i, CUR + i, cur - 1.0);
+            f.push(BP + i, BP + i, gpsb - 1.0);
         }
         for i in 0..3 {
-            phi[(BG + i, BG + i)] = gb;
+            f.push(BG + i, BG + i, gb - 1.0);
         }
         let mut q = SVector::<f64, N>::zeros();
         let vel_rw = if imu.is_some() {
@@ -640,7 +667,19 @@ impl KalmanFilter {
                 q[j] = (rw2 * dt).min((prior_var - c.p[(j, j)]).max(0.0));
             }
         }
-        c.p = phi * c.p * phi.transpose() + Mat::from_diagonal(&q);
+        let mut a = c.p;
+        for &(i, j, v) in f.entries() {
+            for col in 0..N {
+                a[(i, col)] += v * c.p[(j, col)];
+            }
+        }
+        let mut p = a;
+        for &(i, j, v) in f.entries() {
+            for row in 0..N {
+                p[(row, i)] += v * a[(row, j)];
+            }
+        }
+        c.p = p + Mat::from_diagonal(&q);
     }
 
     /// The states a measurement other than a GPS fix may correct: all but the current, the
@@ -689,9 +728,12 @@ impl KalmanFilter {
             }
         }
         let dx = kg * nu;
-        // Joseph form: stays symmetric and positive whatever the rounding.
-        let ikh = Mat::identity() - kg * h;
-        c.p = ikh * c.p * ikh.transpose() + kg * r * kg.transpose();
+        // The Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ, right for any gain (the consider
+        // states' rows are zero), expanded: P − K (PHᵀ)ᵀ − PHᵀ Kᵀ + K S Kᵀ, products of N×M
+        // and M×N instead of N×N; symmetrised against the rounding.
+        let kpht = kg * pht.transpose();
+        let ks = kg * s;
+        c.p = c.p - kpht - kpht.transpose() + ks * kg.transpose();
         c.p = 0.5 * (c.p + c.p.transpose());
         if self.cfg.kalman.speed_scale_sd <= 0.0 {
             c.p.row_mut(SC).fill(0.0);
