@@ -389,3 +389,59 @@ fn replay_format_broad_refuses_bad_files_with_one_line_naming_the_place() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("GPS"));
 }
+
+/// Issue 16's targets for the Kalman filter on the nine shared trials, with causal VQF's
+/// total RMSE on each (vqf 2.1.2, defaults, as measured for the issue): the mean at most VQF
+/// offline's 2.34°, and no trial more than 2° worse than causal VQF. The Kalman filter's noises
+/// were chosen on 01, 07, 28 and 32 only (docs/kalman-accuracy.md); the others are reported.
+#[test]
+fn kalman_filter_on_the_nine_trials_reaches_vqf_offline_and_stays_within_2_deg_of_causal_vqf() {
+    const NINE: [(&str, f64); 9] = [
+        ("01_undisturbed_slow_rotation_A", 1.986),
+        ("06_undisturbed_fast_rotation_A", 4.034),
+        ("07_undisturbed_fast_rotation_B", 1.755),
+        ("16_undisturbed_fast_translation_B", 0.742),
+        ("26_disturbed_phone_vibration_A", 1.754),
+        ("28_disturbed_stationary_magnet_A", 4.042),
+        ("30_disturbed_stationary_magnet_C", 2.574),
+        ("32_disturbed_attached_magnet_1cm", 7.673),
+        ("35_disturbed_attached_magnet_4cm", 1.086),
+    ];
+    let totals: Vec<f64> = std::thread::scope(|s| {
+        let handles: Vec<_> = NINE
+            .chunks(5)
+            .map(|chunk| {
+                s.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|(name, _)| {
+                            let trial = broad::read(&trial_path(name)).expect("the trial reads");
+                            let mut p = Params::default();
+                            for (n, v) in broad::DEFAULT_PARAMS {
+                                p.set(n, v).unwrap();
+                            }
+                            p.set("SANS_FILTER", 1.0).unwrap();
+                            let q_es = broad::replay(&trial, &p);
+                            trial.rmse(&q_es).expect("movement with truth").total_deg
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    for ((name, vqf), total) in NINE.iter().zip(&totals) {
+        eprintln!("{}: Kalman {total:.3}°, causal VQF {vqf:.3}°", &name[..2]);
+        assert!(
+            *total <= vqf + 2.0,
+            "{name}: {total:.3}° against causal VQF's {vqf:.3}°"
+        );
+    }
+    let mean = totals.iter().sum::<f64>() / 9.0;
+    eprintln!("Kalman mean total RMSE over the nine trials {mean:.3}°");
+    // Measured: 2.066°.
+    assert!(mean <= 2.34, "mean {mean:.3}° above VQF offline's 2.34°");
+}
