@@ -169,7 +169,7 @@ const BASE: &[ParamDef] = &[
       "Kalman: 1-sigma per axis of the hard-iron offset before a disturbance proves a new one, in % of the Earth's field strength (small: a calibrated magnetometer, whose residual errors are not an offset the states could learn without taking the heading's information); bounded at twice the field (0 = not estimated)"),
     p("SANS_KF_MAGB_RW", 0.002, 0.0, 10.0, Real, "%/sqrt(s)",
       "Kalman: random walk of the hard-iron offset, % of the Earth's field strength per square-root second (its drift with temperature, a nearby part magnetised)"),
-    p("SANS_KF_MAGB_TURN", 90.0, 0.0, 3600.0, Real, "deg",
+    p("SANS_KF_MAGB_TRN", 90.0, 0.0, 3600.0, Real, "deg",
       "Kalman: a disturbed field whose excess over the Earth's stays one vector in body axes while the unit turns this much is a new hard-iron offset (a magnet fixed to the sensor), and becomes the offset states (0 = never)"),
     p("SANS_OUT_HZ", 10.0, 0.1, 100.0, Real, "Hz",
       "Rate of output rows of `sans sim`, `sans replay` and `sans run --out`"),

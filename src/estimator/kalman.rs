@@ -1033,7 +1033,7 @@ impl KalmanFilter {
     /// Takes a disturbed field's excess over the Earth's, `excess_body` (body axes, sensor
     /// units) and `excess_ned` (the same in NED), the body having turned `turned_rad` since the
     /// last. While the excesses stay within `tol` of their mean in body axes they are one
-    /// candidate. Once the body has turned SANS_KF_MAGB_TURN with it, it is judged: an offset
+    /// candidate. Once the body has turned SANS_KF_MAGB_TRN with it, it is judged: an offset
     /// fixed to the body (a magnet on the sensor) when its scatter in body axes is both within
     /// `tol` and well below its scatter in NED ([`MAG_OFFSET_SCATTER_RATIO`]); it then becomes
     /// the offset states, with a covariance of (tol/3)² per axis. Anything else (a field fixed

@@ -180,7 +180,7 @@ impl FilterConfig {
                 mag_bias: p.get("SANS_KF_MAGB") != 0.0,
                 mag_bias_sd: p.get("SANS_KF_MAGB_SD") / 100.0,
                 mag_bias_rw_per_sqrt_s: p.get("SANS_KF_MAGB_RW") / 100.0,
-                mag_offset_turn_rad: p.get("SANS_KF_MAGB_TURN").to_radians(),
+                mag_offset_turn_rad: p.get("SANS_KF_MAGB_TRN").to_radians(),
             },
             k1_per_s: p.get("SANS_K1"),
             k2_per_s: p.get("SANS_K2"),
