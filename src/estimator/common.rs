@@ -348,6 +348,10 @@ pub fn tilt_from_specific_force(f: &Vector3<f64>) -> (f64, f64) {
 /// 1–10 Hz (with some jitter). Longer intervals are a wheel's slow revolutions as the vehicle
 /// stops, and the zero that follows them its "no pulse" timeout, not a fouled log.
 const LOG_INTERVAL_MAX_S: f64 = 1.25;
+/// A reading of zero after one at or below this (m/s, about 1.5 kn) is a paddle wheel stalling
+/// as the vehicle slows (the sailing logs' wheels read 1.0–1.1 kn, then 0), not a fouled wheel,
+/// which stops at a speed where it turned freely.
+const LOG_STALL_MAX_M_S: f64 = 0.8;
 
 /// What to do with a water-speed reading, from [`StuckLog::check`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -366,6 +370,12 @@ pub enum LogVerdict {
 /// reading and below that reading plus the speed change the accelerometers measured since
 /// (along the heading), that marks a stuck log. A rise is never judged (a log starting up, a typed speed switched on),
 /// nor a zero that comes late, as a wheel's "no pulse for 2 s" does when the vehicle stops.
+/// Only with accelerometers: without them (a boat's instruments, the NMEA logs) nothing says
+/// the vehicle did not slow, and a drop is believed. Nor is a zero judged that follows a reading
+/// of at most [`LOG_STALL_MAX_M_S`]: that is a paddle wheel stalling as the boat slows (on
+/// `psaros33-2014-08-21` at 4088 s the log read 1.0 kn, then 0 while the boat drifted to rest,
+/// and the filter dead-reckoned on 1.0 kn for 250 s: 65 m off at the end of a 192 s window
+/// against plain dead reckoning's 12 m).
 /// While it stays stuck the filter dead-reckons on the last reading it believed: a survey
 /// vehicle holds its thrust, and the next GPS fix corrects what a change of speed meanwhile
 /// did. The first reading that differs from the stuck value is believed again (the wheel
@@ -384,6 +394,9 @@ pub struct StuckLog {
     dv_m_s: f64,
     /// The value the log is stuck on.
     stuck_m_s: Option<f64>,
+    /// The accelerometers have been carried since the last reading believed: without them
+    /// (a boat's instruments with no IMU) nothing says the vehicle did not slow.
+    accel_seen: bool,
 }
 
 impl StuckLog {
@@ -391,6 +404,7 @@ impl StuckLog {
     #[inline]
     pub fn carry(&mut self, dv_along_m_s: f64) {
         self.dv_m_s += dv_along_m_s;
+        self.accel_seen = true;
     }
 
     /// Judges `reading_m_s` at `t_s`. `speed_scale`: true speed = scale · reading;
@@ -414,8 +428,11 @@ impl StuckLog {
             // Below the last reading, and below what the accelerometers made of it since (a
             // wheel that has not turned yet as the vehicle sets off has not dropped).
             let predicted_m_s = hold_m_s + self.dv_m_s / speed_scale;
+            let stalled = reading_m_s == 0.0 && hold_m_s <= LOG_STALL_MAX_M_S;
             let dropped = self.stuck_m_s.is_none()
                 && aligned
+                && self.accel_seen
+                && !stalled
                 && jump_m_s > 0.0
                 && on_time
                 && hold_m_s.min(predicted_m_s) - reading_m_s > jump_m_s;
@@ -428,6 +445,7 @@ impl StuckLog {
         self.interval_s = self.good.map(|(t, _)| t_s - t);
         self.good = Some((t_s, reading_m_s));
         self.dv_m_s = 0.0;
+        self.accel_seen = false;
         LogVerdict::Use
     }
 
@@ -449,12 +467,38 @@ mod tests {
 
     const JUMP: f64 = 0.5;
 
-    /// Feeds readings at 1 Hz with no acceleration between them; the verdicts.
+    /// Feeds readings at 1 Hz with the accelerometers seeing no acceleration between them; the
+    /// verdicts.
     fn verdicts(readings: &[f64]) -> Vec<LogVerdict> {
         let mut log = StuckLog::default();
         (readings.iter().enumerate())
-            .map(|(i, &u)| log.check(i as f64, u, 1.0, JUMP, true))
+            .map(|(i, &u)| {
+                log.carry(0.0);
+                log.check(i as f64, u, 1.0, JUMP, true)
+            })
             .collect()
+    }
+
+    #[test]
+    fn a_wheel_stalling_as_a_boat_slows_or_a_drop_no_accelerometer_saw_is_believed() {
+        const KN: f64 = 1852.0 / 3600.0;
+        // psaros33-2014-08-21 at 4086–4090 s: the wheel reads 1.1, 1.0 kn, then 0 as the boat
+        // drifts to a stop (0.8 kn over the ground). With the accelerometers seeing nothing it
+        // is still a stall, not a fouled wheel: it was dead-reckoned on at 1 kn for 250 s.
+        let stall = [1.1 * KN, 1.0 * KN, 0.0, 0.0, 0.0];
+        assert!(verdicts(&stall).iter().all(|v| *v == LogVerdict::Use));
+        // The same drop from 3 kn, which a wheel turns freely at, is a stuck log...
+        let fouled = [3.0 * KN, 3.0 * KN, 0.0, 0.0];
+        let v = verdicts(&fouled);
+        assert_eq!(v[2], LogVerdict::Frozen { hold_m_s: 3.0 * KN });
+        assert_eq!(v[3], LogVerdict::Frozen { hold_m_s: 3.0 * KN });
+        // ...but only with accelerometers to say the vehicle did not slow: a boat's
+        // instruments without an IMU (the NMEA logs) stop just as well as they foul.
+        let mut log = StuckLog::default();
+        for (i, u) in fouled.iter().enumerate() {
+            assert_eq!(log.check(i as f64, *u, 1.0, JUMP, true), LogVerdict::Use);
+        }
+        assert!(!log.stuck());
     }
 
     #[test]
@@ -489,10 +533,19 @@ mod tests {
             assert_eq!(log.check(t, u, 1.0, JUMP, true), LogVerdict::Use, "t {t}");
         }
         // Nor a drop while calibrating, nor with SANS_LOG_JUMP = 0 (each after a rise to 3 m/s).
-        assert_eq!(log.check(7.5, 3.0, 1.0, JUMP, true), LogVerdict::Use);
-        assert_eq!(log.check(8.0, 0.0, 1.0, JUMP, false), LogVerdict::Use);
-        assert_eq!(log.check(8.5, 3.0, 1.0, JUMP, true), LogVerdict::Use);
-        assert_eq!(log.check(9.0, 0.0, 1.0, 0.0, true), LogVerdict::Use);
+        for (t, u, jump, aligned) in [
+            (7.5, 3.0, JUMP, true),
+            (8.0, 0.0, JUMP, false),
+            (8.5, 3.0, JUMP, true),
+            (9.0, 0.0, 0.0, true),
+        ] {
+            log.carry(0.0);
+            assert_eq!(
+                log.check(t, u, 1.0, jump, aligned),
+                LogVerdict::Use,
+                "t {t}"
+            );
+        }
     }
 
     #[test]

@@ -265,9 +265,9 @@ fn water_speed_stuck_at_zero_for_five_minutes_is_detected_and_dead_reckoned_thro
             "{name}: {held_stuck} readings held out"
         );
         assert_eq!(held_healthy, 0, "{name}: a stuck log shown healthy");
-        // Measured: 13.4 m (complementary) and 10.4 m (Kalman) against 11.5 m and 9.0 m with
-        // a working log; without the detector (SANS_LOG_JUMP = 0) the zeros are believed:
-        // 86.8 m and 198.6 m.
+        // Measured: 14.1 m (complementary, learning the log's calibration by default) and
+        // 10.4 m (Kalman) against 9.8 m and 9.0 m with a working log; without the detector
+        // (SANS_LOG_JUMP = 0) the zeros are believed: 202.3 m and 198.6 m.
         assert!(held < base + 5.0, "{name}: {held:.1} m with the log stuck");
         assert!(
             off > 3.0 * base,
@@ -310,13 +310,23 @@ fn a_working_log_is_never_judged_stuck_in_any_scenario_nor_the_sailing_log() {
     // would take for a stuck log, which is why the scenario turns it off.
     let typed = stuck("golf-cart", 0.0, 1, &[("SANS_LOG_JUMP", 0.5)]);
     assert!(typed > 0, "the typed speed's drop to 0 not judged");
-    let log = crate::common::data_file(crate::common::SAILING_LOG);
-    for (name, kind) in FILTERS {
-        let mut p = sans::params::Params::default();
-        p.set("SANS_FILTER", kind).unwrap();
-        let log = sans::replay::read_log(&log, &p, Default::default()).expect("the sailing log");
-        let out = sans::replay::replay(&log, &p, &[]).expect("it replays");
-        let n = out.last.counters.reasons[Rejection::Stuck as usize];
-        assert_eq!(n, 0, "sailing log, {name}");
+    // The four sailing logs: no IMU, so no accelerometers to tell a stuck wheel from a boat
+    // slowing, and their wheels stall below about 1 kn (psaros33-2014-08-21 read 1.0 kn, then 0
+    // at 4088 s as the boat drifted to rest: judged stuck, it was dead-reckoned on at 1.0 kn).
+    for file in [
+        "irene-2014-06-18",
+        "irene-2013-08-01",
+        "psaros33-2014-06-24",
+        "psaros33-2014-08-21",
+    ] {
+        let log = crate::common::data_file(&format!("nmea/{file}.nmea"));
+        for (name, kind) in FILTERS {
+            let mut p = sans::params::Params::default();
+            p.set("SANS_FILTER", kind).unwrap();
+            let log = sans::replay::read_log(&log, &p, Default::default()).expect("the log");
+            let out = sans::replay::replay(&log, &p, &[]).expect("it replays");
+            let n = out.last.counters.reasons[Rejection::Stuck as usize];
+            assert_eq!(n, 0, "{file}, {name}");
+        }
     }
 }
