@@ -105,3 +105,42 @@ fn a_log_10_percent_low_and_5_degrees_off_is_learnt_and_dead_reckons_10_minutes_
         "the paper's filter: {paper_err_m} m"
     );
 }
+
+#[test]
+fn a_speed_typed_in_is_never_dead_reckoned_through_the_log_calibration_even_with_it_on() {
+    use sans::offline::RunRequest;
+    // bench-current and golf-cart type a constant speed into the unit (the paper's Figs. 6-7
+    // and 13-17): no log, so its scale and a current cannot be told apart. With the log
+    // calibration on (the default outside the paper's scenarios), they run exactly as the
+    // paper's filter does: K4's current, the typed speed as it is. On bench-current the
+    // calibration took the typed 10 ft/s for a scale and a current and dead-reckoned 39.9 m off
+    // after 1 min instead of 2.4 m (`sans compare --scenarios bench-current --set SANS_LC_EN=1`
+    // on the code before the check).
+    for sc in ["bench-current", "golf-cart"] {
+        let run = |on: f64| crate::common::go(RunRequest::new(sc).seed(2).set("SANS_LC_EN", on));
+        let (on, off) = (run(1.0), run(0.0));
+        assert_eq!(on.rows.len(), off.rows.len(), "{sc}");
+        assert!(on.rows.len() > 1000, "{sc}: {} rows", on.rows.len());
+        for (a, b) in on.rows.iter().zip(&off.rows) {
+            let bits = |r: &sans::offline::Row| {
+                [r.pos_n_m, r.pos_e_m, r.cur_n_m_s, r.cur_e_m_s].map(f64::to_bits)
+            };
+            assert_eq!(bits(a), bits(b), "{sc} at {} s", a.t_s);
+        }
+    }
+}
+
+#[test]
+fn a_log_whose_readings_vary_is_dead_reckoned_through_its_calibration_by_default() {
+    // The boat of `sail` with the registry's defaults: the log calibration is on, and learns
+    // the scale 1/0.9 and the current before the outage (as with SANS_LC_EN = 1 set).
+    let mut p = Params::default();
+    p.set("SANS_DECL_AUTO", 0.0).unwrap();
+    let (err_m, learnt) = sail(&p, 3000, 2400);
+    eprintln!(
+        "defaults: scale {:.4}, after 10 min without GPS {err_m:.1} m",
+        learnt.speed_scale
+    );
+    assert!((learnt.speed_scale - 1.0 / 0.9).abs() < 0.01);
+    assert!(err_m < 5.0, "{err_m} m off after 10 min");
+}
