@@ -390,18 +390,11 @@ impl ComplementaryFilter {
 
         // Velocity through the water and position.
         let water_ne = if self.cfg.log_cal.enabled {
-            // The reading along the heading, through the learnt scale and heading offset once
-            // the log has shown itself a real one (K5's scale until then).
+            // The reading along the heading, through the learnt scale and heading offset.
             let read_ne = speed_read.map(|u| Vector2::new(u * cp * cy, u * cp * sy));
             let psi = c.euler_rad.z;
-            // The speed held for a stuck log is no reading to learn the log from.
-            let learn_ne = read_ne.filter(|_| !self.log.stuck());
-            self.logcal.integrate(dt, learn_ne, psi);
-            if self.logcal.varied() {
-                read_ne.map(|w| self.logcal.water_velocity_ne_m_s(w, psi))
-            } else {
-                speed.map(|u| Vector2::new(u * cp * cy, u * cp * sy))
-            }
+            self.logcal.integrate(dt, read_ne, psi);
+            read_ne.map(|w| self.logcal.water_velocity_ne_m_s(w, psi))
         } else {
             speed.map(|u| Vector2::new(u * cp * cy, u * cp * sy))
         };
@@ -630,10 +623,7 @@ impl ComplementaryFilter {
         };
         self.speed = Some(Held { t_s, value: u });
         match verdict {
-            LogVerdict::Use => {
-                self.logcal.observe_reading(reading_m_s);
-                Ok(())
-            }
+            LogVerdict::Use => Ok(()),
             LogVerdict::Frozen { .. } => Err(Rejection::Stuck),
         }
     }
@@ -684,23 +674,19 @@ impl ComplementaryFilter {
         let e = z - self.position_at(t_s);
         self.gps_innovation_ne_m = e;
         let speed_live = self.speed.is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
-        let learning = self.cfg.log_cal.enabled && speed_live;
-        if learning {
+        if self.cfg.log_cal.enabled && speed_live {
+            // The learnt calibration replaces K4 and K5: the current and the scale are its own.
             self.logcal.fix(&self.cfg.log_cal, t_s, z);
             self.logcal.clamp_current(self.cfg.current_max_m_s);
-        } else if self.cfg.log_cal.enabled {
-            // No water speed: what the log calibration learns does not apply; start afresh.
-            self.logcal.restart();
-            self.logcal.fix(&self.cfg.log_cal, t_s, z);
-        }
-        // A log still at rest is learnt from (it tells the current), but dead-reckoned on only
-        // once its readings have varied: a typed constant is left to K4 as in the paper.
-        if learning && self.logcal.varied() {
-            // The learnt calibration replaces K4 and K5: the current and the scale are its own.
             self.core.cur_ne_m_s = self.logcal.current_ne_m_s();
             self.core.speed_scale = self.logcal.scale();
         } else if let Some((t_last, _)) = self.last_fix {
             let dt = (t_s - t_last).max(0.05);
+            if self.cfg.log_cal.enabled {
+                // No water speed: what the log calibration learns does not apply; start afresh.
+                self.logcal.restart();
+                self.logcal.fix(&self.cfg.log_cal, t_s, z);
+            }
             if speed_live {
                 let u = self.speed.map_or(0.0, |h| h.value);
                 if self.cfg.k5 > 0.0 && u * self.core.speed_scale > SCALE_MIN_SPEED_M_S {

@@ -51,9 +51,6 @@ const LOGCAL_VEL_CORR_S: f64 = 1.0;
 /// freedom: 0.9999 quantile ≈ 18.4); a fix that jumped, or a tack's few seconds of turning,
 /// is not learnt from.
 const LOGCAL_GATE_CHI2: f64 = 18.4;
-/// Readings at or below this (m/s) do not count as the log varying: a wheel at rest reads 0,
-/// a typed speed is switched between 0 and its value.
-const LOGCAL_VARIED_MIN_M_S: f64 = 0.1;
 
 /// The learning's configuration (SANS_LC_*), SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -94,10 +91,6 @@ pub struct LogCalibration {
     /// Fixes learnt from, and fixes refused by the gate.
     pub updates: u64,
     pub gated: u64,
-    /// The last reading above [`LOGCAL_VARIED_MIN_M_S`], m/s (as read).
-    last_moving_reading_m_s: Option<f64>,
-    /// Two readings above it have differed: a real log, not a constant typed in.
-    varied: bool,
 }
 
 impl LogCalibration {
@@ -113,32 +106,7 @@ impl LogCalibration {
             last_fix: None,
             updates: 0,
             gated: 0,
-            last_moving_reading_m_s: None,
-            varied: false,
         }
-    }
-
-    /// Notes a water-speed reading believed (m/s, as read). A speed typed into the unit (the
-    /// paper's bench and first golf-cart runs) never varies while it is on: its scale and a
-    /// current cannot be told apart, and what K4 does with it is the paper's experiment, so the
-    /// calibration is dead-reckoned on only for a log whose moving readings have once differed
-    /// (it learns before that: a boat at its mooring, log at 0, tells it the current).
-    pub fn observe_reading(&mut self, reading_m_s: f64) {
-        if !(reading_m_s.is_finite() && reading_m_s > LOGCAL_VARIED_MIN_M_S) {
-            return;
-        }
-        if self
-            .last_moving_reading_m_s
-            .is_some_and(|prev| prev != reading_m_s)
-        {
-            self.varied = true;
-        }
-        self.last_moving_reading_m_s = Some(reading_m_s);
-    }
-
-    /// The log's readings have varied: it is a real log, whose calibration is dead-reckoned on.
-    pub fn varied(&self) -> bool {
-        self.varied
     }
 
     /// The log's scale: true speed through the water = scale · reading.
@@ -464,30 +432,5 @@ mod tests {
         }
         assert!(lc.fix(&c, 751.0, Vector2::new(1893.0 + 246.0, 0.0)));
         assert!(lc.scale() > 1.0, "{}", lc.scale());
-    }
-
-    #[test]
-    fn a_typed_constant_never_counts_as_a_varying_log_and_a_real_one_at_its_second_change_does() {
-        let mut lc = LogCalibration::new(&cfg());
-        // A typed speed: 0, then 3.54 m/s (golf-cart's 11.6 ft/s) at 10 Hz, then 0 again.
-        for k in 0..3000 {
-            lc.observe_reading(if (300..2700).contains(&k) {
-                3.5357
-            } else {
-                0.0
-            });
-        }
-        assert!(!lc.varied());
-        // A log at its mooring reads 0, a wheel's noise near 0 is no speed, a NaN is nothing.
-        for u in [0.0, 0.05, 0.08, f64::NAN, 0.0] {
-            lc.observe_reading(u);
-        }
-        assert!(!lc.varied());
-        // A real log: 3.2 kn, then 3.3 kn.
-        let mut lc = LogCalibration::new(&cfg());
-        lc.observe_reading(1.646);
-        assert!(!lc.varied());
-        lc.observe_reading(1.698);
-        assert!(lc.varied());
     }
 }

@@ -89,10 +89,6 @@ fn paper_gains(k2: f64, k4: f64) -> Vec<(&'static str, f64)> {
         // the receiver they have; the defaults are the sea's.
         ("SANS_KF_GPS_SD", 0.3),
         ("SANS_KF_GPSB_SD", 0.5),
-        // The paper's filter: its current is K4's, it has no log calibration (SANS_LC_EN, on by
-        // default for a real log). On land there is no current for it to learn, and on
-        // golf-cart-dr's few minutes it would take GPS wander for one.
-        ("SANS_LC_EN", 0.0),
     ]
 }
 

@@ -182,13 +182,8 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
     }
 }
 
-/// Since the complementary filter learns the log's calibration by default (SANS_LC_EN = 1,
-/// docs/sailing-logs.md), it dead-reckons auv-survey's dives better than the Kalman filter,
-/// which does not have that learning: measured 1.6 / 3.5 / 11.9 m against 2.9 / 8.0 / 21.8 m.
-/// Before, the Kalman filter was the better one at every horizon.
 #[test]
-fn compare_complementary_filter_with_its_log_calibration_beats_the_kalman_on_dead_reckoning_in_auv_survey(
-) {
+fn compare_kalman_filter_beats_the_complementary_on_dead_reckoning_in_auv_survey() {
     let all: Vec<(&str, f64, f64)> = ["DR 1 min m", "DR 3.2 min m", "DR 10 min m"]
         .into_iter()
         .map(|column| {
@@ -205,7 +200,7 @@ fn compare_complementary_filter_with_its_log_calibration_beats_the_kalman_on_dea
         .collect();
     eprintln!("{}", said.join("; "));
     // Every horizon said, whichever fails.
-    assert!(all.iter().all(|(_, kf, cf)| cf < kf), "{}", said.join("; "));
+    assert!(all.iter().all(|(_, kf, cf)| kf < cf), "{}", said.join("; "));
 }
 
 #[test]

@@ -73,12 +73,13 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// The figure on one shared log (`tests/data/nmea/NAME.nmea`), with the registry's
-/// defaults (no config): the median error at the end of back-to-back 192 s windows without GPS
-/// from 300 s, over plain dead reckoning's median (`sans replay LOG --dr-windows 192`).
+/// The figure on one shared log (`tests/data/nmea/NAME.nmea`), with the one
+/// surface-boat config: the median error at the end of back-to-back 192 s windows without GPS
+/// from 300 s, over plain dead reckoning's median (`sans replay LOG --config
+/// configs/sailing-log.toml --dr-windows 192`).
 fn dr_ratio_of_shared_log(name: &str, windows_expected: usize) -> f64 {
     let path = crate::common::data_file(&format!("nmea/{name}.nmea"));
-    let params = Params::default();
+    let params = params_of("sailing-log.toml");
     let log = replay::read_log(&path, &params, Default::default()).unwrap();
     let windows = replay::dr_windows(&log, &params, 300.0, 192.0).unwrap();
     assert_eq!(windows.len(), windows_expected, "{name}");
@@ -90,28 +91,26 @@ fn dr_ratio_of_shared_log(name: &str, windows_expected: usize) -> f64 {
 }
 
 // The SANS_LC_* noise figures were chosen on the two Irene logs; the two Psaros 33 logs (another
-// boat) are the report (docs/sailing-logs.md). Each bound is the figure reached with the
-// defaults, rounded up in the second decimal; the target is 0.5 on every log, which
-// psaros33-2014-06-24 misses.
+// boat) are the report. Each bound is the figure reached, rounded up in the second decimal.
 
 #[test]
-fn irene_2014_06_18_dead_reckons_within_0_25_of_plain_with_the_defaults() {
+fn irene_2014_06_18_dead_reckons_within_0_25_of_plain_with_the_one_surface_boat_config() {
     assert!(dr_ratio_of_shared_log("irene-2014-06-18", 18) <= 0.25);
 }
 
 #[test]
-fn irene_2013_08_01_dead_reckons_within_0_23_of_plain_with_the_defaults() {
+fn irene_2013_08_01_dead_reckons_within_0_23_of_plain_with_the_one_surface_boat_config() {
     assert!(dr_ratio_of_shared_log("irene-2013-08-01", 23) <= 0.23);
 }
 
 #[test]
-fn psaros33_2014_06_24_dead_reckons_within_0_57_of_plain_with_the_defaults() {
-    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.57);
+fn psaros33_2014_06_24_dead_reckons_within_0_49_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.49);
 }
 
 #[test]
-fn psaros33_2014_08_21_dead_reckons_within_0_50_of_plain_with_the_defaults() {
-    assert!(dr_ratio_of_shared_log("psaros33-2014-08-21", 22) <= 0.50);
+fn psaros33_2014_08_21_dead_reckons_within_0_47_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-08-21", 22) <= 0.47);
 }
 
 #[test]
