@@ -16,10 +16,10 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    reference_field_ned, resolve_heading, tilt_from_specific_force, validate, Admission, Alignment,
-    Clock, CompassHeld, HardIron, LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination,
-    RestDetector, StuckLog, COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S,
-    GRAVITY_M_S2, IMU_HOLD_S, REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
+    reference_field_ned, resolve_heading, validate, Admission, Alignment, Clock, CompassHeld,
+    HardIron, LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination, RestDetector, StuckLog,
+    COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, GRAVITY_M_S2, IMU_HOLD_S,
+    REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
 use super::geo::{GeoPoint, LocalFrame};
 use super::logcal::LogCalibration;
@@ -49,8 +49,9 @@ pub const HEADING_GATE_HOLD_S: f64 = 3.0;
 /// At rest the biases move toward the mean rate with this time constant, s: fast against the
 /// bias's own drift, slow against the rest detector's 0.5 s low-pass.
 const REST_BIAS_TAU_S: f64 = 2.0;
-/// Pitch is kept off ±90°, where T is singular.
-const PITCH_LIMIT_RAD: f64 = std::f64::consts::FRAC_PI_2 - 1e-3;
+/// A tilt error beyond 90° whose sine is below this has no direction to correct along (the
+/// measured down is the estimated up to rounding); the next sample's noise gives it one.
+const TILT_MIN_SIN: f64 = 1e-12;
 
 /// A sample held from the time it was taken.
 #[derive(Debug, Clone, Copy)]
@@ -62,7 +63,11 @@ struct Held<T> {
 /// The numeric state; copied after every good step so a non-finite value can be undone.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Core {
-    /// Roll, pitch, yaw, rad.
+    /// The attitude, body FRD to NED: what the filter integrates and corrects. A quaternion
+    /// has no attitude where it cannot turn (the Euler angles' T is singular at ±90° of pitch).
+    q: UnitQuaternion<f64>,
+    /// Roll (−π, π], pitch [−π/2, π/2], yaw [0, 2π) of `q` (ZYX), rad: derived, refreshed by
+    /// [`Core::set_q`] whenever `q` changes, for the paper's heading comparison and the outputs.
     euler_rad: Vector3<f64>,
     /// Velocity through the water, north and east, m/s (the first integrator of Fig. 2).
     vel_water_ne_m_s: Vector2<f64>,
@@ -79,8 +84,24 @@ struct Core {
 }
 
 impl Core {
+    /// Sets the attitude (body FRD to NED) and its Euler angles.
+    fn set_q(&mut self, q: UnitQuaternion<f64>) {
+        self.q = q;
+        let (roll, pitch, yaw) = q.euler_angles();
+        // nalgebra may give a roll of −π itself; the outputs keep it in (−π, π].
+        self.euler_rad = Vector3::new(wrap_pi(roll), pitch, wrap_2pi(yaw));
+    }
+
+    /// Sets the attitude from roll, pitch and yaw (ZYX, rad), as the references give them.
+    fn set_euler(&mut self, roll_rad: f64, pitch_rad: f64, yaw_rad: f64) {
+        self.set_q(UnitQuaternion::from_euler_angles(
+            roll_rad, pitch_rad, yaw_rad,
+        ));
+    }
+
     fn is_finite(&self) -> bool {
-        self.euler_rad.iter().all(|v| v.is_finite())
+        self.q.coords.iter().all(|v| v.is_finite())
+            && self.euler_rad.iter().all(|v| v.is_finite())
             && self.vel_water_ne_m_s.iter().all(|v| v.is_finite())
             && self.pos_ne_m.iter().all(|v| v.is_finite())
             && self.cur_ne_m_s.iter().all(|v| v.is_finite())
@@ -151,6 +172,7 @@ impl ComplementaryFilter {
     pub fn new(cfg: FilterConfig) -> Self {
         ComplementaryFilter {
             core: Core {
+                q: UnitQuaternion::identity(),
                 euler_rad: Vector3::zeros(),
                 vel_water_ne_m_s: Vector2::zeros(),
                 pos_ne_m: Vector2::zeros(),
@@ -203,13 +225,9 @@ impl ComplementaryFilter {
     /// origin and counters. Held samples start afresh: the next of each sensor arrives soon.
     pub fn from_state(cfg: FilterConfig, s: &NavState) -> Self {
         let mut f = ComplementaryFilter::new(cfg);
-        let (roll, pitch, yaw) = s.attitude.euler_angles();
         f.core = Core {
-            euler_rad: Vector3::new(
-                roll,
-                pitch.clamp(-PITCH_LIMIT_RAD, PITCH_LIMIT_RAD),
-                wrap_2pi(yaw),
-            ),
+            q: UnitQuaternion::identity(),
+            euler_rad: Vector3::zeros(),
             vel_water_ne_m_s: s.vel_ne_m_s - s.current_ne_m_s,
             pos_ne_m: s.pos_ne_m,
             cur_ne_m_s: s.current_ne_m_s,
@@ -217,6 +235,7 @@ impl ComplementaryFilter {
             depth_m: s.depth_m,
             speed_scale: s.speed_scale,
         };
+        f.core.set_q(s.attitude);
         f.t_s = Some(s.t_s);
         f.align.done = s.aligned;
         f.yaw_initialised = s.aligned;
@@ -285,15 +304,20 @@ impl ComplementaryFilter {
     /// specific force and the mean compass heading.
     fn finish_alignment(&mut self) {
         let a = self.align;
-        if let (Some(bias), Some((roll, pitch))) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
+        let (mut roll, mut pitch, mut yaw) = (
+            self.core.euler_rad.x,
+            self.core.euler_rad.y,
+            self.core.euler_rad.z,
+        );
+        if let (Some(bias), Some(tilt)) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
             self.core.bias_rad_s = bias;
-            self.core.euler_rad.x = roll;
-            self.core.euler_rad.y = pitch;
+            (roll, pitch) = tilt;
         }
         if a.compass_samples > 0 {
-            self.core.euler_rad.z = a.heading_rad(self.decl.rad);
+            yaw = a.heading_rad(self.decl.rad);
             self.yaw_initialised = true;
         }
+        self.core.set_euler(roll, pitch, yaw);
         self.align.done = true;
     }
 
@@ -329,7 +353,7 @@ impl ComplementaryFilter {
         let g = self.factors(dt);
         let c = &mut self.core;
         // Forward Euler: everything in this step uses the attitude at its start, so one set of
-        // sines serves T, R and gravity.
+        // sines serves the corrections, R and gravity.
         let (sr, cr) = c.euler_rad.x.sin_cos();
         let (sp, cp) = c.euler_rad.y.sin_cos();
         let (sy, cy) = c.euler_rad.z.sin_cos();
@@ -338,14 +362,13 @@ impl ComplementaryFilter {
             if imu_dt > 0.0 {
                 let imu = self.imu.expect("imu_dt > 0 implies a held sample").value;
                 let w = imu.gyro_rad_s - c.bias_rad_s;
-                let tp = sp / cp;
-                // T(φ, θ): body rates to Euler rates.
-                let euler_rate = Vector3::new(
-                    w.x + sr * tp * w.y + cr * tp * w.z,
-                    cr * w.y - sr * w.z,
-                    (sr * w.y + cr * w.z) / cp,
-                );
-                let mut corr = Vector3::zeros();
+                // The paper integrates the Euler angles through T(φ, θ), singular at ±90° of
+                // pitch. Here the body rates turn the quaternion, and each of the paper's
+                // corrections is the small body rotation that makes the same change of
+                // attitude: its T⁻¹·(ΔφK1, ΔθK1, ΔψK2), the vector its bias law already uses.
+                // Local down in body axes, the third row of R: the axis of a pure heading change.
+                let down_body = Vector3::new(-sp, sr * cp, cr * cp);
+                let mut body_corr = Vector3::zeros();
                 // The tilt reference assumes the accelerometers sense only gravity; remove
                 // the known part of the vehicle's own acceleration first (filter.md).
                 let mut f = imu.accel_m_s2;
@@ -356,36 +379,45 @@ impl ComplementaryFilter {
                         f.z += u * w.y;
                     }
                 }
-                if (f.norm() - GRAVITY_M_S2).abs() <= self.cfg.accel_gate_m_s2 {
-                    let (roll_a, pitch_a) = tilt_from_specific_force(&f);
-                    corr.x = g.k1 * wrap_pi(roll_a - c.euler_rad.x);
-                    corr.y = g.k1 * (pitch_a - c.euler_rad.y);
+                let f_norm = f.norm();
+                if (f_norm - GRAVITY_M_S2).abs() <= self.cfg.accel_gate_m_s2 {
+                    // K1: turn the estimated down toward the measured one, −f/|f|, about the
+                    // axis square to both, by K1·|f|/g·sin(angle) (and no faster than at 90°).
+                    // Level and at rest its x and y components are the paper's K1·(φ_a − φ̂)
+                    // and K1·(θ_a − θ̂) to first order; unlike them it is defined at any
+                    // attitude (φ_a means nothing with the body's x axis vertical). Linear in
+                    // f, it sums the vehicle's own acceleration as a change of velocity, which
+                    // comes back out when the vehicle slows or turns back (the paper's asin
+                    // forms, or a normalised f, would leave a part of each swing in the tilt).
+                    let mut corr = (f / -GRAVITY_M_S2).cross(&down_body);
+                    if f.dot(&down_body) > 0.0 {
+                        // Beyond 90° sin falls again; at 180° it would not turn at all.
+                        let sin_a = corr.norm();
+                        if sin_a > TILT_MIN_SIN {
+                            corr *= f_norm / GRAVITY_M_S2 / sin_a;
+                        }
+                    }
+                    body_corr += corr * g.k1;
                 }
                 if let Some((psi_c, _)) = compass {
-                    corr.z = g.k2 * wrap_pi(psi_c - c.euler_rad.z);
+                    // K2: a turn about local down by the wrapped heading error, which changes
+                    // the yaw alone, exactly as the paper's ψ̂ += K2·(ψ_c − ψ̂).
+                    body_corr += down_body * (g.k2 * wrap_pi(psi_c - c.euler_rad.z));
                 }
-                // Bias: low-pass of the corrections mapped back to body rates (T⁻¹).
-                // Integrated over Δt the rate form −(1/τ)·T⁻¹·corr/Δt·Δt loses its Δt.
-                let body_corr = Vector3::new(
-                    corr.x - sp * corr.z,
-                    cr * corr.y + sr * cp * corr.z,
-                    -sr * corr.y + cr * cp * corr.z,
-                );
+                // Bias: low-pass of the corrections as body rates (the paper's T⁻¹·corrections).
+                // Integrated over Δt the rate form −(1/τ)·body_corr/Δt·Δt loses its Δt.
                 c.bias_rad_s -= body_corr / self.cfg.bias_tau_s;
-                c.euler_rad += euler_rate * imu_dt + corr;
+                let turn = UnitQuaternion::from_scaled_axis(w * imu_dt + body_corr);
+                let mut q = c.q * turn;
+                // Rounding would slowly stretch it off the unit sphere.
+                q.renormalize_fast();
+                c.set_q(q);
             } else if let Some((psi_c, h)) = compass {
                 // No IMU: attitude from the compass alone.
-                c.euler_rad.z = psi_c;
-                if let Some(p) = h.pitch_rad {
-                    c.euler_rad.y = p;
-                }
-                if let Some(r) = h.roll_rad {
-                    c.euler_rad.x = r;
-                }
+                let roll = h.roll_rad.unwrap_or(c.euler_rad.x);
+                let pitch = h.pitch_rad.unwrap_or(c.euler_rad.y);
+                c.set_euler(roll, pitch, psi_c);
             }
-            c.euler_rad.x = wrap_pi(c.euler_rad.x);
-            c.euler_rad.y = c.euler_rad.y.clamp(-PITCH_LIMIT_RAD, PITCH_LIMIT_RAD);
-            c.euler_rad.z = wrap_2pi(c.euler_rad.z);
         }
 
         // Velocity through the water and position.
@@ -504,8 +536,7 @@ impl ComplementaryFilter {
         if !self.align.done {
             self.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
             let (roll, pitch) = self.align.tilt_rad().expect("an IMU sample was just taken");
-            self.core.euler_rad.x = roll;
-            self.core.euler_rad.y = pitch;
+            self.core.set_euler(roll, pitch, self.core.euler_rad.z);
             if self.cfg.calibration_s <= 0.0 {
                 self.finish_alignment();
             }
@@ -576,19 +607,18 @@ impl ComplementaryFilter {
         }
         if !self.align.done {
             self.align.take_heading(t_s, &held);
-            self.core.euler_rad.z = self.align.heading_rad(self.decl.rad);
+            let e = self.core.euler_rad;
+            self.core
+                .set_euler(e.x, e.y, self.align.heading_rad(self.decl.rad));
         } else if !self.yaw_initialised || !self.live(Sensor::Imu) {
             // First heading after the calibration, or no IMU: the compass is the attitude.
-            self.core.euler_rad.z = psi_c;
+            let (mut roll, mut pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
             self.yaw_initialised = true;
             if !self.live(Sensor::Imu) {
-                if let Some(p) = s.pitch_rad {
-                    self.core.euler_rad.y = p.clamp(-PITCH_LIMIT_RAD, PITCH_LIMIT_RAD);
-                }
-                if let Some(r) = s.roll_rad {
-                    self.core.euler_rad.x = r;
-                }
+                pitch = s.pitch_rad.unwrap_or(pitch);
+                roll = s.roll_rad.unwrap_or(roll);
             }
+            self.core.set_euler(roll, pitch, psi_c);
         }
         self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
         self.compass_heading_rad = Some(psi_c);
@@ -792,11 +822,7 @@ impl Estimator for ComplementaryFilter {
             roll_rad: c.euler_rad.x,
             pitch_rad: c.euler_rad.y,
             yaw_rad: c.euler_rad.z,
-            attitude: UnitQuaternion::from_euler_angles(
-                c.euler_rad.x,
-                c.euler_rad.y,
-                c.euler_rad.z,
-            ),
+            attitude: c.q,
             estimator: super::FilterKind::Complementary,
             uncertainty: None,
             vel_ne_m_s: c.vel_water_ne_m_s + c.cur_ne_m_s,
@@ -833,5 +859,181 @@ impl Estimator for ComplementaryFilter {
         self.cfg = cfg;
         self.factors.dt_s = f64::NAN;
         self.decl.configure(&self.cfg);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measurement::MagnetometerSample;
+    use crate::params::Params;
+
+    /// No declination, no deviation table, no calibration at rest unless `cal_s` > 0.
+    fn config(cal_s: f64) -> FilterConfig {
+        let mut p = Params::default();
+        for (n, v) in [
+            ("SANS_DECL_AUTO", 0.0),
+            ("SANS_DECL_DEG", 0.0),
+            ("SANS_DEV_EN", 0.0),
+            ("SANS_CAL_S", cal_s),
+        ] {
+            p.set(n, v).unwrap();
+        }
+        FilterConfig::from_params(&p)
+    }
+
+    fn imu(t_s: f64, gyro_rad_s: Vector3<f64>, q_true: &UnitQuaternion<f64>) -> Measurement {
+        Measurement {
+            t_s,
+            sample: Sample::Imu(ImuSample {
+                gyro_rad_s,
+                accel_m_s2: q_true.inverse_transform_vector(&Vector3::new(0.0, 0.0, -GRAVITY_M_S2)),
+            }),
+        }
+    }
+
+    /// The Earth's field at about 66° of dip, µT, NED (magnetic north).
+    const FIELD_NED_UT: [f64; 3] = [20.0, 0.0, 45.0];
+
+    fn mag(t_s: f64, q_true: &UnitQuaternion<f64>) -> Measurement {
+        Measurement {
+            t_s,
+            sample: Sample::Magnetometer(MagnetometerSample {
+                field_body: q_true.inverse_transform_vector(&Vector3::from(FIELD_NED_UT)),
+            }),
+        }
+    }
+
+    /// One IMU step from an estimate off the level truth by small angles, next to the paper's
+    /// Euler-angle update: φ̂ += K1'·(φ_a − φ̂), θ̂ += K1'·(θ_a − θ̂), ψ̂ += K2'·(ψ_c − ψ̂), with
+    /// K' = 1 − e^(−K·Δt) and no rates.
+    #[test]
+    fn at_small_angles_a_step_is_the_papers_euler_update() {
+        let cfg = config(0.0);
+        let dt = 0.01;
+        let k1 = -(-cfg.k1_per_s * dt).exp_m1();
+        let k2 = -(-cfg.k2_per_s * dt).exp_m1();
+        let level = UnitQuaternion::identity();
+        let mut f = ComplementaryFilter::new(cfg);
+        f.handle(&imu(0.0, Vector3::zeros(), &level));
+        f.handle(&Measurement {
+            t_s: 0.0,
+            sample: Sample::Compass(CompassSample::compass(0.0)),
+        });
+        assert!(f.align.done && f.yaw_initialised);
+        let e0 = Vector3::new(0.5f64, -0.3, 1.0).map(f64::to_radians);
+        f.core.set_euler(e0.x, e0.y, e0.z);
+        f.handle(&imu(dt, Vector3::zeros(), &level));
+        let step = f.core.euler_rad - e0;
+        let paper = Vector3::new(-k1 * e0.x, -k1 * e0.y, -k2 * e0.z);
+        for i in 0..3 {
+            // Second order in the 1° errors: within 2 % of the step.
+            assert!(
+                (step[i] - paper[i]).abs() <= 0.02 * paper[i].abs(),
+                "axis {i}: step {:e} rad, the paper's {:e}",
+                step[i],
+                paper[i]
+            );
+        }
+    }
+
+    /// Tilted 30° in roll and 20° in pitch, a heading error alone is corrected by turning the
+    /// yaw alone, as the paper's ψ̂ += K2'·(ψ_c − ψ̂) does at any attitude.
+    #[test]
+    fn tilted_the_compass_correction_changes_the_yaw_alone() {
+        let cfg = config(0.0);
+        let dt = 0.01;
+        let k2 = -(-cfg.k2_per_s * dt).exp_m1();
+        let (roll, pitch) = (30f64.to_radians(), 20f64.to_radians());
+        let truth = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+        let mut f = ComplementaryFilter::new(cfg);
+        f.handle(&imu(0.0, Vector3::zeros(), &truth));
+        f.handle(&Measurement {
+            t_s: 0.0,
+            sample: Sample::Compass(CompassSample::compass(0.0)),
+        });
+        let psi0 = 5f64.to_radians();
+        f.core.set_euler(roll, pitch, psi0);
+        f.handle(&imu(dt, Vector3::zeros(), &truth));
+        let e = f.core.euler_rad;
+        assert!((e.x - roll).abs() < 1e-12, "roll moved {:e}", e.x - roll);
+        assert!((e.y - pitch).abs() < 1e-12, "pitch moved {:e}", e.y - pitch);
+        let want = psi0 * (1.0 - k2);
+        assert!((e.z - want).abs() < 1e-12, "yaw {} want {want}", e.z);
+    }
+
+    /// The body's attitude error against the truth, degrees.
+    fn error_deg(f: &ComplementaryFilter, q_true: &UnitQuaternion<f64>) -> f64 {
+        f.state().attitude.angle_to(q_true).to_degrees()
+    }
+
+    /// A unit calibrated on its side (roll 90°), then tumbled through pitch ±90° and upside
+    /// down for a minute, with perfect sensors: the Euler angles' T is singular on the way,
+    /// the quaternion is not. The paper's Euler-angle filter clamped pitch at 89.94° and lost
+    /// itself here (BROAD 07: 51° RMS).
+    #[test]
+    fn on_its_side_and_tumbled_through_pitch_90_the_attitude_follows() {
+        let mut f = ComplementaryFilter::new(config(20.0));
+        let dt = 0.01;
+        let mut q_true = UnitQuaternion::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.3, 2.0);
+        let mut max_pitch_deg = 0.0f64;
+        let mut worst_deg = 0.0f64;
+        for k in 0..8000 {
+            let t = k as f64 * dt;
+            // At rest for the calibration, then turning mostly about body z, which lies
+            // horizontal on the side: the nose swings up and down through the vertical.
+            let w = if t < 20.0 {
+                Vector3::zeros()
+            } else {
+                Vector3::new(0.2, 0.3, 1.8) * (0.6 + 0.4 * (0.3 * t).sin())
+            };
+            f.handle(&imu(t, w, &q_true));
+            f.handle(&mag(t, &q_true));
+            if t >= 20.0 {
+                worst_deg = worst_deg.max(error_deg(&f, &q_true));
+            }
+            max_pitch_deg = max_pitch_deg.max(q_true.euler_angles().1.abs().to_degrees());
+            q_true *= UnitQuaternion::from_scaled_axis(w * dt);
+            let s = f.state();
+            assert!(
+                s.pitch_rad.abs() <= std::f64::consts::FRAC_PI_2
+                    && s.yaw_rad < std::f64::consts::TAU,
+                "{s:?}"
+            );
+        }
+        assert!(
+            max_pitch_deg > 88.5,
+            "the truth reached pitch {max_pitch_deg:.1}°"
+        );
+        // Perfect sensors: what is left is the step's first order against the truth's.
+        assert!(worst_deg < 0.5, "attitude error up to {worst_deg:.3}°");
+        assert_eq!(f.state().counters.total_rejected(), 0);
+    }
+
+    /// Started 179° off (the estimate upside down against the accelerometers), the tilt
+    /// correction does not stall where the sine of the error vanishes: it turns as fast as at
+    /// 90° (90° in 15.5 s at K1 = 0.1), then as the paper's, and is back within 80 s (with the
+    /// sine alone, 4.4° would be left). The bias law is slowed here: a recovery this large
+    /// would teach it a false bias of 0.17 °/s at the paper's 1000 s (1.7° of tilt).
+    #[test]
+    fn an_estimate_upside_down_comes_back() {
+        let mut cfg = config(0.0);
+        cfg.bias_tau_s = 1e9;
+        let k1 = cfg.k1_per_s;
+        let truth = UnitQuaternion::identity();
+        let mut f = ComplementaryFilter::new(cfg);
+        f.handle(&imu(0.0, Vector3::zeros(), &truth));
+        f.core.set_euler(179f64.to_radians(), 0.0, 0.0);
+        let dt = 0.01;
+        let steps = (8.0 / k1 / dt) as usize;
+        for k in 1..=steps {
+            f.handle(&imu(k as f64 * dt, Vector3::zeros(), &truth));
+        }
+        let left = error_deg(&f, &truth);
+        assert!(left < 1.0, "{left:.2}° left after {} s", steps as f64 * dt);
+        assert!(
+            left > 0.01,
+            "{left:.3}°: the recovery is not what the test measures"
+        );
     }
 }
