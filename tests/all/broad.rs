@@ -1,6 +1,7 @@
 //! BROAD (`tests/data/broad/`, got by tools/fetch-data.sh): the Rust port of its error metric against the README's
 //! figures and against `broad_error.py` itself, both filters' orientation RMSEs on the three
-//! trials, and `sans replay --format broad` on a short cut of a trial and on bad files.
+//! trials, the complementary filter's on all nine, and `sans replay --format broad` on a short
+//! cut of a trial and on bad files.
 
 use sans::params::Params;
 use sans::replay::broad::{self, Quat, Rmse, Trial};
@@ -197,23 +198,64 @@ fn broad_error_py_on_our_output_agrees_with_the_rust_metric() {
     }
 }
 
+/// Every shared trial, in the fixed split of the README: tuning set first, then report set.
+const NINE: [(&str, &str); 9] = [
+    ("01_undisturbed_slow_rotation_A", "tuning"),
+    ("07_undisturbed_fast_rotation_B", "tuning"),
+    ("28_disturbed_stationary_magnet_A", "tuning"),
+    ("32_disturbed_attached_magnet_1cm", "tuning"),
+    ("06_undisturbed_fast_rotation_A", "report"),
+    ("16_undisturbed_fast_translation_B", "report"),
+    ("26_disturbed_phone_vibration_A", "report"),
+    ("30_disturbed_stationary_magnet_C", "report"),
+    ("35_disturbed_attached_magnet_4cm", "report"),
+];
+
 #[test]
-fn complementary_filter_broad_rmse_stays_where_it_is() {
-    // Measured: 2.115° and 37.098° total in trials 01 and 28 (the IMU samples stamped at the
-    // start of their interval). In trial 07 the Euler-angle filter loses itself in the fast
-    // rotations through pitch ±90° and upside down (121.7°, worse than the identity's 82.4°):
-    // there is nothing to guard there.
-    let limits = [Some(2.5), None, Some(40.0)];
-    for r in runs().iter().filter(|r| r.filter == 0.0) {
-        if let Some(limit) = limits[r.trial] {
-            assert!(
-                r.rmse.total_deg <= limit,
-                "{}: total {:.3}° > {limit}°",
-                TRIALS[r.trial],
-                r.rmse.total_deg,
-            );
-        }
+fn complementary_filter_reaches_the_issue_targets_on_the_nine_trials() {
+    // Issue 16: mean total RMSE at most 4°, no trial over 10°. Measured with the quaternion
+    // attitude (docs/complementary-attitude.md): 2.68° mean, the worst 3.95° (28); with the
+    // Euler angles it was 15.64°, 51.38° in 07 (pitch through ±90°).
+    let totals: Vec<(&str, &str, f64)> = std::thread::scope(|s| {
+        let handles: Vec<_> = NINE
+            .iter()
+            .map(|&(name, set)| {
+                s.spawn(move || {
+                    let trial = broad::read(&trial_path(name)).expect("the trial reads");
+                    let mut p = Params::default();
+                    for (n, v) in broad::DEFAULT_PARAMS {
+                        p.set(n, v).unwrap();
+                    }
+                    p.set("SANS_FILTER", 0.0).unwrap();
+                    let rmse = trial.rmse(&broad::replay(&trial, &p)).expect("movement");
+                    (name, set, rmse.total_deg)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (name, set, total) in &totals {
+        eprintln!("{name} ({set} set): total {total:.3}°");
+        assert!(*total <= 10.0, "{name}: total {total:.3}° > 10°");
     }
+    let mean = |set: Option<&str>| {
+        let v: Vec<f64> = totals
+            .iter()
+            .filter(|(_, s, _)| set.is_none_or(|want| *s == want))
+            .map(|t| t.2)
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let all = mean(None);
+    eprintln!(
+        "complementary: tuning {:.3}°, report {:.3}°, all nine {all:.3}°",
+        mean(Some("tuning")),
+        mean(Some("report"))
+    );
+    assert!(all <= 4.0, "mean total RMSE {all:.3}° > 4°");
+    // The fast rotations through pitch ±90° are no longer the worst.
+    let t07 = totals[1].2;
+    assert!(t07 <= 2.5, "07: {t07:.3}°");
 }
 
 #[test]
