@@ -92,11 +92,13 @@ impl Core {
         self.euler_rad = Vector3::new(wrap_pi(roll), pitch, wrap_2pi(yaw));
     }
 
-    /// Sets the attitude from roll, pitch and yaw (ZYX, rad), as the references give them.
+    /// Sets the attitude from roll, pitch (within ±π/2) and yaw (ZYX, rad), as the references
+    /// give them. The angles are kept as given, not taken back from `q`: a reference that sets
+    /// one of them (the accelerometers roll and pitch, the compass yaw) leaves the others bit
+    /// for bit, so the order of an instant's measurements changes nothing.
     fn set_euler(&mut self, roll_rad: f64, pitch_rad: f64, yaw_rad: f64) {
-        self.set_q(UnitQuaternion::from_euler_angles(
-            roll_rad, pitch_rad, yaw_rad,
-        ));
+        self.q = UnitQuaternion::from_euler_angles(roll_rad, pitch_rad, yaw_rad);
+        self.euler_rad = Vector3::new(wrap_pi(roll_rad), pitch_rad, wrap_2pi(yaw_rad));
     }
 
     fn is_finite(&self) -> bool {
