@@ -38,7 +38,11 @@ import time
 from pathlib import Path
 
 from conftest import BIN, ROOT, mavutil
-from sitl import DIALECT_LOCK, EXTERNAL_NAV, Sitl, free_udp_port
+from sitl import DIALECT_LOCK, EXTERNAL_NAV, Sitl, free_instance, free_udp_port
+
+# Where this process picks its ports and SITL instance (test_ardusub.py's start at 21000 and 30).
+CLOSED_LOOP_UDP_START = 27000
+CLOSED_LOOP_INSTANCE_START = 200
 
 # ArduSub custom modes and RC channels (ArduSub's defaults: 3 throttle = vertical, 4 yaw,
 # 5 forward, 6 lateral; 1500 neutral).
@@ -269,9 +273,13 @@ class ClosedLoop:
         self.dir = tmp_path / "closed_loop"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.sysid = sysid
-        self.a_port, self.b_port = free_udp_port(), free_udp_port()
-        self.fa_port, self.fb_port = free_udp_port(), free_udp_port()
+        # This runs in a process of its own beside test_ardusub.py's runs, whose claims of ports
+        # and SITL instances it cannot see: its own ranges, so that a port picked in both
+        # processes (seen: a unit of each on 21000, one hearing two autopilots) cannot be.
+        self.a_port, self.b_port = free_udp_port(CLOSED_LOOP_UDP_START), free_udp_port(CLOSED_LOOP_UDP_START)
+        self.fa_port, self.fb_port = free_udp_port(CLOSED_LOOP_UDP_START), free_udp_port(CLOSED_LOOP_UDP_START)
         self.sitl = Sitl(self.dir, f"udpclient:127.0.0.1:{self.a_port}", sysid=sysid,
+                         instance=free_instance(CLOSED_LOOP_INSTANCE_START),
                          extra_args=["--serial2", f"udpclient:127.0.0.1:{self.b_port}"])
         self.tlog_path = self.dir / "session.tlog"
         self.units = {}

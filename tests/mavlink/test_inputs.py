@@ -631,64 +631,29 @@ def test_nmea_over_udp_positions_follow_and_a_frozen_gps_is_announced(tmp_path, 
     assert_follows(gpis, feeder, "after the GPS thawed", at_least=5)
 
 
-def test_a_water_speed_log_stuck_at_zero_is_announced_and_dead_reckoned_through(tmp_path, unit_factory, stack):
-    """A log wheel that stops at once while the vehicle goes on, GPS lost at the same moment (a
-    dive): announced, shown unhealthy in SYS_STATUS, and the position goes on at the last speed
-    believed; the first reading that moves again is believed."""
+def test_a_water_speed_drop_with_no_accelerometers_to_doubt_it_is_believed(tmp_path, unit_factory, stack):
+    """A unit on a boat's NMEA instruments only (no IMU): a log that drops from 3 m/s to 0 while
+    GPS is lost is believed, not judged stuck. Without accelerometers nothing says the vehicle
+    did not stop, and on the sailing logs such judgements were wrong (StuckLog, src/estimator/
+    common.rs; a stuck log with an IMU is tested in tests/all/faults.rs). The speed health bit
+    stays set, no "stuck" STATUSTEXT comes, and the reported ground speed falls to the log's."""
     speed_bit = M.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
     _, c, feeder, _ = nmea_over_udp(tmp_path, unit_factory, stack)
     healthy = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
     assert healthy and all(m.onboard_control_sensors_health & speed_bit for m in healthy)
-
-    said = "water speed log stuck at 0.00 m/s, using 3.00 m/s"
-    # The unit judges a drop stuck only if it comes on time, within 1.25 s of the last reading
-    # by arrival (a zero that comes late is a wheel that stopped). On a busy machine the test's
-    # playback, or the unit's reading of it, can be that late: then, and only when the feeder's
-    # send times or the unit's own ticks show such a stall, the wheel turns again, and the
-    # stop is tried once more (3 times at most). A unit that misses an on-time drop fails.
-    for attempt in range(3):
-        with feeder.lock:
-            n0 = len(feeder.headings)
-        feeder.gps = False
-        feeder.log_stuck = True
-        msgs = watch(c, 5.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "stuck" in m.text)
-        if said in texts(msgs):
-            break
-        with feeder.lock:
-            sent = [t for t, _ in feeder.headings[max(n0 - 1, 0):n0 + 2]]
-        feeder_gap_s = max((b - a for a, b in zip(sent, sent[1:])), default=0.0)
-        ticks = [m.time_boot_ms for _, m in of(msgs, "ATTITUDE")]
-        unit_gap_s = max((b - a for a, b in zip(ticks, ticks[1:])), default=0) / 1000
-        assert feeder_gap_s > 1.0 or unit_gap_s > 1.0, (
-            f"not judged stuck, the drop on time (epochs {feeder_gap_s:.2f} s apart, the unit's ticks at most "
-            f"{unit_gap_s:.2f} s): {texts(msgs)}")
-        print(f"attempt {attempt}: the drop came late (epochs {feeder_gap_s:.2f} s, ticks {unit_gap_s:.2f} s apart)")
-        feeder.log_stuck = False
-        feeder.gps = True
-        watch(c, 5.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "turning" in m.text)
-        watch(c, 1.0)
-    assert said in texts(msgs), texts(msgs)
-    msgs += watch(c, 2.5)  # what the unit says while stuck
-    t_said = next(t for t, m in of(msgs, "STATUSTEXT") if "stuck" in m.text)
-    later = [m for t, m in msgs if t > t_said + 0.1]
-    stat = [m for m in later if m.get_type() == "SYS_STATUS"]
-    assert len(stat) >= 5 and not any(m.onboard_control_sensors_health & speed_bit for m in stat)
-    # Dead-reckoning on 3 m/s along the heading (no GPS, no current learnt): the ground speed
-    # the unit reports, and how far it has gone, agree with the vehicle's.
-    gpis = [m for m in later if m.get_type() == "GLOBAL_POSITION_INT"]
-    assert len(gpis) >= 10
-    speeds = [math.hypot(m.vx, m.vy) / 100.0 for m in gpis]
-    assert min(speeds) > 2.8 and max(speeds) < 3.2, speeds
-    # The fix came last before the dive; every epoch since, the truth moved 0.6 m.
-    gone_m = dist_m(gpis[0].lat / 1e7, gpis[0].lon / 1e7, gpis[-1].lat / 1e7, gpis[-1].lon / 1e7)
-    gone_s = (gpis[-1].time_boot_ms - gpis[0].time_boot_ms) / 1000.0
-    assert gone_m == pytest.approx(3.0 * gone_s, rel=0.15), (gone_m, gone_s)
-
+    feeder.gps = False
+    feeder.log_stuck = True
+    msgs = watch(c, 4.0)
+    assert not any("stuck" in t for t in texts(msgs)), texts(msgs)
+    stat = [m for _, m in of(msgs, "SYS_STATUS")]
+    assert len(stat) >= 3 and all(m.onboard_control_sensors_health & speed_bit for m in stat)
+    # The last second: the ground speed the unit reports is the log's zero (no current learnt).
+    gpis = [m for _, m in of(msgs, "GLOBAL_POSITION_INT")]
+    last_ms = gpis[-1].time_boot_ms
+    speeds = [math.hypot(m.vx, m.vy) / 100.0 for m in gpis if m.time_boot_ms >= last_ms - 1000]
+    assert speeds and max(speeds) < 0.5, speeds
     feeder.log_stuck = False
-    msgs = watch(c, 3.0, stop=lambda m: m.get_type() == "STATUSTEXT" and "turning" in m.text)
-    assert "water speed log turning again" in texts(msgs), texts(msgs)
-    stat = [m for _, m in of(watch(c, 1.0), "SYS_STATUS")]
-    assert stat and all(m.onboard_control_sensors_health & speed_bit for m in stat)
+    feeder.gps = True
 
 
 def test_nmea_datagrams_without_line_ends_survive_an_overlong_datagram(tmp_path, unit_factory, stack):

@@ -130,6 +130,13 @@ def test_the_readmes_python_commands_run_as_written_without_the_venv_on_the_path
     no `ModuleNotFoundError: No module named 'pymavlink'` from the system's python3. tools/py
     makes .venv when it is missing; here the test command has made it already."""
     commands = readme_python_commands()
+    # docs/packaging.md runs the Debian package's copies (/usr/share/sans/tools/X, installed from
+    # tools/X), with a venv a user makes there: test_deb.py runs those from the unpacked package.
+    # Here each must be a tool of the repository.
+    packaged = [c for c in commands if c[-1].startswith("/usr/share/sans/tools/")]
+    for c in packaged:
+        assert (ROOT / "tools" / Path(c[-1]).name).exists(), f"the package has no {c[-1]}"
+    commands = [c for c in commands if c not in packaged]
     scripts = {c[-1] for c in commands}
     assert {"tools/sans_params.py", "tests/data/broad/broad_error.py"} <= scripts, scripts
     env = user_env()
