@@ -16,14 +16,13 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    reference_field_ned, resolve_heading, validate, Admission, Alignment, Clock, CompassHeld,
-    HardIron, LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination, RestDetector, StuckLog,
-    COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, GRAVITY_M_S2, IMU_HOLD_S,
+    reference_field_ned, resolve_heading, Clock, CompassHeld, HardIron, LogVerdict, MagFieldCheck,
+    MagVerdict, RestDetector, COMPASS_TIMEOUT_S, GPS_DELAY_MAX_S, GRAVITY_M_S2, IMU_HOLD_S,
     REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
-use super::geo::{GeoPoint, LocalFrame};
+use super::interface::{Bookkeeping, Held, Solution};
 use super::logcal::LogCalibration;
-use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
+use super::{Estimator, FilterConfig, NavState, Rejection};
 use crate::measurement::{CompassSample, GpsFix, ImuSample, Measurement, Sample, Sensor};
 use crate::sensors::mag::tilt_compensated_heading_rad;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
@@ -52,13 +51,6 @@ const REST_BIAS_TAU_S: f64 = 2.0;
 /// A tilt error beyond 90° whose sine is below this has no direction to correct along (the
 /// measured down is the estimated up to rounding); the next sample's noise gives it one.
 const TILT_MIN_SIN: f64 = 1e-12;
-
-/// A sample held from the time it was taken.
-#[derive(Debug, Clone, Copy)]
-struct Held<T> {
-    t_s: f64,
-    value: T,
-}
 
 /// The numeric state; copied after every good step so a non-finite value can be undone.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -127,34 +119,18 @@ struct GainFactors {
 pub struct ComplementaryFilter {
     cfg: FilterConfig,
     core: Core,
-    /// The time the state is valid at; `None` before the first measurement.
-    t_s: Option<f64>,
-    imu: Option<Held<ImuSample>>,
-    compass: Option<Held<CompassHeld>>,
-    /// The water speed dead-reckoned on: the last reading, or the held one of a stuck log.
-    speed: Option<Held<f64>>,
-    log: StuckLog,
+    /// Time, held readings (the compass's as corrected), origin, declination, calibration at
+    /// rest, fixes used, innovations and counters, kept as the Kalman filter keeps them.
+    book: Bookkeeping<CompassHeld>,
     /// Low-passed d(speed)/dt, m/s².
     speed_rate_m_s2: f64,
-    depth_t_s: Option<f64>,
     clock: Clock,
-    align: Alignment,
     yaw_initialised: bool,
-    frame: Option<LocalFrame>,
-    decl: MagneticDeclination,
-    /// Time and position of the last accepted fix.
-    last_fix: Option<(f64, Vector2<f64>)>,
     /// Recent (time, position) of the state, to fuse a late GPS fix at its own time.
     pos_history: VecDeque<(f64, Vector2<f64>)>,
     gps_jumps_in_row: u32,
-    gps_fixes_used: u64,
     /// Since when compass headings have been beyond the heading gate, s.
     heading_gated_since: Option<f64>,
-    compass_innovation_rad: f64,
-    compass_heading_rad: Option<f64>,
-    water_speed_innovation_m_s: f64,
-    gps_innovation_ne_m: Vector2<f64>,
-    counters: Counters,
     factors: GainFactors,
     /// The log's calibration learnt from GPS (SANS_LC_EN); unused when off.
     logcal: LogCalibration,
@@ -183,28 +159,13 @@ impl ComplementaryFilter {
                 depth_m: 0.0,
                 speed_scale: 1.0,
             },
-            t_s: None,
-            imu: None,
-            compass: None,
-            speed: None,
-            log: StuckLog::default(),
+            book: Bookkeeping::new(&cfg),
             speed_rate_m_s2: 0.0,
-            depth_t_s: None,
             clock: Clock::default(),
-            align: Alignment::default(),
             yaw_initialised: false,
-            frame: cfg.origin.map(LocalFrame::new),
-            decl: MagneticDeclination::new(&cfg),
-            last_fix: None,
             pos_history: VecDeque::with_capacity(512),
             gps_jumps_in_row: 0,
             heading_gated_since: None,
-            gps_fixes_used: 0,
-            compass_innovation_rad: 0.0,
-            compass_heading_rad: None,
-            water_speed_innovation_m_s: 0.0,
-            gps_innovation_ne_m: Vector2::zeros(),
-            counters: Counters::default(),
             factors: GainFactors {
                 dt_s: f64::NAN,
                 k1: 0.0,
@@ -238,24 +199,9 @@ impl ComplementaryFilter {
             speed_scale: s.speed_scale,
         };
         f.core.set_q(s.attitude);
-        f.t_s = Some(s.t_s);
-        f.align.done = s.aligned;
+        f.book = Bookkeeping::from_state(&f.cfg, s);
         f.yaw_initialised = s.aligned;
-        if let Some(origin) = s.origin {
-            f.frame = Some(LocalFrame::new(origin));
-        }
-        if matches!(f.cfg.declination, super::Declination::Auto { .. }) {
-            f.decl.rad = s.declination_rad;
-        }
-        f.last_fix = s.last_gps_t_s.map(|t| (t, s.pos_ne_m));
-        f.gps_fixes_used = s.gps_fixes_used;
-        f.counters = s.counters;
         f
-    }
-
-    fn reject(&mut self, sensor: Sensor, why: Rejection) {
-        self.counters.sensors[sensor as usize].rejected += 1;
-        self.counters.reasons[why as usize] += 1;
     }
 
     fn factors(&mut self, dt_s: f64) -> GainFactors {
@@ -273,39 +219,23 @@ impl ComplementaryFilter {
         self.factors
     }
 
-    /// Moves the filter's time base to `t_s` after the input clock jumped back for good. Held
-    /// samples are dropped (their times are on the old clock); the last fix keeps its age.
-    fn rebase_time(&mut self, t_s: f64) {
-        let old = self.t_s.unwrap_or(t_s);
-        let shift = t_s - old;
-        self.t_s = Some(t_s);
-        self.imu = None;
-        self.compass = None;
+    /// What this filter holds of its own on the old clock, after the time base moved
+    /// ([`Bookkeeping::admit`]): dropped, the calibration of the log restarted.
+    fn rebased(&mut self) {
         self.heading_gated_since = None;
         self.mag_check.rebased();
         self.mag_t_s = None;
         self.rest.reset();
         self.rest_pending = false;
         self.rest_t_s = None;
-        self.speed = None;
-        self.log = StuckLog::default();
-        self.depth_t_s = None;
-        self.clock.rebased();
-        if let Some((t, p)) = self.last_fix {
-            self.last_fix = Some((t + shift, p));
-        }
         self.pos_history.clear();
         self.logcal.restart();
-        if let Some(start) = self.align.start_t_s.as_mut() {
-            *start += shift;
-        }
-        self.counters.time_rebases += 1;
     }
 
     /// Ends the calibration at rest: biases from the mean rates, attitude from the mean
     /// specific force and the mean compass heading.
     fn finish_alignment(&mut self) {
-        let a = self.align;
+        let a = self.book.align;
         let (mut roll, mut pitch, mut yaw) = (
             self.core.euler_rad.x,
             self.core.euler_rad.y,
@@ -316,38 +246,41 @@ impl ComplementaryFilter {
             (roll, pitch) = tilt;
         }
         if a.compass_samples > 0 {
-            yaw = a.heading_rad(self.decl.rad);
+            yaw = a.heading_rad(self.book.decl.rad);
             self.yaw_initialised = true;
         }
         self.core.set_euler(roll, pitch, yaw);
-        self.align.done = true;
+        self.book.align.done = true;
     }
 
     /// Brings the state from its time to `t_s` with the held samples.
     fn propagate_to(&mut self, t_s: f64) {
-        let Some(t0) = self.t_s else {
-            self.t_s = Some(t_s);
+        let Some(t0) = self.book.t_s else {
+            self.book.t_s = Some(t_s);
             return;
         };
         let dt = t_s - t0;
         if dt <= 0.0 {
             return;
         }
-        self.t_s = Some(t_s);
-        if self.align.due(t_s, self.cfg.calibration_s) {
+        self.book.t_s = Some(t_s);
+        if self.book.align.due(t_s, self.cfg.calibration_s) {
             self.finish_alignment();
         }
         self.detect_rest();
 
         let imu_dt = self
+            .book
             .imu
             .map_or(0.0, |h| (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt));
         let compass = self
+            .book
             .compass
             .filter(|h| t0 - h.t_s <= COMPASS_TIMEOUT_S)
-            .map(|h| (self.decl.true_heading_rad(&h.value), h.value));
+            .map(|h| (self.book.decl.true_heading_rad(&h.value), h.value));
         let scale = self.core.speed_scale;
         let speed_read = self
+            .book
             .speed
             .filter(|h| t0 - h.t_s <= SPEED_TIMEOUT_S)
             .map(|h| h.value);
@@ -360,9 +293,13 @@ impl ComplementaryFilter {
         let (sp, cp) = c.euler_rad.y.sin_cos();
         let (sy, cy) = c.euler_rad.z.sin_cos();
 
-        if self.align.done {
+        if self.book.align.done {
             if imu_dt > 0.0 {
-                let imu = self.imu.expect("imu_dt > 0 implies a held sample").value;
+                let imu = self
+                    .book
+                    .imu
+                    .expect("imu_dt > 0 implies a held sample")
+                    .value;
                 let w = imu.gyro_rad_s - c.bias_rad_s;
                 // The paper integrates the Euler angles through T(φ, θ), singular at ±90° of
                 // pitch. Here the body rates turn the quaternion, and each of the paper's
@@ -434,6 +371,7 @@ impl ComplementaryFilter {
         };
         if imu_dt > 0.0 {
             let f = self
+                .book
                 .imu
                 .expect("imu_dt > 0 implies a held sample")
                 .value
@@ -443,7 +381,7 @@ impl ComplementaryFilter {
             let ay = f.y + GRAVITY_M_S2 * sr * cp;
             let az = f.z + GRAVITY_M_S2 * cr * cp;
             // Along x, the axis the log measures: what the stuck-log check expects of it.
-            self.log.carry(ax * imu_dt);
+            self.book.log.carry(ax * imu_dt);
             let a_n = cy * cp * ax + (cy * sp * sr - sy * cr) * ay + (cy * sp * cr + sy * sr) * az;
             let a_e = sy * cp * ax + (sy * sp * sr + cy * cr) * ay + (sy * sp * cr - cy * sr) * az;
             c.vel_water_ne_m_s += Vector2::new(a_n, a_e) * imu_dt;
@@ -477,7 +415,7 @@ impl ComplementaryFilter {
     /// The position the state had at `t_s` (linear between the recorded steps), or the current
     /// one for a time at or after the state's.
     fn position_at(&self, t_s: f64) -> Vector2<f64> {
-        if self.t_s.is_none_or(|t| t_s >= t) {
+        if self.book.t_s.is_none_or(|t| t_s >= t) {
             return self.core.pos_ne_m;
         }
         let i = self.pos_history.partition_point(|(t, _)| *t < t_s);
@@ -497,11 +435,12 @@ impl ComplementaryFilter {
     /// the water speed of the same instant is known whatever the order they came in): at rest
     /// the biases move toward the mean rate.
     fn detect_rest(&mut self) {
-        let Some(Held { t_s, value: s }) = self.imu.filter(|_| self.rest_pending) else {
+        let Some(Held { t_s, value: s }) = self.book.imu.filter(|_| self.rest_pending) else {
             return;
         };
         self.rest_pending = false;
         let speed_m_s = self
+            .book
             .speed
             .filter(|h| t_s - h.t_s <= SPEED_TIMEOUT_S)
             .map(|h| h.value * self.core.speed_scale);
@@ -509,13 +448,13 @@ impl ComplementaryFilter {
         // slow steady turn looks like rest to the IMU, and would put the turn into the biases
         // (auv-survey without its log: 20.8 m median error at the fixes against 2.0 m). So this
         // filter detects rest only with one of them.
-        if speed_m_s.is_none() && !self.live(Sensor::Gps) {
+        if speed_m_s.is_none() && !self.book.live(Sensor::Gps) {
             return;
         }
         // The velocity means something only with GPS (without it, it is the accelerometers'
         // integral, which wanders).
         let moving = speed_m_s.is_some_and(|u| u > REST_MAX_SPEED_M_S)
-            || (self.live(Sensor::Gps)
+            || (self.book.live(Sensor::Gps)
                 && (self.core.vel_water_ne_m_s + self.core.cur_ne_m_s).norm()
                     > REST_MAX_VELOCITY_M_S);
         let dt = self
@@ -525,7 +464,7 @@ impl ComplementaryFilter {
         if let Some(rate) = self
             .rest
             .update(t_s, &s.gyro_rad_s, &s.accel_m_s2, moving, &self.cfg)
-            .filter(|_| self.align.done)
+            .filter(|_| self.book.align.done)
         {
             // At rest the mean rate is the bias (the attitude corrections' low-pass is far
             // slower, SANS_BIAS_TAU).
@@ -535,16 +474,20 @@ impl ComplementaryFilter {
     }
 
     fn take_imu(&mut self, t_s: f64, s: ImuSample) {
-        if !self.align.done {
-            self.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
-            let (roll, pitch) = self.align.tilt_rad().expect("an IMU sample was just taken");
+        if !self.book.align.done {
+            self.book.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
+            let (roll, pitch) = self
+                .book
+                .align
+                .tilt_rad()
+                .expect("an IMU sample was just taken");
             self.core.set_euler(roll, pitch, self.core.euler_rad.z);
             if self.cfg.calibration_s <= 0.0 {
                 self.finish_alignment();
             }
         }
         self.rest_pending = true;
-        self.imu = Some(Held { t_s, value: s });
+        self.book.imu = Some(Held { t_s, value: s });
     }
 
     /// A magnetometer sample: its hard-iron offset removed, judged by its strength and dip
@@ -557,26 +500,27 @@ impl ComplementaryFilter {
             self.core.euler_rad.z,
         );
         let field = field_body - self.hard_iron.offset_body;
-        if self.align.done && self.yaw_initialised {
+        if self.book.align.done && self.yaw_initialised {
             let dt = self.mag_t_s.map_or(0.0, |t| t_s - t);
             self.mag_t_s = Some(t_s);
             let level = UnitQuaternion::from_euler_angles(roll, pitch, 0.0) * field;
             let horizontal = level.x.hypot(level.y);
             let (norm, dip) = (field.norm(), level.z.atan2(horizontal));
             if let Some((n0, d0)) = self.mag_check.reference() {
-                let reference = reference_field_ned(n0, d0, self.decl.rad);
+                let reference = reference_field_ned(n0, d0, self.book.decl.rad);
                 let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
                 let tau = self.cfg.mag_hard_iron_tau_s;
                 self.hard_iron.update(&field_body, &q, &reference, dt, tau);
             }
             let rate = self
+                .book
                 .imu
                 .map_or(0.0, |h| (h.value.gyro_rad_s - self.core.bias_rad_s).norm());
             if self.mag_check.check(t_s, norm, dip, rate, &self.cfg) == MagVerdict::Disturbed {
                 // The heading coasts on the gyros from now: the last heading held is not
                 // pulled toward for the compass's timeout (the body turns meanwhile), and the
                 // heading gate's clock is not run by a field that is not believed.
-                self.compass = None;
+                self.book.compass = None;
                 self.heading_gated_since = None;
                 return Err(Rejection::MagDisturbed);
             }
@@ -590,41 +534,42 @@ impl ComplementaryFilter {
 
     fn take_compass(&mut self, t_s: f64, s: CompassSample) -> Result<(), Rejection> {
         let held = resolve_heading(&self.cfg, &s);
-        let psi_c = wrap_2pi(self.decl.true_heading_rad(&held));
+        let psi_c = wrap_2pi(self.book.decl.true_heading_rad(&held));
         let innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
         let gate = self.cfg.heading_gate_rad;
-        if self.align.done && self.yaw_initialised && self.live(Sensor::Imu) && gate > 0.0 {
+        if self.book.align.done && self.yaw_initialised && self.book.live(Sensor::Imu) && gate > 0.0
+        {
             // A spike (a motor's field, a bad sample) is far from the gyro-carried heading for
             // a moment; a heading that stays far is the truth the gyros missed, and is taken.
             if innovation_rad.abs() > gate {
                 let since = *self.heading_gated_since.get_or_insert(t_s);
                 if t_s - since < HEADING_GATE_HOLD_S {
-                    self.compass_innovation_rad = innovation_rad;
-                    self.compass_heading_rad = Some(psi_c);
+                    self.book.compass_innovation_rad = innovation_rad;
+                    self.book.compass_heading_rad = Some(psi_c);
                     return Err(Rejection::Outlier);
                 }
             } else {
                 self.heading_gated_since = None;
             }
         }
-        if !self.align.done {
-            self.align.take_heading(t_s, &held);
+        if !self.book.align.done {
+            self.book.align.take_heading(t_s, &held);
             let e = self.core.euler_rad;
             self.core
-                .set_euler(e.x, e.y, self.align.heading_rad(self.decl.rad));
-        } else if !self.yaw_initialised || !self.live(Sensor::Imu) {
+                .set_euler(e.x, e.y, self.book.align.heading_rad(self.book.decl.rad));
+        } else if !self.yaw_initialised || !self.book.live(Sensor::Imu) {
             // First heading after the calibration, or no IMU: the compass is the attitude.
             let (mut roll, mut pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
             self.yaw_initialised = true;
-            if !self.live(Sensor::Imu) {
+            if !self.book.live(Sensor::Imu) {
                 pitch = s.pitch_rad.unwrap_or(pitch);
                 roll = s.roll_rad.unwrap_or(roll);
             }
             self.core.set_euler(roll, pitch, psi_c);
         }
-        self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
-        self.compass_heading_rad = Some(psi_c);
-        self.compass = Some(Held { t_s, value: held });
+        self.book.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
+        self.book.compass_heading_rad = Some(psi_c);
+        self.book.compass = Some(Held { t_s, value: held });
         Ok(())
     }
 
@@ -632,19 +577,19 @@ impl ComplementaryFilter {
         let cp = self.core.euler_rad.y.cos();
         let (sy, cy) = self.core.euler_rad.z.sin_cos();
         let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
-        self.water_speed_innovation_m_s = reading_m_s * self.core.speed_scale - along;
-        let verdict = self.log.check(
+        self.book.water_speed_innovation_m_s = reading_m_s * self.core.speed_scale - along;
+        let verdict = self.book.log.check(
             t_s,
             reading_m_s,
             self.core.speed_scale,
             self.cfg.log_jump_m_s,
-            self.align.done,
+            self.book.align.done,
         );
         let u = match verdict {
             LogVerdict::Use => reading_m_s,
             LogVerdict::Frozen { hold_m_s } => hold_m_s,
         };
-        self.speed_rate_m_s2 = match self.speed {
+        self.speed_rate_m_s2 = match self.book.speed {
             Some(prev) if t_s - prev.t_s > 0.0 && t_s - prev.t_s <= SPEED_TIMEOUT_S => {
                 let dt = t_s - prev.t_s;
                 let raw = (u - prev.value) / dt;
@@ -653,7 +598,7 @@ impl ComplementaryFilter {
             }
             _ => 0.0,
         };
-        self.speed = Some(Held { t_s, value: u });
+        self.book.speed = Some(Held { t_s, value: u });
         match verdict {
             LogVerdict::Use => Ok(()),
             LogVerdict::Frozen { .. } => Err(Rejection::Stuck),
@@ -661,29 +606,13 @@ impl ComplementaryFilter {
     }
 
     fn take_gps(&mut self, t_s: f64, fix: &GpsFix) -> Result<(), Rejection> {
-        let p = GeoPoint::new(fix.lat_deg, fix.lon_deg, fix.alt_m);
-        let utc = fix
-            .utc_unix_s
-            .or_else(|| self.cfg.utc_at_t0_s.map(|u| u + t_s));
-        let frame = match self.frame {
-            Some(f) => f,
-            None => {
-                // The first valid fix is the origin.
-                let f = LocalFrame::new(p);
-                self.frame = Some(f);
-                self.core.pos_ne_m = Vector2::zeros();
-                self.last_fix = Some((t_s, Vector2::zeros()));
-                self.logcal.fix(&self.cfg.log_cal, t_s, Vector2::zeros());
-                if let Some(u) = utc {
-                    self.decl.update(&self.cfg, p, u);
-                }
-                self.gps_fixes_used += 1;
-                return Ok(());
-            }
+        let Some(z) = self.book.fix_ne_m(&self.cfg, t_s, fix) else {
+            // The first valid fix is the origin.
+            self.core.pos_ne_m = Vector2::zeros();
+            self.logcal.fix(&self.cfg.log_cal, t_s, Vector2::zeros());
+            return Ok(());
         };
-        let ned = frame.to_ned(&p);
-        let z = Vector2::new(ned[0], ned[1]);
-        if let Some((t_last, z_last)) = self.last_fix {
+        if let Some((t_last, z_last)) = self.book.last_fix {
             let allowed = self.cfg.gps_max_speed_m_s * (t_s - t_last) + GPS_JUMP_SLACK_M;
             if (z - z_last).norm() > allowed {
                 self.gps_jumps_in_row += 1;
@@ -692,11 +621,10 @@ impl ComplementaryFilter {
                 }
                 // The fixes agree with each other and not with the past: believe them.
                 self.shift_position(z - self.core.pos_ne_m);
-                self.last_fix = Some((t_s, z));
+                self.book.fix_used(t_s, z);
                 self.logcal.restart();
                 self.logcal.fix(&self.cfg.log_cal, t_s, z);
                 self.gps_jumps_in_row = 0;
-                self.gps_fixes_used += 1;
                 return Ok(());
             }
         }
@@ -704,15 +632,18 @@ impl ComplementaryFilter {
         // The difference is taken before the reset (the diagram's note), against the position
         // the filter had at the fix's own time when the fix arrived late.
         let e = z - self.position_at(t_s);
-        self.gps_innovation_ne_m = e;
-        let speed_live = self.speed.is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
+        self.book.gps_innovation_ne_m = e;
+        let speed_live = self
+            .book
+            .speed
+            .is_some_and(|h| t_s - h.t_s <= SPEED_TIMEOUT_S);
         if self.cfg.log_cal.enabled && speed_live {
             // The learnt calibration replaces K4 and K5: the current and the scale are its own.
             self.logcal.fix(&self.cfg.log_cal, t_s, z);
             self.logcal.clamp_current(self.cfg.current_max_m_s);
             self.core.cur_ne_m_s = self.logcal.current_ne_m_s();
             self.core.speed_scale = self.logcal.scale();
-        } else if let Some((t_last, _)) = self.last_fix {
+        } else if let Some((t_last, _)) = self.book.last_fix {
             let dt = (t_s - t_last).max(0.05);
             if self.cfg.log_cal.enabled {
                 // No water speed: what the log calibration learns does not apply; start afresh.
@@ -720,7 +651,7 @@ impl ComplementaryFilter {
                 self.logcal.fix(&self.cfg.log_cal, t_s, z);
             }
             if speed_live {
-                let u = self.speed.map_or(0.0, |h| h.value);
+                let u = self.book.speed.map_or(0.0, |h| h.value);
                 if self.cfg.k5 > 0.0 && u * self.core.speed_scale > SCALE_MIN_SPEED_M_S {
                     // The part of the velocity error along the heading, relative to the speed,
                     // is the log's scale error, once turns have averaged the current out of it.
@@ -741,39 +672,22 @@ impl ComplementaryFilter {
             }
         }
         self.shift_position(e * self.cfg.kp);
-        self.last_fix = Some((t_s, z));
-        self.gps_fixes_used += 1;
-        self.decl.on_fix(&self.cfg, p, utc);
+        self.book.fix_fused(&self.cfg, t_s, fix, z);
         Ok(())
-    }
-
-    fn live(&self, sensor: Sensor) -> bool {
-        let Some(t) = self.t_s else { return false };
-        let age = |h: Option<f64>, limit: f64| h.is_some_and(|ht| t - ht <= limit);
-        match sensor {
-            Sensor::Imu => age(self.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
-            Sensor::Compass => age(self.compass.map(|h| h.t_s), COMPASS_TIMEOUT_S),
-            Sensor::WaterSpeed => {
-                age(self.speed.map(|h| h.t_s), SPEED_TIMEOUT_S) && !self.log.stuck()
-            }
-            Sensor::Depth => age(self.depth_t_s, DEPTH_TIMEOUT_S),
-            Sensor::Gps => age(self.last_fix.map(|f| f.0), GPS_LIVE_S),
-        }
     }
 }
 
 impl Estimator for ComplementaryFilter {
     fn handle(&mut self, m: &Measurement) {
         let sensor = m.sample.sensor();
-        match self.clock.admit(self.t_s, m) {
-            Admission::Reject(why) => return self.reject(sensor, why),
-            Admission::Rebase => self.rebase_time(m.t_s),
-            Admission::Now | Admission::LateGps => {}
+        let admitted = self.book.admit(&mut self.clock, &self.cfg, m);
+        if admitted.rebased_by_s.is_some() {
+            self.rebased();
         }
-        if let Err(why) = validate(&self.cfg, &m.sample) {
-            return self.reject(sensor, why);
+        if admitted.admission.is_none() {
+            return;
         }
-        self.clock.passed();
+        // A late fix is compared with the position of its own time (`position_at`).
         let good = self.core;
         self.propagate_to(m.t_s);
         let used = match &m.sample {
@@ -783,13 +697,13 @@ impl Estimator for ComplementaryFilter {
             }
             Sample::Compass(s) => self.take_compass(m.t_s, *s),
             Sample::Magnetometer(s) => match self.take_magnetometer(m.t_s, s.field_body) {
-                Err(Rejection::Absurd) => return self.reject(sensor, Rejection::Absurd),
+                Err(Rejection::Absurd) => return self.book.reject(sensor, Rejection::Absurd),
                 other => other,
             },
             Sample::WaterSpeed(s) => self.take_speed(m.t_s, s.speed_m_s),
             Sample::Depth(s) => {
                 self.core.depth_m = s.depth_m;
-                self.depth_t_s = Some(m.t_s);
+                self.book.depth_t_s = Some(m.t_s);
                 Ok(())
             }
             Sample::Gps(fix) => self.take_gps(m.t_s, fix),
@@ -797,70 +711,44 @@ impl Estimator for ComplementaryFilter {
         if let Err(why) = used {
             // The state was still propagated to the measurement's time; only it is unused.
             self.clock.used(sensor, m.t_s);
-            return self.reject(sensor, why);
+            return self.book.reject(sensor, why);
         }
         if !self.core.is_finite() {
             // Cannot happen with validated inputs; if it ever does, the state is never NaN.
             self.core = good;
-            self.counters.state_restores += 1;
+            self.book.counters.state_restores += 1;
         }
         self.clock.used(sensor, m.t_s);
-        self.counters.sensors[sensor as usize].accepted += 1;
+        self.book.accept(sensor);
     }
 
     fn state(&self) -> NavState {
         let c = &self.core;
-        let pos_ned = [c.pos_ne_m.x, c.pos_ne_m.y, c.depth_m];
-        let mut live = [false; 5];
-        for s in Sensor::ALL {
-            live[s as usize] = self.live(s);
-        }
-        NavState {
-            t_s: self.t_s.unwrap_or(0.0),
-            rates_rad_s: match self.imu {
-                Some(h) if self.live(Sensor::Imu) => h.value.gyro_rad_s - c.bias_rad_s,
-                _ => Vector3::zeros(),
-            },
+        self.book.nav_state(Solution {
+            estimator: super::FilterKind::Complementary,
+            attitude: c.q,
             roll_rad: c.euler_rad.x,
             pitch_rad: c.euler_rad.y,
             yaw_rad: c.euler_rad.z,
-            attitude: c.q,
-            estimator: super::FilterKind::Complementary,
             uncertainty: None,
             vel_ne_m_s: c.vel_water_ne_m_s + c.cur_ne_m_s,
             pos_ne_m: c.pos_ne_m,
             depth_m: c.depth_m,
-            origin: self.frame.map(|f| f.origin),
-            position: self.frame.map(|f| f.to_geo(pos_ned)),
             current_ne_m_s: c.cur_ne_m_s,
             speed_scale: c.speed_scale,
             gyro_bias_rad_s: c.bias_rad_s,
             mag_hard_iron_body: self.hard_iron.offset_body,
-            declination_rad: self.decl.rad,
-            aligned: self.align.done,
-            gps_fixes_used: self.gps_fixes_used,
-            last_gps_t_s: self.last_fix.map(|f| f.0),
-            live,
-            compass_innovation_rad: self.compass_innovation_rad,
-            compass_heading_rad: self.compass_heading_rad,
-            water_speed_innovation_m_s: self.water_speed_innovation_m_s,
-            speed_log_stuck_m_s: self.log.held(),
-            gps_innovation_ne_m: self.gps_innovation_ne_m,
-            counters: self.counters,
-        }
+        })
     }
 
     fn begin_calibration(&mut self) {
-        self.align = Alignment::default();
+        self.book.begin_calibration();
     }
 
     fn set_config(&mut self, cfg: FilterConfig) {
-        if self.frame.is_none() {
-            self.frame = cfg.origin.map(LocalFrame::new);
-        }
+        self.book.configure(&cfg);
         self.cfg = cfg;
         self.factors.dt_s = f64::NAN;
-        self.decl.configure(&self.cfg);
     }
 }
 
@@ -922,7 +810,7 @@ mod tests {
             t_s: 0.0,
             sample: Sample::Compass(CompassSample::compass(0.0)),
         });
-        assert!(f.align.done && f.yaw_initialised);
+        assert!(f.book.align.done && f.yaw_initialised);
         let e0 = Vector3::new(0.5f64, -0.3, 1.0).map(f64::to_radians);
         f.core.set_euler(e0.x, e0.y, e0.z);
         f.handle(&imu(dt, Vector3::zeros(), &level));

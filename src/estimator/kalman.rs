@@ -39,13 +39,12 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    reference_field_ned, resolve_heading, validate, Admission, Alignment, Clock, HardIron,
-    LogVerdict, MagFieldCheck, MagVerdict, MagneticDeclination, RestDetector, StuckLog,
-    COMPASS_TIMEOUT_S, DEPTH_TIMEOUT_S, GPS_DELAY_MAX_S, GPS_LIVE_S, IMU_HOLD_S,
-    REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
+    reference_field_ned, resolve_heading, Admission, Clock, HardIron, LogVerdict, MagFieldCheck,
+    MagVerdict, RestDetector, GPS_DELAY_MAX_S, IMU_HOLD_S, REST_MAX_SPEED_M_S,
+    REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
-use super::geo::{GeoPoint, LocalFrame};
-use super::{Counters, Estimator, FilterConfig, NavState, Rejection, Uncertainty};
+use super::interface::{Bookkeeping, Held, Solution};
+use super::{Estimator, FilterConfig, NavState, Rejection, Uncertainty};
 use crate::measurement::{GpsFix, ImuSample, Measurement, Sample, Sensor};
 use nalgebra::{Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
@@ -140,12 +139,6 @@ const SPEED_SCALE_MAX: f64 = 2.0;
 /// less, m/s.
 const STALL_SPEED_M_S: f64 = 0.25;
 
-#[derive(Debug, Clone, Copy)]
-struct Held<T> {
-    t_s: f64,
-    value: T,
-}
-
 /// The nominal state. Frames: NED, body FRD.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Nominal {
@@ -198,26 +191,20 @@ struct Ratios {
 /// Everything that changes with the measurements (cloned for the snapshots).
 #[derive(Debug, Clone)]
 struct Core {
-    t_s: Option<f64>,
+    /// Time, held readings (of the heading only its time), origin, declination, calibration
+    /// at rest, fixes used, innovations and counters, kept as the complementary filter keeps
+    /// them; here in the core, so that a snapshot holds them too.
+    book: Bookkeeping<()>,
     x: Nominal,
     p: Mat,
     /// Time not yet applied to P, s (the covariance is propagated every [`COV_STEP_S`]).
     p_pending_s: f64,
-    imu: Option<Held<ImuSample>>,
     /// Time of the last stationary-platform pseudo-measurement, s.
     still_t_s: Option<f64>,
     /// A water-speed sample has been seen: the unit has a log, and is not a stationary platform.
     speed_seen: bool,
-    /// The water speed dead-reckoned on: the last reading, or the held one of a stuck log.
-    speed: Option<Held<f64>>,
-    log: StuckLog,
-    compass_t_s: Option<f64>,
-    depth_t_s: Option<f64>,
-    align: Alignment,
     /// A heading has been fused (before it, the yaw is unknown and its prior is wide).
     heading_known: bool,
-    frame: Option<LocalFrame>,
-    decl: MagneticDeclination,
     /// Magnetometer samples in NED summed since the window began, their strengths, the count.
     mag_sum: Vector3<f64>,
     mag_norm_sum: f64,
@@ -240,15 +227,7 @@ struct Core {
     /// Since when GPS fixes, and headings, have been rejected by the gate, s.
     gps_rejected_since: Option<f64>,
     heading_rejected_since: Option<f64>,
-    last_fix_t_s: Option<f64>,
-    gps_fixes_used: u64,
-    compass_innovation_rad: f64,
-    /// The last compass or magnetometer heading, true, rad.
-    compass_heading_rad: Option<f64>,
-    water_speed_innovation_m_s: f64,
-    gps_innovation_ne_m: Vector2<f64>,
     ratios: Ratios,
-    counters: Counters,
 }
 
 /// A disturbed field's excesses over the Earth's, in body axes and in NED, since they began to
@@ -338,7 +317,7 @@ fn rotation(v: &Vector3<f64>) -> UnitQuaternion<f64> {
 impl KalmanFilter {
     pub fn new(cfg: FilterConfig) -> Self {
         let core = Core {
-            t_s: None,
+            book: Bookkeeping::new(&cfg),
             x: Nominal {
                 q: UnitQuaternion::identity(),
                 vel_ne_m_s: Vector2::zeros(),
@@ -353,17 +332,9 @@ impl KalmanFilter {
             },
             p: Mat::zeros(),
             p_pending_s: 0.0,
-            imu: None,
             still_t_s: None,
             speed_seen: false,
-            speed: None,
-            log: StuckLog::default(),
-            compass_t_s: None,
-            depth_t_s: None,
-            align: Alignment::default(),
             heading_known: false,
-            frame: cfg.origin.map(LocalFrame::new),
-            decl: MagneticDeclination::new(&cfg),
             mag_sum: Vector3::zeros(),
             mag_norm_sum: 0.0,
             mag_n: 0,
@@ -377,14 +348,7 @@ impl KalmanFilter {
             rest_t_s: None,
             gps_rejected_since: None,
             heading_rejected_since: None,
-            last_fix_t_s: None,
-            gps_fixes_used: 0,
-            compass_innovation_rad: 0.0,
-            compass_heading_rad: None,
-            water_speed_innovation_m_s: 0.0,
-            gps_innovation_ne_m: Vector2::zeros(),
             ratios: Ratios::default(),
-            counters: Counters::default(),
         };
         let mut f = KalmanFilter {
             cfg,
@@ -403,7 +367,7 @@ impl KalmanFilter {
     pub fn from_state(cfg: FilterConfig, s: &NavState) -> Self {
         let mut f = KalmanFilter::new(cfg);
         let c = &mut f.core;
-        c.t_s = Some(s.t_s);
+        c.book = Bookkeeping::from_state(&f.cfg, s);
         c.x.q = s.attitude;
         c.x.vel_ne_m_s = s.vel_ne_m_s;
         c.x.pos_ne_m = s.pos_ne_m;
@@ -416,15 +380,7 @@ impl KalmanFilter {
             // Its covariance opens when the disturbance check has a reference strength.
             c.x.mag_bias_body = s.mag_hard_iron_body;
         }
-        c.align.done = s.aligned;
         c.heading_known = s.aligned;
-        c.frame = s.origin.map(LocalFrame::new).or(c.frame);
-        if matches!(f.cfg.declination, super::Declination::Auto { .. }) {
-            c.decl.rad = s.declination_rad;
-        }
-        c.last_fix_t_s = s.last_gps_t_s;
-        c.gps_fixes_used = s.gps_fixes_used;
-        c.counters = s.counters;
         f.core.p = f.prior(s.aligned, true);
         if let Some(u) = &s.uncertainty {
             let p = &mut f.core.p;
@@ -492,46 +448,16 @@ impl KalmanFilter {
         p
     }
 
-    fn reject(&mut self, sensor: Sensor, why: Rejection) {
-        let c = &mut self.core.counters;
-        c.sensors[sensor as usize].rejected += 1;
-        c.reasons[why as usize] += 1;
-    }
-
-    fn live(&self, sensor: Sensor) -> bool {
-        let c = &self.core;
-        let Some(t) = c.t_s else { return false };
-        let age = |h: Option<f64>, limit: f64| h.is_some_and(|ht| t - ht <= limit);
-        match sensor {
-            Sensor::Imu => age(c.imu.map(|h| h.t_s), IMU_HOLD_S * 2.0),
-            Sensor::Compass => age(c.compass_t_s, COMPASS_TIMEOUT_S),
-            Sensor::WaterSpeed => age(c.speed.map(|h| h.t_s), SPEED_TIMEOUT_S) && !c.log.stuck(),
-            Sensor::Depth => age(c.depth_t_s, DEPTH_TIMEOUT_S),
-            Sensor::Gps => age(c.last_fix_t_s, GPS_LIVE_S),
-        }
-    }
-
-    /// Moves the time base after the input clock jumped back for good.
-    fn rebase_time(&mut self, t_s: f64) {
+    /// What this filter holds of its own on the old clock, after the time base moved
+    /// ([`Bookkeeping::admit`]): the gates' clocks, the detectors, and the snapshots and
+    /// measurements a late fix would go back to.
+    fn rebased(&mut self) {
         let c = &mut self.core;
-        let shift = t_s - c.t_s.unwrap_or(t_s);
-        c.t_s = Some(t_s);
-        c.imu = None;
-        c.speed = None;
-        c.log = StuckLog::default();
-        c.compass_t_s = None;
-        c.depth_t_s = None;
-        c.last_fix_t_s = c.last_fix_t_s.map(|t| t + shift);
         c.gps_rejected_since = None;
         c.heading_rejected_since = None;
         c.mag_check.rebased();
         c.rest.reset();
         c.rest_t_s = None;
-        if let Some(start) = c.align.start_t_s.as_mut() {
-            *start += shift;
-        }
-        c.counters.time_rebases += 1;
-        self.clock.rebased();
         self.snapshots.clear();
         self.recent.clear();
         self.instant_base = None;
@@ -541,30 +467,31 @@ impl KalmanFilter {
 
     /// Brings the state from its time to `t_s` with the held IMU sample.
     fn propagate_to(&mut self, t_s: f64) {
-        let Some(t0) = self.core.t_s else {
-            self.core.t_s = Some(t_s);
+        let Some(t0) = self.core.book.t_s else {
+            self.core.book.t_s = Some(t_s);
             return;
         };
         let dt = t_s - t0;
         if dt <= 0.0 {
             return;
         }
-        self.core.t_s = Some(t_s);
-        if self.core.align.due(t_s, self.cfg.calibration_s) {
+        self.core.book.t_s = Some(t_s);
+        if self.core.book.align.due(t_s, self.cfg.calibration_s) {
             self.finish_alignment();
         }
-        if !self.core.align.done {
+        if !self.core.book.align.done {
             // Calibrating: the attitude is held, but a vehicle that moves is still carried.
             self.core.x.pos_ne_m += self.core.x.vel_ne_m_s * dt;
             return;
         }
         let imu_dt = self
             .core
+            .book
             .imu
             .map_or(0.0, |h| (h.t_s + IMU_HOLD_S - t0).clamp(0.0, dt));
         let c = &mut self.core;
         if imu_dt > 0.0 {
-            let imu = c.imu.expect("imu_dt > 0 implies a held sample").value;
+            let imu = c.book.imu.expect("imu_dt > 0 implies a held sample").value;
             let w = imu.gyro_rad_s - c.x.bias_rad_s;
             // Specific force turned to NED with the attitude at the start of the step, gravity
             // added back: the vehicle's acceleration (filter.md's accelerometer input).
@@ -574,7 +501,7 @@ impl KalmanFilter {
             let fwd = c.x.q * Vector3::x();
             let fwd_ne = Vector2::new(fwd.x, fwd.y);
             if fwd_ne.norm() > 0.1 {
-                c.log.carry(a_ne.dot(&fwd_ne) / fwd_ne.norm() * imu_dt);
+                c.book.log.carry(a_ne.dot(&fwd_ne) / fwd_ne.norm() * imu_dt);
             }
             c.x.q *= rotation(&(w * imu_dt));
             c.x.pos_ne_m += (c.x.vel_ne_m_s + 0.5 * a_ne * imu_dt) * imu_dt;
@@ -605,8 +532,9 @@ impl KalmanFilter {
         let c = &mut self.core;
         let r = c.x.q.to_rotation_matrix().into_inner();
         let imu = c
+            .book
             .imu
-            .filter(|h| c.t_s.is_some_and(|t| t - h.t_s <= IMU_HOLD_S * 2.0));
+            .filter(|h| c.book.t_s.is_some_and(|t| t - h.t_s <= IMU_HOLD_S * 2.0));
         // Φ = I + F with F sparse (at most 24 entries): Φ P Φᵀ = A + A Fᵀ with A = P + F P,
         // a few rows and columns instead of two dense 18×18 products.
         let mut f = Sparse::default();
@@ -685,7 +613,7 @@ impl KalmanFilter {
     /// The states a measurement other than a GPS fix may correct: all but the current, the
     /// water-speed scale and the GPS error while there is no GPS ([`GPS_ONLY_STATES`]).
     fn free_states(&self) -> u32 {
-        if self.live(Sensor::Gps) {
+        if self.core.book.live(Sensor::Gps) {
             ALL_STATES
         } else {
             ALL_STATES & !GPS_ONLY_STATES
@@ -809,9 +737,9 @@ impl KalmanFilter {
         jac: Vector3<f64>,
         sd_rad: f64,
     ) -> Result<(), Rejection> {
-        self.core.compass_innovation_rad = nu_rad;
+        self.core.book.compass_innovation_rad = nu_rad;
         if let Some((yaw, _)) = self.yaw_and_jacobian() {
-            self.core.compass_heading_rad = Some(wrap_2pi(yaw + nu_rad));
+            self.core.book.compass_heading_rad = Some(wrap_2pi(yaw + nu_rad));
         }
         if !self.core.heading_known {
             // The first heading: the yaw is taken from it (the prior is a whole turn).
@@ -840,7 +768,7 @@ impl KalmanFilter {
                     // Away for too long: the attitude drifted, not the compass.
                     self.turn_yaw(nu_rad, sd_rad);
                     self.core.heading_rejected_since = None;
-                    self.core.counters.resets += 1;
+                    self.core.book.count_reset();
                     return Ok(());
                 }
                 Err(Rejection::Outlier)
@@ -884,7 +812,7 @@ impl KalmanFilter {
             return Err(Rejection::Absurd);
         }
         let c = &mut self.core;
-        c.compass_t_s = Some(t_s);
+        c.book.compass = Some(Held { t_s, value: () });
         c.mag_sum += c.x.q * field;
         c.mag_norm_sum += norm;
         c.mag_n += 1;
@@ -909,11 +837,12 @@ impl KalmanFilter {
         }
         let dip = m_n.z.atan2(horizontal);
         let rate = c
+            .book
             .imu
             .map_or(0.0, |h| (h.value.gyro_rad_s - c.x.bias_rad_s).norm());
         // The hard-iron offset: what the raw field has beyond the reference, in body axes.
         if let (Some((n0, d0)), false) = (c.mag_check.reference(), states) {
-            let reference = reference_field_ned(n0, d0, c.decl.rad);
+            let reference = reference_field_ned(n0, d0, c.book.decl.rad);
             let tau = self.cfg.mag_hard_iron_tau_s;
             c.hard_iron.update(&field_body, &c.x.q, &reference, dt, tau);
         }
@@ -936,7 +865,7 @@ impl KalmanFilter {
         // the declination east of true north.
         // A rotation about the vertical moves that azimuth one for one; tilt is left to the
         // accelerometers (a disturbed field must never tilt the attitude).
-        let nu = wrap_pi(self.core.decl.rad - m_n.y.atan2(m_n.x));
+        let nu = wrap_pi(self.core.book.decl.rad - m_n.y.atan2(m_n.x));
         let sd = self.cfg.kalman.heading_sd_rad;
         self.fuse_heading(t_s, nu, Vector3::z(), sd)?;
         self.core.mag_check.learn(norm, dip, dt);
@@ -977,7 +906,7 @@ impl KalmanFilter {
                 self.core.p[(MB + i, MB + i)] = var;
             }
         }
-        let m_ref = reference_field_ned(n0, d0, self.core.decl.rad);
+        let m_ref = reference_field_ned(n0, d0, self.core.book.decl.rad);
         let r_nb = self.core.x.q.to_rotation_matrix().into_inner();
         if verdict == MagVerdict::Disturbed {
             // Nor is a heading reset to be based on it (see take_magnetometer).
@@ -993,11 +922,11 @@ impl KalmanFilter {
         // Magnetic north as the current attitude sees it lies at the declination east of true
         // north with the right heading: the heading innovation, for the first heading, a reset
         // and the reports.
-        let nu_heading = wrap_pi(self.core.decl.rad - field_ned.y.atan2(field_ned.x));
+        let nu_heading = wrap_pi(self.core.book.decl.rad - field_ned.y.atan2(field_ned.x));
         let sd_heading = k.heading_sd_rad;
-        self.core.compass_innovation_rad = nu_heading;
+        self.core.book.compass_innovation_rad = nu_heading;
         if let Some((yaw, _)) = self.yaw_and_jacobian() {
-            self.core.compass_heading_rad = Some(wrap_2pi(yaw + nu_heading));
+            self.core.book.compass_heading_rad = Some(wrap_2pi(yaw + nu_heading));
         }
         if !self.core.heading_known {
             self.turn_yaw(nu_heading, sd_heading);
@@ -1022,7 +951,7 @@ impl KalmanFilter {
                     // Away for too long in a believable field: the attitude drifted.
                     self.turn_yaw(nu_heading, sd_heading);
                     self.core.heading_rejected_since = None;
-                    self.core.counters.resets += 1;
+                    self.core.book.count_reset();
                     return Ok(());
                 }
                 Err(Rejection::Outlier)
@@ -1073,7 +1002,7 @@ impl KalmanFilter {
             p.column_mut(i).fill(0.0);
             p[(i, i)] = (tol / 3.0).powi(2);
         }
-        self.core.counters.resets += 1;
+        self.core.book.count_reset();
     }
 
     /// At rest the mean gyro rate (`rate_rad_s`, body axes) is the bias: fused as a
@@ -1095,17 +1024,17 @@ impl KalmanFilter {
     }
 
     fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
-        self.core.speed = Some(Held {
+        self.core.book.speed = Some(Held {
             t_s,
             value: reading_m_s,
         });
         self.core.speed_seen = true;
         let jump_m_s = self.cfg.log_jump_m_s;
-        if !self.core.align.done {
+        if !self.core.book.align.done {
             let u = reading_m_s;
             // Not judged, but remembered as believed.
             let scale = self.core.x.speed_scale;
-            self.core.log.check(t_s, u, scale, jump_m_s, false);
+            self.core.book.log.check(t_s, u, scale, jump_m_s, false);
             // Calibrating: the water speed along the heading is the velocity.
             let (_, _, yaw) = self.core.x.q.euler_angles();
             self.core.x.vel_ne_m_s = Vector2::new(yaw.cos(), yaw.sin()) * u;
@@ -1123,13 +1052,17 @@ impl KalmanFilter {
         let s = x.speed_scale;
         let k = s * cos_pitch;
         let u_pred = d.dot(&w) / k;
-        self.core.water_speed_innovation_m_s = (reading_m_s - u_pred) * s;
-        let verdict = self.core.log.check(t_s, reading_m_s, s, jump_m_s, true);
+        self.core.book.water_speed_innovation_m_s = (reading_m_s - u_pred) * s;
+        let verdict = self
+            .core
+            .book
+            .log
+            .check(t_s, reading_m_s, s, jump_m_s, true);
         let u = match verdict {
             LogVerdict::Use => reading_m_s,
             LogVerdict::Frozen { hold_m_s } => hold_m_s,
         };
-        self.core.speed = Some(Held { t_s, value: u });
+        self.core.book.speed = Some(Held { t_s, value: u });
         let nu = SVector::<f64, 2>::new(u - u_pred, -d_perp.dot(&w));
         let mut h = SMatrix::<f64, 2, N>::zeros();
         for i in 0..2 {
@@ -1142,7 +1075,7 @@ impl KalmanFilter {
         h[(0, SC)] = -u_pred / s;
         h[(1, TH + 2)] = -d.dot(&w);
         let free = self.free_states();
-        if free & GPS_ONLY_STATES == 0 && self.core.gps_fixes_used == 0 {
+        if free & GPS_ONLY_STATES == 0 && self.core.book.gps_fixes_used == 0 {
             // No GPS yet: the current is only its prior (0 ± a few knots) and the scale 1; they
             // are held and taken as known here. As consider states their prior's uncertainty
             // would leave the water speed almost no weight against the drifting inertial
@@ -1170,43 +1103,27 @@ impl KalmanFilter {
     }
 
     fn take_gps(&mut self, t_s: f64, fix: &GpsFix) -> Result<(), Rejection> {
-        let p = GeoPoint::new(fix.lat_deg, fix.lon_deg, fix.alt_m);
-        let utc = fix
-            .utc_unix_s
-            .or_else(|| self.cfg.utc_at_t0_s.map(|u| u + t_s));
         let kf = self.cfg.kalman;
         let sd = kf.gps_sd_m * fix.hdop.unwrap_or(1.0).max(0.5);
-        let frame = match self.core.frame {
-            Some(f) => f,
-            None => {
-                // The first valid fix is the origin.
-                let c = &mut self.core;
-                c.frame = Some(LocalFrame::new(p));
-                c.x.pos_ne_m = Vector2::zeros();
-                c.x.gps_bias_ne_m = Vector2::zeros();
-                for i in 0..2 {
-                    c.p.row_mut(POS + i).fill(0.0);
-                    c.p.column_mut(POS + i).fill(0.0);
-                    c.p[(POS + i, POS + i)] = sd * sd;
-                }
-                c.last_fix_t_s = Some(t_s);
-                c.gps_fixes_used += 1;
-                if let Some(u) = utc {
-                    c.decl.update(&self.cfg, p, u);
-                }
-                return Ok(());
+        let Some(z) = self.core.book.fix_ne_m(&self.cfg, t_s, fix) else {
+            // The first valid fix is the origin.
+            let c = &mut self.core;
+            c.x.pos_ne_m = Vector2::zeros();
+            c.x.gps_bias_ne_m = Vector2::zeros();
+            for i in 0..2 {
+                c.p.row_mut(POS + i).fill(0.0);
+                c.p.column_mut(POS + i).fill(0.0);
+                c.p[(POS + i, POS + i)] = sd * sd;
             }
+            return Ok(());
         };
-        let ned = frame.to_ned(&p);
-        let z = Vector2::new(ned[0], ned[1]);
         let x = self.core.x;
         let nu = z - (x.pos_ne_m + x.gps_bias_ne_m);
-        self.core.gps_innovation_ne_m = nu;
-        if !self.core.align.done {
+        self.core.book.gps_innovation_ne_m = nu;
+        if !self.core.book.align.done {
             // Still at rest: the fix is the position.
             self.core.x.pos_ne_m = z - x.gps_bias_ne_m;
-            self.core.last_fix_t_s = Some(t_s);
-            self.core.gps_fixes_used += 1;
+            self.core.book.fix_used(t_s, z);
             return Ok(());
         }
         let mut h = SMatrix::<f64, 2, N>::zeros();
@@ -1240,35 +1157,37 @@ impl KalmanFilter {
                     c.p[(BP + i, BP + i)] = kf.gps_bias_sd_m * kf.gps_bias_sd_m;
                 }
                 c.gps_rejected_since = None;
-                c.counters.resets += 1;
+                c.book.count_reset();
             }
         }
-        self.core.last_fix_t_s = Some(t_s);
-        self.core.gps_fixes_used += 1;
-        self.core.decl.on_fix(&self.cfg, p, utc);
+        self.core.book.fix_fused(&self.cfg, t_s, fix, z);
         Ok(())
     }
 
     fn take_imu(&mut self, t_s: f64, s: ImuSample) {
-        if !self.core.align.done {
-            self.core.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
+        if !self.core.book.align.done {
+            self.core
+                .book
+                .align
+                .take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
             let (roll, pitch) = self
                 .core
+                .book
                 .align
                 .tilt_rad()
                 .expect("an IMU sample was just taken");
             let (_, _, yaw) = self.core.x.q.euler_angles();
             self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-            self.core.imu = Some(Held { t_s, value: s });
+            self.core.book.imu = Some(Held { t_s, value: s });
             if self.cfg.calibration_s <= 0.0 {
                 self.finish_alignment();
             }
             return;
         }
-        self.core.imu = Some(Held { t_s, value: s });
-        let aided = self.core.speed_seen || self.live(Sensor::Gps);
+        self.core.book.imu = Some(Held { t_s, value: s });
+        let aided = self.core.speed_seen || self.core.book.live(Sensor::Gps);
         let c = &self.core;
-        let moving = c.speed.is_some_and(|h| {
+        let moving = c.book.speed.is_some_and(|h| {
             t_s - h.t_s <= SPEED_TIMEOUT_S && h.value * c.x.speed_scale > REST_MAX_SPEED_M_S
         }) || (aided && c.x.vel_ne_m_s.norm() > REST_MAX_VELOCITY_M_S);
         if let Some(rate) =
@@ -1287,7 +1206,7 @@ impl KalmanFilter {
     /// Ends the calibration at rest: biases from the mean rates, tilt from the mean specific
     /// force, heading from the mean compass reading; the covariance from the priors.
     fn finish_alignment(&mut self) {
-        let a = self.core.align;
+        let a = self.core.book.align;
         let (mut roll, mut pitch, mut yaw) = self.core.x.q.euler_angles();
         if let (Some(bias), Some(tilt)) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
             self.core.x.bias_rad_s = bias;
@@ -1295,10 +1214,10 @@ impl KalmanFilter {
         }
         let heading = a.compass_samples > 0;
         if heading {
-            yaw = a.heading_rad(self.core.decl.rad);
+            yaw = a.heading_rad(self.core.book.decl.rad);
         }
         self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-        self.core.align.done = true;
+        self.core.book.align.done = true;
         self.core.heading_known = heading || self.core.heading_known;
         let keep_pos = self.core.p.fixed_view::<2, 2>(POS, POS).into_owned();
         self.core.p = self.prior(true, self.core.heading_known);
@@ -1319,17 +1238,20 @@ impl KalmanFilter {
             }
             Sample::Compass(s) => {
                 let held = resolve_heading(&self.cfg, s);
-                let heading = wrap_2pi(self.core.decl.true_heading_rad(&held));
-                self.core.compass_t_s = Some(m.t_s);
-                self.core.compass_heading_rad = Some(heading);
-                if !self.core.align.done {
-                    self.core.align.take_heading(m.t_s, &held);
+                let heading = wrap_2pi(self.core.book.decl.true_heading_rad(&held));
+                self.core.book.compass = Some(Held {
+                    t_s: m.t_s,
+                    value: (),
+                });
+                self.core.book.compass_heading_rad = Some(heading);
+                if !self.core.book.align.done {
+                    self.core.book.align.take_heading(m.t_s, &held);
                     let (roll, pitch, _) = self.core.x.q.euler_angles();
-                    let yaw = self.core.align.heading_rad(self.core.decl.rad);
+                    let yaw = self.core.book.align.heading_rad(self.core.book.decl.rad);
                     self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
                     return Ok(());
                 }
-                if !self.live(Sensor::Imu) {
+                if !self.core.book.live(Sensor::Imu) {
                     // No IMU: the compass is the attitude.
                     let (mut roll, mut pitch, _) = self.core.x.q.euler_angles();
                     pitch = s.pitch_rad.unwrap_or(pitch);
@@ -1341,7 +1263,7 @@ impl KalmanFilter {
                 self.fuse_compass(m.t_s, heading)
             }
             Sample::Magnetometer(s) => {
-                if !self.core.align.done {
+                if !self.core.book.align.done {
                     // Levelled with the tilt of the calibration, as a compass reading.
                     let (roll, pitch, _) = self.core.x.q.euler_angles();
                     let h = crate::sensors::mag::tilt_compensated_heading_rad(
@@ -1352,12 +1274,15 @@ impl KalmanFilter {
                     .ok_or(Rejection::Absurd)?;
                     let cs = crate::measurement::CompassSample::compass(h);
                     let held = resolve_heading(&self.cfg, &cs);
-                    self.core.align.take_heading(m.t_s, &held);
-                    let yaw = self.core.align.heading_rad(self.core.decl.rad);
+                    self.core.book.align.take_heading(m.t_s, &held);
+                    let yaw = self.core.book.align.heading_rad(self.core.book.decl.rad);
                     self.core.x.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-                    self.core.compass_t_s = Some(m.t_s);
-                    self.core.compass_heading_rad =
-                        Some(wrap_2pi(self.core.decl.true_heading_rad(&held)));
+                    self.core.book.compass = Some(Held {
+                        t_s: m.t_s,
+                        value: (),
+                    });
+                    self.core.book.compass_heading_rad =
+                        Some(wrap_2pi(self.core.book.decl.true_heading_rad(&held)));
                     return Ok(());
                 }
                 self.take_magnetometer(m.t_s, s.field_body)
@@ -1373,7 +1298,7 @@ impl KalmanFilter {
                 let k = x.depth_var_m2 / sv;
                 x.depth_m += k * nu;
                 x.depth_var_m2 *= 1.0 - k;
-                self.core.depth_t_s = Some(m.t_s);
+                self.core.book.depth_t_s = Some(m.t_s);
                 Ok(())
             }
             Sample::Gps(fix) => self.take_gps(m.t_s, fix),
@@ -1388,11 +1313,11 @@ impl KalmanFilter {
         if !self.core.x.is_finite() || self.core.p.iter().any(|v| !v.is_finite()) {
             // Cannot happen with validated inputs; if it ever does, the state is never NaN.
             (self.core.x, self.core.p) = good;
-            self.core.counters.state_restores += 1;
+            self.core.book.counters.state_restores += 1;
         }
         match result {
-            Ok(()) => self.core.counters.sensors[sensor as usize].accepted += 1,
-            Err(why) => self.reject(sensor, why),
+            Ok(()) => self.core.book.accept(sensor),
+            Err(why) => self.core.book.reject(sensor, why),
         }
         result
     }
@@ -1400,16 +1325,17 @@ impl KalmanFilter {
     /// Keeps what a late fix needs: a snapshot every [`SNAPSHOT_S`] and the measurements
     /// since the oldest one.
     fn remember(&mut self, m: &Measurement) {
-        let t = self.core.t_s.unwrap_or(m.t_s);
+        let t = self.core.book.t_s.unwrap_or(m.t_s);
         self.snapshot_if_due(m.t_s);
         while self.snapshots.len() > 1
             && self.snapshots[1]
+                .book
                 .t_s
                 .is_some_and(|ts| t - ts > GPS_DELAY_MAX_S)
         {
             self.snapshots.pop_front();
         }
-        let oldest = self.snapshots.front().and_then(|s| s.t_s).unwrap_or(t);
+        let oldest = self.snapshots.front().and_then(|s| s.book.t_s).unwrap_or(t);
         while self.recent.front().is_some_and(|r| r.t_s < oldest) {
             self.recent.pop_front();
         }
@@ -1421,13 +1347,13 @@ impl KalmanFilter {
         let Some(i) = self
             .snapshots
             .iter()
-            .rposition(|s| s.t_s.is_some_and(|t| t <= fix.t_s))
+            .rposition(|s| s.book.t_s.is_some_and(|t| t <= fix.t_s))
         else {
             // Older than anything kept: counted as stale.
-            return self.reject(Sensor::Gps, Rejection::Stale);
+            return self.core.book.reject(Sensor::Gps, Rejection::Stale);
         };
-        let counters = self.core.counters;
-        let t_snap = self.snapshots[i].t_s;
+        let counters = self.core.book.counters;
+        let t_snap = self.snapshots[i].book.t_s;
         self.core = self.snapshots[i].clone();
         self.snapshots.truncate(i + 1);
         self.instant_base = None;
@@ -1448,10 +1374,10 @@ impl KalmanFilter {
             }
         }
         // The measurements taken again were counted once already.
-        self.core.counters = counters;
+        self.core.book.counters = counters;
         match outcome {
-            Ok(()) => self.core.counters.sensors[Sensor::Gps as usize].accepted += 1,
-            Err(why) => self.reject(Sensor::Gps, why),
+            Ok(()) => self.core.book.accept(Sensor::Gps),
+            Err(why) => self.core.book.reject(Sensor::Gps, why),
         }
     }
 
@@ -1463,7 +1389,7 @@ impl KalmanFilter {
     /// and its measurements are used again, sorted.
     fn take_now(&mut self, m: &Measurement) {
         let rank = m.sample.sensor() as usize;
-        let early = self.core.t_s == Some(m.t_s)
+        let early = self.core.book.t_s == Some(m.t_s)
             && self
                 .recent
                 .back()
@@ -1489,7 +1415,7 @@ impl KalmanFilter {
     /// Uses `m` and keeps it in `recent`; keeps the core in [`Self::instant_base`] before the
     /// first measurement of an instant that a later one may have to precede.
     fn use_in_order(&mut self, m: Measurement) -> Result<(), Rejection> {
-        if self.core.t_s != Some(m.t_s) {
+        if self.core.book.t_s != Some(m.t_s) {
             self.instant_base = None;
         }
         match &mut self.instant_base {
@@ -1507,14 +1433,14 @@ impl KalmanFilter {
     /// Takes a snapshot when one is due, before a measurement at `t_next_s`: only between
     /// instants, so that a snapshot holds every measurement at or before its time.
     fn snapshot_if_due(&mut self, t_next_s: f64) {
-        let t = self.core.t_s.unwrap_or(0.0);
-        if self.core.t_s == Some(t_next_s) {
+        let t = self.core.book.t_s.unwrap_or(0.0);
+        if self.core.book.t_s == Some(t_next_s) {
             return;
         }
         if self
             .snapshots
             .back()
-            .is_none_or(|s| s.t_s.is_none_or(|ts| t - ts >= SNAPSHOT_S))
+            .is_none_or(|s| s.book.t_s.is_none_or(|ts| t - ts >= SNAPSHOT_S))
         {
             self.snapshots.push_back(self.core.clone());
         }
@@ -1555,7 +1481,7 @@ impl KalmanFilter {
             .copy_from(&self.euler_jacobian());
         let mut pose: Matrix6<f64> = g * p * g.transpose();
         pose[(2, 2)] = self.core.x.depth_var_m2;
-        if self.core.compass_t_s.is_some() {
+        if self.core.book.compass.is_some() {
             // The filter takes compass errors as white; the deviation a compass keeps and the
             // magnetic model's declination error are not, and no averaging removes them.
             let calibrated = self
@@ -1589,18 +1515,14 @@ impl KalmanFilter {
 
 impl Estimator for KalmanFilter {
     fn handle(&mut self, m: &Measurement) {
-        let sensor = m.sample.sensor();
-        let admission = self.clock.admit(self.core.t_s, m);
-        match admission {
-            Admission::Reject(why) => return self.reject(sensor, why),
-            Admission::Rebase => self.rebase_time(m.t_s),
-            Admission::Now | Admission::LateGps => {}
+        let admitted = self.core.book.admit(&mut self.clock, &self.cfg, m);
+        if admitted.rebased_by_s.is_some() {
+            self.rebased();
         }
-        if let Err(why) = validate(&self.cfg, &m.sample) {
-            return self.reject(sensor, why);
-        }
-        self.clock.passed();
-        self.clock.used(sensor, m.t_s);
+        let Some(admission) = admitted.admission else {
+            return;
+        };
+        self.clock.used(m.sample.sensor(), m.t_s);
         if admission == Admission::LateGps {
             return self.fuse_late(m);
         }
@@ -1612,28 +1534,16 @@ impl Estimator for KalmanFilter {
         let c = &self.core;
         let x = &c.x;
         let (roll, pitch, yaw) = x.q.euler_angles();
-        let pos_ned = [x.pos_ne_m.x, x.pos_ne_m.y, x.depth_m];
-        let mut live = [false; 5];
-        for s in Sensor::ALL {
-            live[s as usize] = self.live(s);
-        }
-        NavState {
-            t_s: c.t_s.unwrap_or(0.0),
+        c.book.nav_state(Solution {
+            estimator: super::FilterKind::Kalman,
+            attitude: x.q,
             roll_rad: roll,
             pitch_rad: pitch,
             yaw_rad: wrap_2pi(yaw),
-            attitude: x.q,
-            estimator: super::FilterKind::Kalman,
-            uncertainty: c.align.done.then(|| self.uncertainty()),
-            rates_rad_s: match c.imu {
-                Some(h) if self.live(Sensor::Imu) => h.value.gyro_rad_s - x.bias_rad_s,
-                _ => Vector3::zeros(),
-            },
+            uncertainty: c.book.align.done.then(|| self.uncertainty()),
             vel_ne_m_s: x.vel_ne_m_s,
             pos_ne_m: x.pos_ne_m,
             depth_m: x.depth_m,
-            origin: c.frame.map(|f| f.origin),
-            position: c.frame.map(|f| f.to_geo(pos_ned)),
             current_ne_m_s: x.cur_ne_m_s,
             speed_scale: x.speed_scale,
             gyro_bias_rad_s: x.bias_rad_s,
@@ -1642,28 +1552,14 @@ impl Estimator for KalmanFilter {
             } else {
                 c.hard_iron.offset_body
             },
-            declination_rad: c.decl.rad,
-            aligned: c.align.done,
-            gps_fixes_used: c.gps_fixes_used,
-            last_gps_t_s: c.last_fix_t_s,
-            live,
-            compass_innovation_rad: c.compass_innovation_rad,
-            compass_heading_rad: c.compass_heading_rad,
-            water_speed_innovation_m_s: c.water_speed_innovation_m_s,
-            speed_log_stuck_m_s: c.log.held(),
-            gps_innovation_ne_m: c.gps_innovation_ne_m,
-            counters: c.counters,
-        }
+        })
     }
 
     fn set_config(&mut self, cfg: FilterConfig) {
-        if self.core.frame.is_none() {
-            self.core.frame = cfg.origin.map(LocalFrame::new);
-        }
+        self.core.book.configure(&cfg);
         self.cfg = cfg;
         // The core changes here, outside any measurement: an instant is not taken back past it.
         self.instant_base = None;
-        self.core.decl.configure(&self.cfg);
         if self.cfg.kalman.speed_scale_sd <= 0.0 {
             self.core.x.speed_scale = 1.0;
         } else if self.core.p[(SC, SC)] == 0.0 {
@@ -1674,6 +1570,6 @@ impl Estimator for KalmanFilter {
 
     fn begin_calibration(&mut self) {
         self.instant_base = None;
-        self.core.align = Alignment::default();
+        self.core.book.begin_calibration();
     }
 }

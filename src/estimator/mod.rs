@@ -9,6 +9,7 @@ pub mod common;
 pub mod compass;
 pub mod complementary;
 pub mod geo;
+pub mod interface;
 pub mod kalman;
 pub mod logcal;
 pub mod select;
