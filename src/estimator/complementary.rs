@@ -681,7 +681,7 @@ impl Estimator for ComplementaryFilter {
     fn handle(&mut self, m: &Measurement) {
         let sensor = m.sample.sensor();
         let admitted = self.book.admit(&mut self.clock, &self.cfg, m);
-        if admitted.rebased_by_s.is_some() {
+        if admitted.rebased {
             self.rebased();
         }
         if admitted.admission.is_none() {

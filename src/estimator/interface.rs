@@ -29,10 +29,10 @@ pub struct Held<T> {
 /// The outcome of [`Bookkeeping::admit`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Admitted {
-    /// The input clock jumped back for good and the shared time base was moved by this much,
-    /// s (negative: back); the filter moves or forgets what it holds of its own on the old
-    /// clock. Set even when the measurement is then rejected for its values.
-    pub rebased_by_s: Option<f64>,
+    /// The input clock jumped back for good and the shared time base was moved onto the new
+    /// one; the filter forgets what it holds of its own on the old clock. Set even when the
+    /// measurement is then rejected for its values.
+    pub rebased: bool,
     /// [`Admission::Now`] or [`Admission::LateGps`]; `None` when the measurement was rejected
     /// (and counted).
     pub admission: Option<Admission>,
@@ -148,10 +148,11 @@ impl<H: Copy> Bookkeeping<H> {
     /// The checks every measurement passes before a filter's maths sees it: its time against
     /// the state's and the sensor's last (re-basing the time base when the clock jumped back
     /// for good), then its values ([`validate`]). A rejection is counted here.
+    #[inline]
     pub fn admit(&mut self, clock: &mut Clock, cfg: &FilterConfig, m: &Measurement) -> Admitted {
         let sensor = m.sample.sensor();
         let mut out = Admitted {
-            rebased_by_s: None,
+            rebased: false,
             admission: None,
         };
         let admission = match clock.admit(self.t_s, m) {
@@ -160,8 +161,9 @@ impl<H: Copy> Bookkeeping<H> {
                 return out;
             }
             Admission::Rebase => {
-                out.rebased_by_s = Some(self.rebase_time(m.t_s));
+                self.rebase_time(m.t_s);
                 clock.rebased();
+                out.rebased = true;
                 Admission::Now
             }
             a => a,
@@ -175,10 +177,9 @@ impl<H: Copy> Bookkeeping<H> {
         out
     }
 
-    /// Moves the time base to `t_s` after the input clock jumped back for good; returns the
-    /// shift, s. Held readings are dropped (their times are on the old clock); the last fix
+    /// Moves the time base to `t_s` after the input clock jumped back for good. Held readings are dropped (their times are on the old clock); the last fix
     /// and a calibration under way keep their age.
-    fn rebase_time(&mut self, t_s: f64) -> f64 {
+    fn rebase_time(&mut self, t_s: f64) {
         let shift = t_s - self.t_s.unwrap_or(t_s);
         self.t_s = Some(t_s);
         self.imu = None;
@@ -193,16 +194,17 @@ impl<H: Copy> Bookkeeping<H> {
             *start += shift;
         }
         self.counters.time_rebases += 1;
-        shift
     }
 
     /// Counts a measurement of `sensor` not used, and why.
+    #[inline]
     pub fn reject(&mut self, sensor: Sensor, why: Rejection) {
         self.counters.sensors[sensor as usize].rejected += 1;
         self.counters.reasons[why as usize] += 1;
     }
 
     /// Counts a measurement of `sensor` used.
+    #[inline]
     pub fn accept(&mut self, sensor: Sensor) {
         self.counters.sensors[sensor as usize].accepted += 1;
     }
@@ -213,6 +215,7 @@ impl<H: Copy> Bookkeeping<H> {
     }
 
     /// Whether `sensor` has delivered recently (a stuck log's speed is not live).
+    #[inline]
     pub fn live(&self, sensor: Sensor) -> bool {
         let Some(t) = self.t_s else { return false };
         let age = |h: Option<f64>, limit: f64| h.is_some_and(|ht| t - ht <= limit);

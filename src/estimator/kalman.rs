@@ -1516,7 +1516,7 @@ impl KalmanFilter {
 impl Estimator for KalmanFilter {
     fn handle(&mut self, m: &Measurement) {
         let admitted = self.core.book.admit(&mut self.clock, &self.cfg, m);
-        if admitted.rebased_by_s.is_some() {
+        if admitted.rebased {
             self.rebased();
         }
         let Some(admission) = admitted.admission else {
