@@ -299,6 +299,47 @@ fn a_clock_that_jumps_back_for_good_is_followed_after_fifty_samples() {
     }
 }
 
+/// The books are kept once for both filters (`estimator::interface`): after the same session
+/// and a clock jump they agree on everything they share, and the jump dropped the readings held
+/// on the old clock while the last fix kept its age.
+#[test]
+fn both_filters_keep_the_same_books_through_a_clock_jump() {
+    let states = filters(fixed_declination()).map(|mut f| {
+        at_rest(&mut f, |_| 45.0, 40);
+        // Fifty IMU samples 34.5 s back in time: the fiftieth re-bases the time base.
+        for k in 0..50u32 {
+            f.handle(&imu(5.0 + k as f64 * 0.01));
+        }
+        f.state()
+    });
+    for s in &states {
+        assert_eq!(s.counters.time_rebases, 1);
+        assert_eq!(s.counters.of(Sensor::Imu).rejected, 49);
+        assert_eq!(s.gps_fixes_used, 40);
+        // The last fix, at 39.0 s, was 0.99 s old at the jump (the state at 39.99 s).
+        let t_fix = s.last_gps_t_s.expect("fixes were used");
+        assert!(
+            (t_fix - (5.49 - 0.99)).abs() < 1e-9,
+            "last fix at {t_fix} s"
+        );
+        let mut live = [false; 5];
+        live[Sensor::Imu as usize] = true;
+        live[Sensor::Gps as usize] = true;
+        assert_eq!(s.live, live, "{:?}", s.estimator);
+        assert_eq!(
+            s.origin.map(|o| (o.lat_deg, o.lon_deg)),
+            Some((36.6, -121.9))
+        );
+    }
+    let [c, k] = &states;
+    assert_eq!(c.counters, k.counters);
+    assert_eq!(c.t_s, k.t_s);
+    assert_eq!(c.last_gps_t_s, k.last_gps_t_s);
+    assert_eq!(c.origin, k.origin);
+    assert_eq!(c.declination_rad, k.declination_rad);
+    assert_eq!(c.aligned, k.aligned);
+}
+
 #[test]
 fn with_no_imu_at_all_attitude_is_the_compass_straight_away() {
     for mut f in filters(fixed_declination()) {
