@@ -26,7 +26,7 @@ use super::logcal::LogCalibration;
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
 use crate::measurement::{CompassSample, GpsFix, ImuSample, Measurement, Sample, Sensor};
 use crate::sensors::mag::tilt_compensated_heading_rad;
-use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
 
 /// Time constant of the low-pass on the differentiated water speed (s): a paddle wheel's noise
@@ -66,9 +66,11 @@ struct Core {
     /// The attitude, body FRD to NED: what the filter integrates and corrects. A quaternion
     /// has no attitude where it cannot turn (the Euler angles' T is singular at ±90° of pitch).
     q: UnitQuaternion<f64>,
-    /// Roll (−π, π], pitch [−π/2, π/2], yaw [0, 2π) of `q` (ZYX), rad: derived, refreshed by
-    /// [`Core::set_q`] whenever `q` changes, for the paper's heading comparison and the outputs.
-    euler_rad: Vector3<f64>,
+    /// Roll, pitch and yaw (ZYX, rad) exactly as a reference set them ([`Core::set_euler`]);
+    /// `None` once the gyros have turned `q`, when [`Core::euler`] derives them from it. Derived
+    /// only when asked: the IMU step needs the rotation matrix, not the angles, and three
+    /// inverse trigonometric functions per step were most of its time.
+    euler_set_rad: Option<Vector3<f64>>,
     /// Velocity through the water, north and east, m/s (the first integrator of Fig. 2).
     vel_water_ne_m_s: Vector2<f64>,
     /// Position, north and east of the origin, m.
@@ -87,9 +89,28 @@ impl Core {
     /// Sets the attitude (body FRD to NED) and its Euler angles.
     fn set_q(&mut self, q: UnitQuaternion<f64>) {
         self.q = q;
-        let (roll, pitch, yaw) = q.euler_angles();
-        // nalgebra may give a roll of −π itself; the outputs keep it in (−π, π].
-        self.euler_rad = Vector3::new(wrap_pi(roll), pitch, wrap_2pi(yaw));
+        self.euler_set_rad = None;
+    }
+
+    /// Roll (−π, π], pitch [−π/2, π/2], yaw [0, 2π) of the attitude (ZYX), rad.
+    fn euler(&self) -> Vector3<f64> {
+        self.euler_set_rad.unwrap_or_else(|| {
+            let (roll, pitch, yaw) = self.q.euler_angles();
+            // nalgebra may give a roll of −π itself; the outputs keep it in (−π, π].
+            Vector3::new(wrap_pi(roll), pitch, wrap_2pi(yaw))
+        })
+    }
+
+    /// The yaw of [`Core::euler`] from the rotation matrix `r` of `q` (body FRD to NED), rad
+    /// [0, 2π): one arctangent where the angles take three.
+    fn yaw_rad(&self, r: &Matrix3<f64>) -> f64 {
+        match self.euler_set_rad {
+            Some(e) => e.z,
+            // Away from ±90° of pitch, nalgebra's ZYX yaw is this arctangent; at the
+            // singularity it picks its own convention, which the full derivation keeps.
+            None if r[(2, 0)].abs() < 1.0 - f64::EPSILON => wrap_2pi(r[(1, 0)].atan2(r[(0, 0)])),
+            None => self.euler().z,
+        }
     }
 
     /// Sets the attitude from roll, pitch (within ±π/2) and yaw (ZYX, rad), as the references
@@ -98,12 +119,18 @@ impl Core {
     /// for bit, so the order of an instant's measurements changes nothing.
     fn set_euler(&mut self, roll_rad: f64, pitch_rad: f64, yaw_rad: f64) {
         self.q = UnitQuaternion::from_euler_angles(roll_rad, pitch_rad, yaw_rad);
-        self.euler_rad = Vector3::new(wrap_pi(roll_rad), pitch_rad, wrap_2pi(yaw_rad));
+        self.euler_set_rad = Some(Vector3::new(
+            wrap_pi(roll_rad),
+            pitch_rad,
+            wrap_2pi(yaw_rad),
+        ));
     }
 
     fn is_finite(&self) -> bool {
         self.q.coords.iter().all(|v| v.is_finite())
-            && self.euler_rad.iter().all(|v| v.is_finite())
+            && self
+                .euler_set_rad
+                .is_none_or(|e| e.iter().all(|v| v.is_finite()))
             && self.vel_water_ne_m_s.iter().all(|v| v.is_finite())
             && self.pos_ne_m.iter().all(|v| v.is_finite())
             && self.cur_ne_m_s.iter().all(|v| v.is_finite())
@@ -175,7 +202,7 @@ impl ComplementaryFilter {
         ComplementaryFilter {
             core: Core {
                 q: UnitQuaternion::identity(),
-                euler_rad: Vector3::zeros(),
+                euler_set_rad: Some(Vector3::zeros()),
                 vel_water_ne_m_s: Vector2::zeros(),
                 pos_ne_m: Vector2::zeros(),
                 cur_ne_m_s: Vector2::zeros(),
@@ -229,7 +256,7 @@ impl ComplementaryFilter {
         let mut f = ComplementaryFilter::new(cfg);
         f.core = Core {
             q: UnitQuaternion::identity(),
-            euler_rad: Vector3::zeros(),
+            euler_set_rad: Some(Vector3::zeros()),
             vel_water_ne_m_s: s.vel_ne_m_s - s.current_ne_m_s,
             pos_ne_m: s.pos_ne_m,
             cur_ne_m_s: s.current_ne_m_s,
@@ -306,11 +333,8 @@ impl ComplementaryFilter {
     /// specific force and the mean compass heading.
     fn finish_alignment(&mut self) {
         let a = self.align;
-        let (mut roll, mut pitch, mut yaw) = (
-            self.core.euler_rad.x,
-            self.core.euler_rad.y,
-            self.core.euler_rad.z,
-        );
+        let e = self.core.euler();
+        let (mut roll, mut pitch, mut yaw) = (e.x, e.y, e.z);
         if let (Some(bias), Some(tilt)) = (a.gyro_mean_rad_s(), a.tilt_rad()) {
             self.core.bias_rad_s = bias;
             (roll, pitch) = tilt;
@@ -354,11 +378,13 @@ impl ComplementaryFilter {
         let speed = speed_read.map(|u| u * scale);
         let g = self.factors(dt);
         let c = &mut self.core;
-        // Forward Euler: everything in this step uses the attitude at its start, so one set of
-        // sines serves the corrections, R and gravity.
-        let (sr, cr) = c.euler_rad.x.sin_cos();
-        let (sp, cp) = c.euler_rad.y.sin_cos();
-        let (sy, cy) = c.euler_rad.z.sin_cos();
+        // Forward Euler: everything in this step uses the attitude at its start, so one
+        // rotation matrix R (body FRD to NED) serves the corrections, gravity and the velocity.
+        let r = *c.q.to_rotation_matrix().matrix();
+        let yaw = c.yaw_rad(&r);
+        // Local down in body axes, the third row of R, (−sin θ, sin φ cos θ, cos φ cos θ): the
+        // axis of a pure heading change, and gravity's direction.
+        let down_body = Vector3::new(r[(2, 0)], r[(2, 1)], r[(2, 2)]);
 
         if self.align.done {
             if imu_dt > 0.0 {
@@ -368,8 +394,6 @@ impl ComplementaryFilter {
                 // pitch. Here the body rates turn the quaternion, and each of the paper's
                 // corrections is the small body rotation that makes the same change of
                 // attitude: its T⁻¹·(ΔφK1, ΔθK1, ΔψK2), the vector its bias law already uses.
-                // Local down in body axes, the third row of R: the axis of a pure heading change.
-                let down_body = Vector3::new(-sp, sr * cp, cr * cp);
                 let mut body_corr = Vector3::zeros();
                 // The tilt reference assumes the accelerometers sense only gravity; remove
                 // the known part of the vehicle's own acceleration first (filter.md).
@@ -404,7 +428,7 @@ impl ComplementaryFilter {
                 if let Some((psi_c, _)) = compass {
                     // K2: a turn about local down by the wrapped heading error, which changes
                     // the yaw alone, exactly as the paper's ψ̂ += K2·(ψ_c − ψ̂).
-                    body_corr += down_body * (g.k2 * wrap_pi(psi_c - c.euler_rad.z));
+                    body_corr += down_body * (g.k2 * wrap_pi(psi_c - yaw));
                 }
                 // Bias: low-pass of the corrections as body rates (the paper's T⁻¹·corrections).
                 // Integrated over Δt the rate form −(1/τ)·body_corr/Δt·Δt loses its Δt.
@@ -416,8 +440,9 @@ impl ComplementaryFilter {
                 c.set_q(q);
             } else if let Some((psi_c, h)) = compass {
                 // No IMU: attitude from the compass alone.
-                let roll = h.roll_rad.unwrap_or(c.euler_rad.x);
-                let pitch = h.pitch_rad.unwrap_or(c.euler_rad.y);
+                let e = c.euler();
+                let roll = h.roll_rad.unwrap_or(e.x);
+                let pitch = h.pitch_rad.unwrap_or(e.y);
                 c.set_euler(roll, pitch, psi_c);
             }
         }
@@ -425,12 +450,12 @@ impl ComplementaryFilter {
         // Velocity through the water and position.
         let water_ne = if self.cfg.log_cal.enabled {
             // The reading along the heading, through the learnt scale and heading offset.
-            let read_ne = speed_read.map(|u| Vector2::new(u * cp * cy, u * cp * sy));
-            let psi = c.euler_rad.z;
-            self.logcal.integrate(dt, read_ne, psi);
-            read_ne.map(|w| self.logcal.water_velocity_ne_m_s(w, psi))
+            // (cos θ cos ψ, cos θ sin ψ): the body's x axis, north and east, the first column of R.
+            let read_ne = speed_read.map(|u| Vector2::new(u * r[(0, 0)], u * r[(1, 0)]));
+            self.logcal.integrate(dt, read_ne, yaw);
+            read_ne.map(|w| self.logcal.water_velocity_ne_m_s(w, yaw))
         } else {
-            speed.map(|u| Vector2::new(u * cp * cy, u * cp * sy))
+            speed.map(|u| Vector2::new(u * r[(0, 0)], u * r[(1, 0)]))
         };
         if imu_dt > 0.0 {
             let f = self
@@ -439,13 +464,11 @@ impl ComplementaryFilter {
                 .value
                 .accel_m_s2;
             // Gravity removed in body axes (filter.md), then turned to north and east by R.
-            let ax = f.x - GRAVITY_M_S2 * sp;
-            let ay = f.y + GRAVITY_M_S2 * sr * cp;
-            let az = f.z + GRAVITY_M_S2 * cr * cp;
+            let a_body = f + down_body * GRAVITY_M_S2;
             // Along x, the axis the log measures: what the stuck-log check expects of it.
-            self.log.carry(ax * imu_dt);
-            let a_n = cy * cp * ax + (cy * sp * sr - sy * cr) * ay + (cy * sp * cr + sy * sr) * az;
-            let a_e = sy * cp * ax + (sy * sp * sr + cy * cr) * ay + (sy * sp * cr - cy * sr) * az;
+            self.log.carry(a_body.x * imu_dt);
+            let a_n = r.row(0).transpose().dot(&a_body);
+            let a_e = r.row(1).transpose().dot(&a_body);
             c.vel_water_ne_m_s += Vector2::new(a_n, a_e) * imu_dt;
             if let Some(wn) = water_ne {
                 c.vel_water_ne_m_s += (wn - c.vel_water_ne_m_s) * g.k3;
@@ -538,7 +561,7 @@ impl ComplementaryFilter {
         if !self.align.done {
             self.align.take_imu(t_s, s.gyro_rad_s, s.accel_m_s2);
             let (roll, pitch) = self.align.tilt_rad().expect("an IMU sample was just taken");
-            self.core.set_euler(roll, pitch, self.core.euler_rad.z);
+            self.core.set_euler(roll, pitch, self.core.euler().z);
             if self.cfg.calibration_s <= 0.0 {
                 self.finish_alignment();
             }
@@ -551,11 +574,8 @@ impl ComplementaryFilter {
     /// (levelled with the filter's roll and pitch) and, in the Earth's field, levelled into a
     /// heading as a compass reading.
     fn take_magnetometer(&mut self, t_s: f64, field_body: Vector3<f64>) -> Result<(), Rejection> {
-        let (roll, pitch, yaw) = (
-            self.core.euler_rad.x,
-            self.core.euler_rad.y,
-            self.core.euler_rad.z,
-        );
+        let e = self.core.euler();
+        let (roll, pitch, yaw) = (e.x, e.y, e.z);
         let field = field_body - self.hard_iron.offset_body;
         if self.align.done && self.yaw_initialised {
             let dt = self.mag_t_s.map_or(0.0, |t| t_s - t);
@@ -591,7 +611,7 @@ impl ComplementaryFilter {
     fn take_compass(&mut self, t_s: f64, s: CompassSample) -> Result<(), Rejection> {
         let held = resolve_heading(&self.cfg, &s);
         let psi_c = wrap_2pi(self.decl.true_heading_rad(&held));
-        let innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
+        let innovation_rad = wrap_pi(psi_c - self.core.euler().z);
         let gate = self.cfg.heading_gate_rad;
         if self.align.done && self.yaw_initialised && self.live(Sensor::Imu) && gate > 0.0 {
             // A spike (a motor's field, a bad sample) is far from the gyro-carried heading for
@@ -609,12 +629,13 @@ impl ComplementaryFilter {
         }
         if !self.align.done {
             self.align.take_heading(t_s, &held);
-            let e = self.core.euler_rad;
+            let e = self.core.euler();
             self.core
                 .set_euler(e.x, e.y, self.align.heading_rad(self.decl.rad));
         } else if !self.yaw_initialised || !self.live(Sensor::Imu) {
             // First heading after the calibration, or no IMU: the compass is the attitude.
-            let (mut roll, mut pitch) = (self.core.euler_rad.x, self.core.euler_rad.y);
+            let e = self.core.euler();
+            let (mut roll, mut pitch) = (e.x, e.y);
             self.yaw_initialised = true;
             if !self.live(Sensor::Imu) {
                 pitch = s.pitch_rad.unwrap_or(pitch);
@@ -622,15 +643,16 @@ impl ComplementaryFilter {
             }
             self.core.set_euler(roll, pitch, psi_c);
         }
-        self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler_rad.z);
+        self.compass_innovation_rad = wrap_pi(psi_c - self.core.euler().z);
         self.compass_heading_rad = Some(psi_c);
         self.compass = Some(Held { t_s, value: held });
         Ok(())
     }
 
     fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
-        let cp = self.core.euler_rad.y.cos();
-        let (sy, cy) = self.core.euler_rad.z.sin_cos();
+        let e = self.core.euler();
+        let cp = e.y.cos();
+        let (sy, cy) = e.z.sin_cos();
         let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
         self.water_speed_innovation_m_s = reading_m_s * self.core.speed_scale - along;
         let verdict = self.log.check(
@@ -724,7 +746,7 @@ impl ComplementaryFilter {
                 if self.cfg.k5 > 0.0 && u * self.core.speed_scale > SCALE_MIN_SPEED_M_S {
                     // The part of the velocity error along the heading, relative to the speed,
                     // is the log's scale error, once turns have averaged the current out of it.
-                    let (sy, cy) = self.core.euler_rad.z.sin_cos();
+                    let (sy, cy) = self.core.euler().z.sin_cos();
                     let along_m_s = (e / dt).dot(&Vector2::new(cy, sy));
                     self.core.speed_scale = (self.core.speed_scale + self.cfg.k5 * along_m_s / u)
                         .clamp(SPEED_SCALE_MIN, SPEED_SCALE_MAX);
@@ -810,6 +832,7 @@ impl Estimator for ComplementaryFilter {
 
     fn state(&self) -> NavState {
         let c = &self.core;
+        let euler_rad = c.euler();
         let pos_ned = [c.pos_ne_m.x, c.pos_ne_m.y, c.depth_m];
         let mut live = [false; 5];
         for s in Sensor::ALL {
@@ -821,9 +844,9 @@ impl Estimator for ComplementaryFilter {
                 Some(h) if self.live(Sensor::Imu) => h.value.gyro_rad_s - c.bias_rad_s,
                 _ => Vector3::zeros(),
             },
-            roll_rad: c.euler_rad.x,
-            pitch_rad: c.euler_rad.y,
-            yaw_rad: c.euler_rad.z,
+            roll_rad: euler_rad.x,
+            pitch_rad: euler_rad.y,
+            yaw_rad: euler_rad.z,
             attitude: c.q,
             estimator: super::FilterKind::Complementary,
             uncertainty: None,
@@ -926,7 +949,7 @@ mod tests {
         let e0 = Vector3::new(0.5f64, -0.3, 1.0).map(f64::to_radians);
         f.core.set_euler(e0.x, e0.y, e0.z);
         f.handle(&imu(dt, Vector3::zeros(), &level));
-        let step = f.core.euler_rad - e0;
+        let step = f.core.euler() - e0;
         let paper = Vector3::new(-k1 * e0.x, -k1 * e0.y, -k2 * e0.z);
         for i in 0..3 {
             // Second order in the 1° errors: within 2 % of the step.
@@ -957,7 +980,7 @@ mod tests {
         let psi0 = 5f64.to_radians();
         f.core.set_euler(roll, pitch, psi0);
         f.handle(&imu(dt, Vector3::zeros(), &truth));
-        let e = f.core.euler_rad;
+        let e = f.core.euler();
         assert!((e.x - roll).abs() < 1e-12, "roll moved {:e}", e.x - roll);
         assert!((e.y - pitch).abs() < 1e-12, "pitch moved {:e}", e.y - pitch);
         let want = psi0 * (1.0 - k2);
