@@ -447,7 +447,14 @@ impl ComplementaryFilter {
             }
         }
 
-        // Velocity through the water and position.
+        // Velocity through the water and position. Without an IMU the compass has just set
+        // the attitude, and the water speed goes along that heading, not the previous one.
+        let (r, yaw) = if imu_dt > 0.0 {
+            (r, yaw)
+        } else {
+            let r = *c.q.to_rotation_matrix().matrix();
+            (r, c.yaw_rad(&r))
+        };
         let water_ne = if self.cfg.log_cal.enabled {
             // The reading along the heading, through the learnt scale and heading offset.
             // (cos θ cos ψ, cos θ sin ψ): the body's x axis, north and east, the first column of R.
