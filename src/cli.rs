@@ -105,168 +105,20 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run a scenario offline through the filter, as fast as the machine allows, to a CSV.
-    Sim {
-        /// A scenario name (see `sans scenarios`).
-        scenario: String,
-        /// Seed of every random error; the same seed gives the same output, bit for bit.
-        #[arg(long, default_value_t = 1, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
-        seed: u64,
-        /// Simulated seconds (default: the scenario's own length).
-        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
-        duration: Option<f64>,
-        #[command(flatten)]
-        overrides: Overrides,
-        /// The output CSV ("-" for standard output).
-        #[arg(long, value_name = "FILE.csv", required_unless_present = "record")]
-        out: Option<String>,
-        /// Also write the simulated sensors' output as a SANS-RECORD recording (the line
-        /// protocol for the IMU, compass, water speed and depth; NMEA ZDA and GGA for GPS), for
-        /// `sans replay` and `sans tune`. Every fix is recorded, --gps-outage or not.
-        #[arg(long, value_name = "FILE")]
-        record: Option<std::path::PathBuf>,
-    },
+    Sim(SimArgs),
     /// The main job: the unit as a MAVLink component, on the real sensors of the config's
     /// [[input]] tables, or on its built-in simulation in real time when there are none.
-    Run {
-        /// A TOML configuration file: its [[input]] tables are the real sensors, its [params]
-        /// are applied before the saved parameters and --set.
-        #[arg(long, value_name = "FILE")]
-        config: Option<std::path::PathBuf>,
-        /// Set a parameter for this run, NAME=VALUE (repeatable; K1 is short for SANS_K1):
-        /// over --config and over the values saved in --param-file, but not saved itself (a
-        /// later PARAM_SET of the same name wins, and is saved).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-        /// A MAVLink link (repeatable): udpout:HOST:PORT, udpin:ADDR:PORT, tcpin:ADDR:PORT,
-        /// tcpout:HOST:PORT, serial:DEVICE:BAUD. Default: udpout:127.0.0.1:14550 (QGroundControl).
-        #[arg(long = "link", value_name = "URL")]
-        links: Vec<String>,
-        /// The scenario to simulate when the config has no [[input]] tables (default:
-        /// auv-survey; see `sans scenarios`).
-        #[arg(long, value_name = "SCENARIO")]
-        sim: Option<String>,
-        /// Seed of the simulation (default 1).
-        #[arg(long, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
-        seed: Option<u64>,
-        /// Simulated seconds per wall-clock second (default 1).
-        #[arg(long, value_name = "X", value_parser = number, allow_negative_numbers = true)]
-        speedup: Option<f64>,
-        /// Stop after this many seconds: simulated ones with the simulation, wall-clock ones
-        /// with real sensors (default: until Ctrl-C).
-        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
-        duration: Option<f64>,
-        /// Pose as the vehicle (system 1, component 1, MAV_AUTOPILOT_GENERIC, MAV_TYPE_SUBMARINE)
-        /// so that a ground station with no autopilot shows it. The default.
-        #[arg(long, conflicts_with = "peripheral")]
-        standalone: bool,
-        /// A component beside an autopilot: MAV_AUTOPILOT_INVALID, MAV_TYPE_IMU, the autopilot's
-        /// system id (latched from its heartbeat unless --sysid is given).
-        #[arg(long)]
-        peripheral: bool,
-        /// System id (1-255).
-        #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
-        sysid: Option<u8>,
-        /// Component id in peripheral mode (default 200, MAV_COMP_ID_IMU; never 1).
-        #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
-        compid: Option<u8>,
-        /// Where the values set through MAVLink are kept, over --config and the defaults; only
-        /// those, so a changed --config takes effect (default:
-        /// ~/.local/state/sans/params.toml).
-        #[arg(long, value_name = "FILE")]
-        param_file: Option<std::path::PathBuf>,
-        /// Record every input as received (with real sensors), for `sans replay`.
-        #[arg(long, value_name = "FILE")]
-        record: Option<std::path::PathBuf>,
-        /// Write the output rows, as `sans replay` does, when the run stops (with real sensors).
-        #[arg(long, value_name = "FILE.csv")]
-        out: Option<std::path::PathBuf>,
-        /// Serve the unit's web page here (default 127.0.0.1:8750, this machine only; an
-        /// address beyond loopback shows the page and its parameter writes to that network).
-        #[arg(long, value_name = "ADDR:PORT", value_parser = socket_addr, conflicts_with = "no_http")]
-        http: Option<std::net::SocketAddr>,
-        /// Do not serve the web page.
-        #[arg(long)]
-        no_http: bool,
-        /// Print the web page's write token and exit: with a [signing] key in --config, a
-        /// parameter write over HTTP needs it (SHA-256 of "sans-http-token:" and the key).
-        #[arg(long)]
-        print_http_token: bool,
-    },
+    Run(RunArgs),
     /// Replay a log through the filter as fast as the machine allows: a recording of
     /// `sans run --record`, an NMEA 0183 log, or a MAVLink telemetry log (.tlog); or, with
     /// `--format broad`, a BROAD IMU recording (CSV) to its orientation estimates.
-    Replay {
-        /// The log (its kind is told from its content, unless --format says it).
-        #[arg(value_name = "LOG")]
-        log: std::path::PathBuf,
-        /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
-        /// layout of tests/data/broad/ (where tools/fetch-data.sh puts the BROAD trials;
-        /// columns by header name: t_s, gyr_*_rad_s, acc_*_m_s2, mag_*_ut, optionally opt_q*
-        /// and movement), IMU axes z up, turned into body FRD by 180° about x; parameters start from a magnetic-north frame
-        /// (SANS_DECL_AUTO=0, SANS_DECL_DEG=0, SANS_DEV_EN=0) under --config and --set; --out
-        /// writes t_s,qw,qx,qy,qz per sample, sensor to ENU, for broad_error.py; with truth the
-        /// BROAD RMSEs are printed.
-        #[arg(long, value_enum, default_value_t = LogFormat::Auto)]
-        format: LogFormat,
-        #[command(flatten)]
-        overrides: Overrides,
-        /// The output CSV ("-" for standard output).
-        #[arg(long, value_name = "FILE.csv")]
-        out: Option<String>,
-        /// Dead-reckoning evaluation: withhold GPS in back-to-back windows of this many seconds,
-        /// each replayed on its own, and print the filter's and plain dead reckoning's error at
-        /// the end of each (a CSV table on standard output).
-        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
-        dr_windows: Option<f64>,
-        /// With --dr-windows: where the first window starts, s on the log's clock (an NMEA
-        /// log's from its first fix; default 300: the filter needs GPS first to learn the
-        /// current).
-        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
-        dr_start: Option<f64>,
-    },
+    Replay(ReplayArgs),
     /// Both filters side by side, on the same inputs, as one markdown table on standard output:
     /// every scenario over seeds (attitude, heading, dead reckoning, current, the Kalman
     /// filter's 1σ honesty), the real NMEA logs' dead-reckoning windows, the BROAD recordings
     /// with the published peers' figures.
     #[command(after_long_help = sans::compare::METRICS)]
-    Compare {
-        /// Seeds 1..=N of every scenario (Monte Carlo).
-        #[arg(long, default_value_t = 10, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
-        seeds: u64,
-        /// The scenarios, comma-separated (default: every one; see `sans scenarios`).
-        #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
-        scenarios: Vec<String>,
-        /// Simulated seconds of every scenario (default: each one's own length).
-        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
-        duration: Option<f64>,
-        /// The data directory, holding nmea/ and broad/ (default: $SANS_DATA when set, else
-        /// tests/data in the current directory, i.e. the repository's when run from its root;
-        /// tools/fetch-data.sh puts the BROAD trials there).
-        #[arg(long, value_name = "DIR")]
-        data: Option<std::path::PathBuf>,
-        /// An NMEA log (repeatable; default: every DATA/nmea/*.nmea, DATA as for --data).
-        #[arg(long, value_name = "FILE")]
-        nmea_log: Vec<std::path::PathBuf>,
-        /// The directory of the nine BROAD trials (default: DATA/broad, DATA as for --data).
-        #[arg(long, value_name = "DIR")]
-        broad_dir: Option<std::path::PathBuf>,
-        /// Leave the NMEA log out.
-        #[arg(long, conflicts_with = "nmea_log")]
-        no_nmea: bool,
-        /// Leave the BROAD recordings out.
-        #[arg(long, conflicts_with = "broad_dir")]
-        no_broad: bool,
-        /// Worker threads (default: the machine's cores).
-        #[arg(long, value_name = "N", value_parser = threads, allow_negative_numbers = true)]
-        threads: Option<usize>,
-        /// A TOML configuration whose [params] apply to every source (after the scenario's, the
-        /// log's or BROAD's own), before --set; SANS_FILTER is then set to 0 and to 1.
-        #[arg(long, value_name = "FILE")]
-        config: Option<std::path::PathBuf>,
-        /// Set a parameter for every source, NAME=VALUE (repeatable; K1 is short for SANS_K1).
-        #[arg(long = "set", value_name = "NAME=VALUE")]
-        sets: Vec<String>,
-    },
+    Compare(CompareArgs),
     /// Calibrate the compass's deviation table, a magnetometer's hard and soft iron, or the
     /// gyro biases from your own data (the paper's section III.C), each in the format the unit
     /// loads.
@@ -277,15 +129,7 @@ pub enum Command {
     /// Draw a run's CSV (of `sans sim` or `sans replay`) as figures like the paper's, PNG and
     /// SVG: the north/east track, heading, current, attitude and horizontal error. Figures
     /// whose columns the CSV lacks are skipped with a note; the files written are listed.
-    Plot {
-        /// The CSV (columns by header name, as `sans sim --out` and `sans replay --out` write
-        /// them; see docs/cli.md).
-        #[arg(value_name = "RUN.csv")]
-        csv: std::path::PathBuf,
-        /// The directory for the figures (created if need be).
-        #[arg(long, value_name = "DIR")]
-        out: std::path::PathBuf,
-    },
+    Plot(PlotArgs),
     /// Find the gains that minimise an error on a log (a recording, an NMEA 0183 log, a .tlog)
     /// with Nelder-Mead: the dead-reckoning error with GPS withheld, or the attitude error
     /// against a reference. Prints the gains and the error before and after.
@@ -294,14 +138,194 @@ pub enum Command {
     /// List the scenarios, one line each.
     Scenarios,
     /// List every parameter with its default, range, unit and description.
-    Params {
-        /// Print a configuration file of every default instead (as configs/default.toml).
-        #[arg(long)]
-        toml: bool,
-        /// Print the Markdown reference page instead (as docs/parameters.md).
-        #[arg(long, conflicts_with = "toml")]
-        markdown: bool,
-    },
+    Params(ParamsArgs),
+}
+
+/// `sans sim`'s arguments.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// A scenario name (see `sans scenarios`).
+    pub scenario: String,
+    /// Seed of every random error; the same seed gives the same output, bit for bit.
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
+    pub seed: u64,
+    /// Simulated seconds (default: the scenario's own length).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub overrides: Overrides,
+    /// The output CSV ("-" for standard output).
+    #[arg(long, value_name = "FILE.csv", required_unless_present = "record")]
+    pub out: Option<String>,
+    /// Also write the simulated sensors' output as a SANS-RECORD recording (the line
+    /// protocol for the IMU, compass, water speed and depth; NMEA ZDA and GGA for GPS), for
+    /// `sans replay` and `sans tune`. Every fix is recorded, --gps-outage or not.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<std::path::PathBuf>,
+}
+
+/// `sans run`'s arguments.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// A TOML configuration file: its [[input]] tables are the real sensors, its [params]
+    /// are applied before the saved parameters and --set.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Set a parameter for this run, NAME=VALUE (repeatable; K1 is short for SANS_K1):
+    /// over --config and over the values saved in --param-file, but not saved itself (a
+    /// later PARAM_SET of the same name wins, and is saved).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub sets: Vec<String>,
+    /// A MAVLink link (repeatable): udpout:HOST:PORT, udpin:ADDR:PORT, tcpin:ADDR:PORT,
+    /// tcpout:HOST:PORT, serial:DEVICE:BAUD. Default: udpout:127.0.0.1:14550 (QGroundControl).
+    #[arg(long = "link", value_name = "URL")]
+    pub links: Vec<String>,
+    /// The scenario to simulate when the config has no [[input]] tables (default:
+    /// auv-survey; see `sans scenarios`).
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<String>,
+    /// Seed of the simulation (default 1).
+    #[arg(long, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
+    pub seed: Option<u64>,
+    /// Simulated seconds per wall-clock second (default 1).
+    #[arg(long, value_name = "X", value_parser = number, allow_negative_numbers = true)]
+    pub speedup: Option<f64>,
+    /// Stop after this many seconds: simulated ones with the simulation, wall-clock ones
+    /// with real sensors (default: until Ctrl-C).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    /// Pose as the vehicle (system 1, component 1, MAV_AUTOPILOT_GENERIC, MAV_TYPE_SUBMARINE)
+    /// so that a ground station with no autopilot shows it. The default.
+    #[arg(long, conflicts_with = "peripheral")]
+    pub standalone: bool,
+    /// A component beside an autopilot: MAV_AUTOPILOT_INVALID, MAV_TYPE_IMU, the autopilot's
+    /// system id (latched from its heartbeat unless --sysid is given).
+    #[arg(long)]
+    pub peripheral: bool,
+    /// System id (1-255).
+    #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
+    pub sysid: Option<u8>,
+    /// Component id in peripheral mode (default 200, MAV_COMP_ID_IMU; never 1).
+    #[arg(long, value_name = "N", value_parser = mavlink_id, allow_negative_numbers = true)]
+    pub compid: Option<u8>,
+    /// Where the values set through MAVLink are kept, over --config and the defaults; only
+    /// those, so a changed --config takes effect (default:
+    /// ~/.local/state/sans/params.toml).
+    #[arg(long, value_name = "FILE")]
+    pub param_file: Option<std::path::PathBuf>,
+    /// Record every input as received (with real sensors), for `sans replay`.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<std::path::PathBuf>,
+    /// Write the output rows, as `sans replay` does, when the run stops (with real sensors).
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: Option<std::path::PathBuf>,
+    /// Serve the unit's web page here (default 127.0.0.1:8750, this machine only; an
+    /// address beyond loopback shows the page and its parameter writes to that network).
+    #[arg(long, value_name = "ADDR:PORT", value_parser = socket_addr, conflicts_with = "no_http")]
+    pub http: Option<std::net::SocketAddr>,
+    /// Do not serve the web page.
+    #[arg(long)]
+    pub no_http: bool,
+    /// Print the web page's write token and exit: with a [signing] key in --config, a
+    /// parameter write over HTTP needs it (SHA-256 of "sans-http-token:" and the key).
+    #[arg(long)]
+    pub print_http_token: bool,
+}
+
+/// `sans replay`'s arguments.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The log (its kind is told from its content, unless --format says it).
+    #[arg(value_name = "LOG")]
+    pub log: std::path::PathBuf,
+    /// `auto`: a recording, an NMEA log or a .tlog, told by content. `broad`: a CSV in the
+    /// layout of tests/data/broad/ (where tools/fetch-data.sh puts the BROAD trials;
+    /// columns by header name: t_s, gyr_*_rad_s, acc_*_m_s2, mag_*_ut, optionally opt_q*
+    /// and movement), IMU axes z up, turned into body FRD by 180° about x; parameters start from a magnetic-north frame
+    /// (SANS_DECL_AUTO=0, SANS_DECL_DEG=0, SANS_DEV_EN=0) under --config and --set; --out
+    /// writes t_s,qw,qx,qy,qz per sample, sensor to ENU, for broad_error.py; with truth the
+    /// BROAD RMSEs are printed.
+    #[arg(long, value_enum, default_value_t = LogFormat::Auto)]
+    pub format: LogFormat,
+    #[command(flatten)]
+    pub overrides: Overrides,
+    /// The output CSV ("-" for standard output).
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: Option<String>,
+    /// Dead-reckoning evaluation: withhold GPS in back-to-back windows of this many seconds,
+    /// each replayed on its own, and print the filter's and plain dead reckoning's error at
+    /// the end of each (a CSV table on standard output).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub dr_windows: Option<f64>,
+    /// With --dr-windows: where the first window starts, s on the log's clock (an NMEA
+    /// log's from its first fix; default 300: the filter needs GPS first to learn the
+    /// current).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub dr_start: Option<f64>,
+}
+
+/// `sans compare`'s arguments.
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// Seeds 1..=N of every scenario (Monte Carlo).
+    #[arg(long, default_value_t = 10, value_name = "N", value_parser = whole, allow_negative_numbers = true)]
+    pub seeds: u64,
+    /// The scenarios, comma-separated (default: every one; see `sans scenarios`).
+    #[arg(long, value_delimiter = ',', value_name = "NAME,...")]
+    pub scenarios: Vec<String>,
+    /// Simulated seconds of every scenario (default: each one's own length).
+    #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    /// The data directory, holding nmea/ and broad/ (default: $SANS_DATA when set, else
+    /// tests/data in the current directory, i.e. the repository's when run from its root;
+    /// tools/fetch-data.sh puts the BROAD trials there).
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<std::path::PathBuf>,
+    /// An NMEA log (repeatable; default: every DATA/nmea/*.nmea, DATA as for --data).
+    #[arg(long, value_name = "FILE")]
+    pub nmea_log: Vec<std::path::PathBuf>,
+    /// The directory of the nine BROAD trials (default: DATA/broad, DATA as for --data).
+    #[arg(long, value_name = "DIR")]
+    pub broad_dir: Option<std::path::PathBuf>,
+    /// Leave the NMEA log out.
+    #[arg(long, conflicts_with = "nmea_log")]
+    pub no_nmea: bool,
+    /// Leave the BROAD recordings out.
+    #[arg(long, conflicts_with = "broad_dir")]
+    pub no_broad: bool,
+    /// Worker threads (default: the machine's cores).
+    #[arg(long, value_name = "N", value_parser = threads, allow_negative_numbers = true)]
+    pub threads: Option<usize>,
+    /// A TOML configuration whose [params] apply to every source (after the scenario's, the
+    /// log's or BROAD's own), before --set; SANS_FILTER is then set to 0 and to 1.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Set a parameter for every source, NAME=VALUE (repeatable; K1 is short for SANS_K1).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub sets: Vec<String>,
+}
+
+/// `sans plot`'s arguments.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// The CSV (columns by header name, as `sans sim --out` and `sans replay --out` write
+    /// them; see docs/cli.md).
+    #[arg(value_name = "RUN.csv")]
+    pub csv: std::path::PathBuf,
+    /// The directory for the figures (created if need be).
+    #[arg(long, value_name = "DIR")]
+    pub out: std::path::PathBuf,
+}
+
+/// `sans params`'s arguments.
+#[derive(Debug, Args)]
+pub struct ParamsArgs {
+    /// Print a configuration file of every default instead (as configs/default.toml).
+    #[arg(long)]
+    pub toml: bool,
+    /// Print the Markdown reference page instead (as docs/parameters.md).
+    #[arg(long, conflicts_with = "toml")]
+    pub markdown: bool,
 }
 
 /// `sans tune`'s arguments.
