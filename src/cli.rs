@@ -383,56 +383,68 @@ pub enum Calibrate {
     /// columns reference_deg, the magnetic heading of a transit or pelorus, and compass_deg,
     /// what the compass read), or with --from-gps from any log `sans replay` reads, against GPS
     /// course over ground at speed (which includes leeway and the current's set).
-    Compass {
-        /// The swing CSV, or with --from-gps the log.
-        #[arg(value_name = "FILE")]
-        file: std::path::PathBuf,
-        /// Compare the log's compass readings with GPS course over ground.
-        #[arg(long)]
-        from_gps: bool,
-        /// --from-gps: fixes slower over ground than this are not used, m/s (default 1).
-        #[arg(long, value_name = "M_S", value_parser = number, allow_negative_numbers = true)]
-        min_speed: Option<f64>,
-        /// --from-gps: fixes whose course turns faster than this are not used, deg/s
-        /// (default 3).
-        #[arg(long, value_name = "DEG_S", value_parser = number, allow_negative_numbers = true)]
-        max_turn: Option<f64>,
-        /// --from-gps: the magnetic declination, degrees east (default: the heading sentence's
-        /// variation, else the World Magnetic Model at the fix's position and date).
-        #[arg(long, value_name = "DEG", value_parser = number, allow_negative_numbers = true)]
-        decl_deg: Option<f64>,
-        /// --from-gps: a config whose first NMEA [[input]] mounts an NMEA log's instruments (as
-        /// for `sans replay`).
-        #[arg(long, value_name = "FILE")]
-        config: Option<std::path::PathBuf>,
-        /// Write SANS_DEV_EN = 1 and the table into this config file ([params], as --config
-        /// loads it; an existing config keeps its other values).
-        #[arg(long, value_name = "FILE")]
-        write_params: Option<std::path::PathBuf>,
-    },
+    Compass(CompassArgs),
     /// Hard and soft iron of a magnetometer from an ellipsoid fit of raw readings taken while
     /// turning it through every orientation: a CSV with columns mx,my,mz (any one unit) or
     /// BROAD's mag_x_ut,mag_y_ut,mag_z_ut. Prints the hard_iron and soft_iron keys of its
     /// [[input]] table (corrected = soft_iron · (raw − hard_iron), sensor axes).
-    Mag {
-        /// The CSV of raw readings.
-        #[arg(value_name = "RAW.csv")]
-        file: std::path::PathBuf,
-        /// Also write the snippet to this file.
-        #[arg(long, value_name = "FILE")]
-        write: Option<std::path::PathBuf>,
-    },
+    Mag(MagArgs),
     /// Gyro biases from a recording at rest: any log `sans replay` reads with IMU samples
     /// (body axes), or a CSV with t_s,gx,gy,gz[,ax,ay,az] (rad/s, m/s²) or BROAD's columns
     /// (sensor axes). Refused when the rates or the specific force say it moved.
-    Gyro {
-        /// The recording.
-        #[arg(value_name = "LOG")]
-        log: std::path::PathBuf,
-        /// A config whose [params] give SANS_CAL_S (the unit's own calibration at rest).
-        #[arg(long, value_name = "FILE")]
-        config: Option<std::path::PathBuf>,
-    },
+    Gyro(GyroArgs),
+}
+
+/// `sans calibrate compass`'s arguments.
+#[derive(Debug, Args)]
+pub struct CompassArgs {
+    /// The swing CSV, or with --from-gps the log.
+    #[arg(value_name = "FILE")]
+    pub file: std::path::PathBuf,
+    /// Compare the log's compass readings with GPS course over ground.
+    #[arg(long)]
+    pub from_gps: bool,
+    /// --from-gps: fixes slower over ground than this are not used, m/s (default 1).
+    #[arg(long, value_name = "M_S", value_parser = number, allow_negative_numbers = true)]
+    pub min_speed: Option<f64>,
+    /// --from-gps: fixes whose course turns faster than this are not used, deg/s
+    /// (default 3).
+    #[arg(long, value_name = "DEG_S", value_parser = number, allow_negative_numbers = true)]
+    pub max_turn: Option<f64>,
+    /// --from-gps: the magnetic declination, degrees east (default: the heading sentence's
+    /// variation, else the World Magnetic Model at the fix's position and date).
+    #[arg(long, value_name = "DEG", value_parser = number, allow_negative_numbers = true)]
+    pub decl_deg: Option<f64>,
+    /// --from-gps: a config whose first NMEA [[input]] mounts an NMEA log's instruments (as
+    /// for `sans replay`).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Write SANS_DEV_EN = 1 and the table into this config file ([params], as --config
+    /// loads it; an existing config keeps its other values).
+    #[arg(long, value_name = "FILE")]
+    pub write_params: Option<std::path::PathBuf>,
+}
+
+/// `sans calibrate mag`'s arguments.
+#[derive(Debug, Args)]
+pub struct MagArgs {
+    /// The CSV of raw readings.
+    #[arg(value_name = "RAW.csv")]
+    pub file: std::path::PathBuf,
+    /// Also write the snippet to this file.
+    #[arg(long, value_name = "FILE")]
+    pub write: Option<std::path::PathBuf>,
+}
+
+/// `sans calibrate gyro`'s arguments.
+#[derive(Debug, Args)]
+pub struct GyroArgs {
+    /// The recording.
+    #[arg(value_name = "LOG")]
+    pub log: std::path::PathBuf,
+    /// A config whose [params] give SANS_CAL_S (the unit's own calibration at rest).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
 }
 
 /// The words that name the command being parsed ("sans", "sans sim", "sans calibrate compass"),

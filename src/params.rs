@@ -326,6 +326,18 @@ impl Params {
         Ok(())
     }
 
+    /// The defaults, then each `(name, value)` in order (a later one wins): a config's
+    /// `[params]`, a log's own, the user's `--set`s. The first value refused stops it.
+    pub fn with_values<'a, N: AsRef<str> + 'a>(
+        values: impl IntoIterator<Item = &'a (N, f64)>,
+    ) -> Result<Params, ParamError> {
+        let mut p = Params::default();
+        for (name, value) in values {
+            p.set(name.as_ref(), *value)?;
+        }
+        Ok(p)
+    }
+
     /// Parses and applies `NAME=VALUE`.
     pub fn set_from_str(&mut self, assignment: &str) -> Result<(), ParamError> {
         let (name, value) = parse_assignment(assignment)?;

@@ -2,8 +2,11 @@
 
 use super::{bad_args, print_out, read_overrides, Failure};
 use crate::cli::{self, CompareArgs};
+use sans::compare::{self, CompareRequest};
 
-pub fn run(a: CompareArgs) -> Result<(), Failure> {
+/// `sans compare`'s arguments checked into the comparison's request, the sources named in
+/// full (every scenario, every NMEA log of the data directory, the BROAD directory).
+pub fn request(a: CompareArgs) -> Result<CompareRequest, Failure> {
     let CompareArgs {
         seeds,
         scenarios,
@@ -17,7 +20,6 @@ pub fn run(a: CompareArgs) -> Result<(), Failure> {
         config,
         sets,
     } = a;
-    use sans::compare;
     let o = read_overrides(&cli::Overrides {
         config,
         sets,
@@ -35,7 +37,7 @@ pub fn run(a: CompareArgs) -> Result<(), Failure> {
         ));
     }
     let data = sans::data::data_dir(data.as_deref());
-    let req = compare::CompareRequest {
+    Ok(CompareRequest {
         scenarios: if scenarios.is_empty() {
             sans::sim::SCENARIOS
                 .iter()
@@ -55,7 +57,11 @@ pub fn run(a: CompareArgs) -> Result<(), Failure> {
         broad_dir: (!no_broad).then(|| broad_dir.unwrap_or(data.join(compare::BROAD_DIR))),
         threads: threads
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
-    };
+    })
+}
+
+pub fn run(a: CompareArgs) -> Result<(), Failure> {
+    let req = request(a)?;
     let started = std::time::Instant::now();
     let table = compare::run(&req).map_err(|e| bad_args(e.to_string()))?;
     print_out(&table.to_string())?;

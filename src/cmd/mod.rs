@@ -178,3 +178,38 @@ fn print_out(text: &str) -> Result<(), Failure> {
         _ => Ok(()),
     }
 }
+
+/// The names of the options that were given, in the order listed: for a refusal that names
+/// every option that cannot take effect ("--sim, --seed are for …").
+fn given(options: &[(&'static str, bool)]) -> Vec<&'static str> {
+    options
+        .iter()
+        .filter(|(_, g)| *g)
+        .map(|(name, _)| *name)
+        .collect()
+}
+
+/// How an NMEA log's instruments are mounted: as the config's first NMEA `[[input]]` says, or
+/// the default mounting without one.
+fn nmea_mounting(config: &Config) -> sans::inputs::nmea::NmeaMounting {
+    config
+        .inputs
+        .iter()
+        .find(|i| i.format == sans::inputs::Format::Nmea)
+        .map(|i| i.mounting.nmea())
+        .unwrap_or_default()
+}
+
+/// The outcome of writing to `out` ("-": standard output): `Ok(true)` written; `Ok(false)` the
+/// reader closed standard output (`| head`) and has all it wanted, a quiet stop; otherwise a
+/// failure (exit 1) naming the file.
+fn written(result: std::io::Result<()>, out: &str) -> Result<bool, Failure> {
+    match result {
+        Ok(()) => Ok(true),
+        Err(e) if out == "-" && closed_pipe(&e) => Ok(false),
+        Err(e) => Err(Failure {
+            code: 1,
+            message: format!("cannot write '{out}': {e}"),
+        }),
+    }
+}
