@@ -504,80 +504,42 @@ fn subcommands(cmd: &clap::Command) -> Vec<String> {
         .collect()
 }
 
+/// A value of a parse error's context, as strings (none when clap gave none).
+fn context(e: &clap::Error, k: clap::error::ContextKind) -> Vec<String> {
+    use clap::error::ContextValue;
+    match e.get(k) {
+        Some(ContextValue::String(s)) => vec![s.clone()],
+        Some(ContextValue::Strings(v)) => v.clone(),
+        Some(ContextValue::StyledStr(s)) => vec![s.to_string()],
+        Some(ContextValue::StyledStrs(v)) => v.iter().map(|s| s.to_string()).collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// The first value of a parse error's context, or "".
+fn context_one(e: &clap::Error, k: clap::error::ContextKind) -> String {
+    context(e, k).into_iter().next().unwrap_or_default()
+}
+
 /// A parse error of clap as the one line `sans` prints after `sans: error: `: what is wrong,
 /// naming the argument, and what would work. `args` are the program's arguments.
 pub fn error_line(e: &clap::Error, args: &[String]) -> String {
-    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    use clap::error::{ContextKind, ErrorKind};
     let (name, cmd) = command_of(args);
-    let get = |k: ContextKind| -> Vec<String> {
-        match e.get(k) {
-            Some(ContextValue::String(s)) => vec![s.clone()],
-            Some(ContextValue::Strings(v)) => v.clone(),
-            Some(ContextValue::StyledStr(s)) => vec![s.to_string()],
-            Some(ContextValue::StyledStrs(v)) => v.iter().map(|s| s.to_string()).collect(),
-            _ => Vec::new(),
-        }
-    };
-    let one = |k: ContextKind| get(k).into_iter().next().unwrap_or_default();
     let help = format!("`{name} --help`");
     match e.kind() {
-        ErrorKind::UnknownArgument => {
-            let arg = one(ContextKind::InvalidArg);
-            let mut hints: Vec<String> = get(ContextKind::SuggestedArg)
-                .into_iter()
-                .map(|s| format!("did you mean '{s}'?"))
-                .collect();
-            hints.extend(get(ContextKind::Suggested));
-            if arg.starts_with('-') {
-                hints.push(format!("{help} lists the options"));
-                format!("unknown option '{arg}' for {name} ({})", hints.join(" "))
-            } else {
-                hints.push(format!("{help} says what it takes"));
-                format!(
-                    "unexpected argument '{arg}' for {name} ({})",
-                    hints.join(" ")
-                )
-            }
-        }
-        ErrorKind::InvalidSubcommand => {
-            let bad = one(ContextKind::InvalidSubcommand);
-            let mut hints: Vec<String> = get(ContextKind::SuggestedSubcommand)
-                .into_iter()
-                .map(|s| format!("did you mean '{s}'?"))
-                .collect();
-            hints.push(format!("the commands are {}", subcommands(&cmd).join(", ")));
-            let of = if name == "sans" {
-                String::new()
-            } else {
-                format!(" for {name}")
-            };
-            format!("unknown command '{bad}'{of} ({})", hints.join(" "))
-        }
+        ErrorKind::UnknownArgument => unknown_argument(e, &name, &help),
+        ErrorKind::InvalidSubcommand => unknown_command(e, &name, &cmd),
         ErrorKind::MissingSubcommand | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
             format!(
                 "{name} needs a command: {} ({help} says what each does)",
                 subcommands(&cmd).join(", ")
             )
         }
-        ErrorKind::MissingRequiredArgument => {
-            let wanted: Vec<String> = get(ContextKind::InvalidArg)
-                .iter()
-                .map(|a| {
-                    let extra = match (name.as_str(), flag(a).as_str()) {
-                        // `--record` alone is a run too: the recording without the CSV.
-                        ("sans sim", "--out") => ", or --record FILE",
-                        _ => "",
-                    };
-                    match gloss(&cmd, a) {
-                        Some(g) => format!("{}, {g}{extra}", plain(a)),
-                        None => format!("{}{extra}", plain(a)),
-                    }
-                })
-                .collect();
-            format!("{name} needs {}; see {help}", wanted.join("; and "))
-        }
+        ErrorKind::MissingRequiredArgument => missing_required(e, &name, &cmd, &help),
         ErrorKind::ArgumentConflict => {
-            let (a, b) = (one(ContextKind::InvalidArg), one(ContextKind::PriorArg));
+            let a = context_one(e, ContextKind::InvalidArg);
+            let b = context_one(e, ContextKind::PriorArg);
             if b.is_empty() || flag(&a) == flag(&b) {
                 format!("{} is given more than once; give it once", flag(&a))
             } else {
@@ -588,30 +550,10 @@ pub fn error_line(e: &clap::Error, args: &[String]) -> String {
                 )
             }
         }
-        ErrorKind::InvalidValue => {
-            let (arg, value) = (one(ContextKind::InvalidArg), one(ContextKind::InvalidValue));
-            let valid = get(ContextKind::ValidValue);
-            let what = plain(&arg);
-            let value_name = what.split_once(' ').map(|(_, v)| v.to_string());
-            if value.is_empty() && valid.is_empty() {
-                match value_name {
-                    Some(v) => format!("{} needs a value, {v}", flag(&arg)),
-                    None => format!("{} needs a value", flag(&arg)),
-                }
-            } else {
-                let mut line = format!(
-                    "{} '{value}' is not one of: {}",
-                    flag(&arg),
-                    valid.join(", ")
-                );
-                if let Some(s) = get(ContextKind::SuggestedValue).first() {
-                    line += &format!(" (did you mean '{s}'?)");
-                }
-                line
-            }
-        }
+        ErrorKind::InvalidValue => invalid_value(e),
         ErrorKind::ValueValidation => {
-            let (arg, value) = (one(ContextKind::InvalidArg), one(ContextKind::InvalidValue));
+            let arg = context_one(e, ContextKind::InvalidArg);
+            let value = context_one(e, ContextKind::InvalidValue);
             let why = std::error::Error::source(e)
                 .map(|s| s.to_string())
                 .unwrap_or_else(|| "valid".to_string());
@@ -628,5 +570,90 @@ pub fn error_line(e: &clap::Error, args: &[String]) -> String {
                 first.strip_prefix("error: ").unwrap_or(first)
             )
         }
+    }
+}
+
+/// An option or argument `name` does not take, with clap's suggestions and where to look.
+fn unknown_argument(e: &clap::Error, name: &str, help: &str) -> String {
+    use clap::error::ContextKind;
+    let arg = context_one(e, ContextKind::InvalidArg);
+    let mut hints: Vec<String> = context(e, ContextKind::SuggestedArg)
+        .into_iter()
+        .map(|s| format!("did you mean '{s}'?"))
+        .collect();
+    hints.extend(context(e, ContextKind::Suggested));
+    if arg.starts_with('-') {
+        hints.push(format!("{help} lists the options"));
+        format!("unknown option '{arg}' for {name} ({})", hints.join(" "))
+    } else {
+        hints.push(format!("{help} says what it takes"));
+        format!(
+            "unexpected argument '{arg}' for {name} ({})",
+            hints.join(" ")
+        )
+    }
+}
+
+/// A command that `name` does not have, with the ones it has.
+fn unknown_command(e: &clap::Error, name: &str, cmd: &clap::Command) -> String {
+    use clap::error::ContextKind;
+    let bad = context_one(e, ContextKind::InvalidSubcommand);
+    let mut hints: Vec<String> = context(e, ContextKind::SuggestedSubcommand)
+        .into_iter()
+        .map(|s| format!("did you mean '{s}'?"))
+        .collect();
+    hints.push(format!("the commands are {}", subcommands(cmd).join(", ")));
+    let of = if name == "sans" {
+        String::new()
+    } else {
+        format!(" for {name}")
+    };
+    format!("unknown command '{bad}'{of} ({})", hints.join(" "))
+}
+
+/// The arguments `name` needs and did not get, each with its help's first sentence.
+fn missing_required(e: &clap::Error, name: &str, cmd: &clap::Command, help: &str) -> String {
+    use clap::error::ContextKind;
+    let wanted: Vec<String> = context(e, ContextKind::InvalidArg)
+        .iter()
+        .map(|a| {
+            let extra = match (name, flag(a).as_str()) {
+                // `--record` alone is a run too: the recording without the CSV.
+                ("sans sim", "--out") => ", or --record FILE",
+                _ => "",
+            };
+            match gloss(cmd, a) {
+                Some(g) => format!("{}, {g}{extra}", plain(a)),
+                None => format!("{}{extra}", plain(a)),
+            }
+        })
+        .collect();
+    format!("{name} needs {}; see {help}", wanted.join("; and "))
+}
+
+/// A value outside an option's choices (with clap's suggestion), or an option without its
+/// value.
+fn invalid_value(e: &clap::Error) -> String {
+    use clap::error::ContextKind;
+    let arg = context_one(e, ContextKind::InvalidArg);
+    let value = context_one(e, ContextKind::InvalidValue);
+    let valid = context(e, ContextKind::ValidValue);
+    let what = plain(&arg);
+    let value_name = what.split_once(' ').map(|(_, v)| v.to_string());
+    if value.is_empty() && valid.is_empty() {
+        match value_name {
+            Some(v) => format!("{} needs a value, {v}", flag(&arg)),
+            None => format!("{} needs a value", flag(&arg)),
+        }
+    } else {
+        let mut line = format!(
+            "{} '{value}' is not one of: {}",
+            flag(&arg),
+            valid.join(", ")
+        );
+        if let Some(s) = context(e, ContextKind::SuggestedValue).first() {
+            line += &format!(" (did you mean '{s}'?)");
+        }
+        line
     }
 }
