@@ -9,6 +9,7 @@ mod docs;
 mod estimator;
 mod faults;
 mod kalman;
+mod layout;
 mod logcal;
 mod mag;
 mod paper;
