@@ -523,6 +523,31 @@ mod tests {
     }
 
     #[test]
+    fn with_values_applies_in_order_and_stops_at_the_first_refused() {
+        let defaults = Params::default();
+        let values = vec![
+            ("SANS_K1".to_string(), 0.3),
+            ("SANS_K2".to_string(), 0.05),
+            ("SANS_K1".to_string(), 0.4),
+        ];
+        let p = Params::with_values(&values).unwrap();
+        // A later value of the same name wins; the others keep their defaults.
+        assert_eq!(p.get("SANS_K1"), 0.4);
+        assert_eq!(p.get("SANS_K2"), 0.05);
+        assert_eq!(p.get("SANS_K3"), defaults.get("SANS_K3"));
+        let bad = [("SANS_K2", 0.05), ("SANS_K1", 11.0), ("NOPE", 1.0)];
+        assert!(matches!(
+            Params::with_values(&bad),
+            Err(ParamError::OutOfRange {
+                name: "SANS_K1",
+                ..
+            })
+        ));
+        let none: [(&str, f64); 0] = [];
+        assert_eq!(Params::with_values(&none).unwrap(), defaults);
+    }
+
+    #[test]
     fn set_validates_and_leaves_value_on_error() {
         let mut p = Params::default();
         assert!(p.set("SANS_K1", 0.3).is_ok());

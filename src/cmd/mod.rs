@@ -53,6 +53,9 @@ fn open_out(out: &str) -> Result<Box<dyn Write>, Failure> {
 struct Read {
     /// The config's parameters, then the `--set`s, in order.
     sets: Vec<(String, f64)>,
+    /// The `--set`s alone (a `SIM_…` one is refused where no simulation runs; the config's
+    /// `[params]` may hold them for the commands that simulate).
+    cli_sets: Vec<(String, f64)>,
     outages: Vec<Outage>,
     config: Config,
 }
@@ -62,8 +65,9 @@ fn read_overrides(o: &cli::Overrides) -> Result<Read, Failure> {
         Some(path) => Config::load(path).map_err(|e| bad_args(e.to_string()))?,
         None => Config::default(),
     };
+    let cli_sets = parse_sets(&o.sets)?;
     let mut sets = config.params.clone();
-    sets.extend(parse_sets(&o.sets)?);
+    sets.extend(cli_sets.iter().cloned());
     let outages = o
         .gps_outages
         .iter()
@@ -77,6 +81,7 @@ fn read_overrides(o: &cli::Overrides) -> Result<Read, Failure> {
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Read {
         sets,
+        cli_sets,
         outages,
         config,
     })
@@ -212,4 +217,15 @@ fn written(result: std::io::Result<()>, out: &str) -> Result<bool, Failure> {
             message: format!("cannot write '{out}': {e}"),
         }),
     }
+}
+
+/// A log's parameters: the defaults, the log's own values, the user's over them; a value the
+/// log's does not allow is named with the log.
+fn over_log(
+    log: &sans::replay::Log,
+    user: &[(String, f64)],
+    path: &std::path::Path,
+) -> Result<sans::params::Params, Failure> {
+    sans::params::Params::with_values(log.params.iter().chain(user))
+        .map_err(|e| bad_args(format!("{}: {e}", path.display())))
 }

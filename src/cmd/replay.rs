@@ -1,7 +1,7 @@
 //! `sans replay`: a log through the filter (a recording, NMEA, a .tlog), or a BROAD trial.
 
 use super::{
-    bad_args, nmea_mounting, no_simulator_sets, open_out, parse_sets, print_out, read_log_or_hint,
+    bad_args, nmea_mounting, no_simulator_sets, open_out, over_log, print_out, read_log_or_hint,
     read_overrides, written, Failure, Read,
 };
 use crate::cli::{LogFormat, ReplayArgs};
@@ -55,10 +55,11 @@ impl ReplayConfig {
     pub fn from_args(a: ReplayArgs) -> Result<ReplayConfig, Failure> {
         let Read {
             sets: user,
+            cli_sets,
             outages,
             config,
         } = read_overrides(&a.overrides)?;
-        no_simulator_sets(&parse_sets(&a.overrides.sets)?, "sans replay")?;
+        no_simulator_sets(&cli_sets, "sans replay")?;
         if a.dr_start.is_some() && a.dr_windows.is_none() {
             return Err(bad_args(
                 "--dr-start is where the first --dr-windows window starts: give --dr-windows SECONDS too, or leave --dr-start out".into(),
@@ -104,9 +105,7 @@ impl ReplayConfig {
 fn replay_log(c: ReplayConfig) -> Result<(), Failure> {
     let sink = c.out.as_deref().map(open_out).transpose()?;
     let log = read_log_or_hint(&c.log, &c.checked, c.nmea_mounting)?;
-    // The log's own values first, the user's over them.
-    let params = Params::with_values(log.params.iter().chain(&c.user))
-        .map_err(|e| bad_args(format!("{}: {e}", c.log.display())))?;
+    let params = over_log(&log, &c.user, &c.log)?;
     let result = replay::replay(&log, &params, &c.outages).map_err(|e| bad_args(e.to_string()))?;
     let span = fix_span(&result);
     refuse_ineffective(&c, &result, &span)?;
@@ -244,6 +243,7 @@ impl BroadConfig {
     pub fn from_args(a: ReplayArgs) -> Result<BroadConfig, Failure> {
         let Read {
             sets: user,
+            cli_sets,
             outages,
             ..
         } = read_overrides(&a.overrides)?;
@@ -254,7 +254,7 @@ impl BroadConfig {
                     .into(),
             ));
         }
-        no_simulator_sets(&parse_sets(&a.overrides.sets)?, "sans replay")?;
+        no_simulator_sets(&cli_sets, "sans replay")?;
         let start: Vec<(String, f64)> = broad::DEFAULT_PARAMS
             .iter()
             .map(|(n, v)| (n.to_string(), *v))

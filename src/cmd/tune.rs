@@ -1,7 +1,7 @@
 //! `sans tune`: the gains that minimise an error on a log.
 
 use super::{
-    bad_args, nmea_mounting, no_simulator_sets, parse_sets, print_out, read_log_or_hint,
+    bad_args, nmea_mounting, no_simulator_sets, over_log, print_out, read_log_or_hint,
     read_overrides, Failure, Read,
 };
 use crate::cli;
@@ -37,13 +37,16 @@ impl TuneConfig {
     /// Every argument checked before the log is read: minutes of tuning never end on a typo.
     pub fn from_args(a: cli::TuneArgs) -> Result<TuneConfig, Failure> {
         let Read {
-            sets: user, config, ..
+            sets: user,
+            cli_sets,
+            config,
+            ..
         } = read_overrides(&cli::Overrides {
             config: a.config.clone(),
             sets: a.sets.clone(),
             gps_outages: Vec::new(),
         })?;
-        no_simulator_sets(&parse_sets(&a.sets)?, "sans tune")?;
+        no_simulator_sets(&cli_sets, "sans tune")?;
         let names = if a.tune.is_empty() {
             match a.objective {
                 cli::TuneObjective::Dr => vec!["SANS_K3".to_string(), "SANS_K4".to_string()],
@@ -162,8 +165,7 @@ fn goal(a: &cli::TuneArgs) -> Result<Goal, Failure> {
 pub fn run(a: cli::TuneArgs) -> Result<(), Failure> {
     let c = TuneConfig::from_args(a)?;
     let log = read_log_or_hint(&c.log, &c.checked, c.nmea_mounting)?;
-    let start = Params::with_values(log.params.iter().chain(&c.user))
-        .map_err(|e| bad_args(format!("{}: {e}", c.log.display())))?;
+    let start = over_log(&log, &c.user, &c.log)?;
     eprintln!("sans: {} {}: {}", log.kind, c.log.display(), log.summary);
     let objective = match c.goal {
         Goal::Attitude(reference) => Objective::Attitude {
