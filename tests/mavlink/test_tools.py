@@ -160,3 +160,27 @@ def test_a_tool_run_by_the_systems_python_says_how_to_run_it():
                        timeout=60)
     assert r.returncode == 1
     assert "tools/py tools/sans_params.py" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_log_hindsight_gives_the_ceiling_of_the_log_calibration_model_on_every_shared_log():
+    """tools/log_hindsight.py fits the unit's log model to each whole log in hindsight: on the four
+    shared logs every model beats plain dead reckoning, the unit's full model reaches the ratios
+    docs/sailing-logs.md gives (0.206, 0.270, 0.404, 0.427), and a missing file is one line."""
+    logs = sorted((ROOT / "tests" / "data" / "nmea").glob("*.nmea"))
+    assert len(logs) == 4, logs
+    tool = ROOT / "tools" / "log_hindsight.py"
+    r = subprocess.run([sys.executable, str(tool), *map(str, logs)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = [line.split("|")[1:-1] for line in r.stdout.splitlines()[2:]]
+    assert len(rows) == 12, r.stdout
+    full = {}
+    for log, model, windows, err, plain, ratio in rows:
+        assert int(windows) >= 18 and 0.0 < float(ratio) < 1.0, (log, model, ratio)
+        if "unit's model" in model:
+            full[log.strip()] = float(ratio)
+    expected = {"irene-2013-08-01.nmea": 0.206, "irene-2014-06-18.nmea": 0.270,
+                "psaros33-2014-06-24.nmea": 0.404, "psaros33-2014-08-21.nmea": 0.427}
+    for log, want in expected.items():
+        assert abs(full[log] - want) < 0.002, (log, full[log], want)
+    r = subprocess.run([sys.executable, str(tool), "no-such.nmea"], capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and r.stderr.strip().count("\n") == 0 and "no-such.nmea" in r.stderr, r.stderr
