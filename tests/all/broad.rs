@@ -3,6 +3,7 @@
 //! trials, the complementary filter's on all nine, and `sans replay --format broad` on a short
 //! cut of a trial and on bad files.
 
+use sans::compare::{Split, BROAD_PEERS, BROAD_TRIALS};
 use sans::params::Params;
 use sans::replay::broad::{self, Quat, Rmse, Trial};
 use std::path::{Path, PathBuf};
@@ -198,63 +199,66 @@ fn broad_error_py_on_our_output_agrees_with_the_rust_metric() {
     }
 }
 
-/// Every shared trial, in the fixed split of the README: tuning set first, then report set.
-const NINE: [(&str, &str); 9] = [
-    ("01_undisturbed_slow_rotation_A", "tuning"),
-    ("07_undisturbed_fast_rotation_B", "tuning"),
-    ("28_disturbed_stationary_magnet_A", "tuning"),
-    ("32_disturbed_attached_magnet_1cm", "tuning"),
-    ("06_undisturbed_fast_rotation_A", "report"),
-    ("16_undisturbed_fast_translation_B", "report"),
-    ("26_disturbed_phone_vibration_A", "report"),
-    ("30_disturbed_stationary_magnet_C", "report"),
-    ("35_disturbed_attached_magnet_4cm", "report"),
-];
+/// The total RMSE (°) of `filter` (SANS_FILTER) on each of the nine shared trials, in
+/// `sans::compare::BROAD_TRIALS`'s order (the README's fixed split is in it), two threads.
+fn nine_trial_totals(filter: f64) -> Vec<f64> {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = BROAD_TRIALS
+            .chunks(5)
+            .map(|chunk| {
+                s.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|(name, _)| {
+                            let trial = broad::read(&trial_path(name)).expect("the trial reads");
+                            let mut p = Params::default();
+                            for (n, v) in broad::DEFAULT_PARAMS {
+                                p.set(n, v).unwrap();
+                            }
+                            p.set("SANS_FILTER", filter).unwrap();
+                            let q_es = broad::replay(&trial, &p);
+                            trial.rmse(&q_es).expect("movement with truth").total_deg
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    })
+}
 
 #[test]
 fn complementary_filter_reaches_the_issue_targets_on_the_nine_trials() {
     // Issue 16: mean total RMSE at most 4°, no trial over 10°. Measured with the quaternion
     // attitude (docs/complementary-attitude.md): 2.68° mean, the worst 3.95° (28); with the
     // Euler angles it was 15.64°, 51.38° in 07 (pitch through ±90°).
-    let totals: Vec<(&str, &str, f64)> = std::thread::scope(|s| {
-        let handles: Vec<_> = NINE
-            .iter()
-            .map(|&(name, set)| {
-                s.spawn(move || {
-                    let trial = broad::read(&trial_path(name)).expect("the trial reads");
-                    let mut p = Params::default();
-                    for (n, v) in broad::DEFAULT_PARAMS {
-                        p.set(n, v).unwrap();
-                    }
-                    p.set("SANS_FILTER", 0.0).unwrap();
-                    let rmse = trial.rmse(&broad::replay(&trial, &p)).expect("movement");
-                    (name, set, rmse.total_deg)
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
-    for (name, set, total) in &totals {
-        eprintln!("{name} ({set} set): total {total:.3}°");
+    let totals = nine_trial_totals(0.0);
+    for ((name, split), total) in BROAD_TRIALS.iter().zip(&totals) {
+        eprintln!("{name} ({}): total {total:.3}°", split.name());
         assert!(*total <= 10.0, "{name}: total {total:.3}° > 10°");
     }
-    let mean = |set: Option<&str>| {
-        let v: Vec<f64> = totals
+    let mean = |set: Option<Split>| {
+        let v: Vec<f64> = BROAD_TRIALS
             .iter()
-            .filter(|(_, s, _)| set.is_none_or(|want| *s == want))
-            .map(|t| t.2)
+            .zip(&totals)
+            .filter(|((_, s), _)| set.is_none_or(|want| *s == want))
+            .map(|(_, t)| *t)
             .collect();
         v.iter().sum::<f64>() / v.len() as f64
     };
     let all = mean(None);
     eprintln!(
         "complementary: tuning {:.3}°, report {:.3}°, all nine {all:.3}°",
-        mean(Some("tuning")),
-        mean(Some("report"))
+        mean(Some(Split::Tuning)),
+        mean(Some(Split::Report))
     );
     assert!(all <= 4.0, "mean total RMSE {all:.3}° > 4°");
     // The fast rotations through pitch ±90° are no longer the worst.
-    let t07 = totals[1].2;
+    let at07 = BROAD_TRIALS.iter().position(|(n, _)| n.starts_with("07_"));
+    let t07 = totals[at07.expect("trial 07 is shared")];
     assert!(t07 <= 2.5, "07: {t07:.3}°");
 }
 
@@ -438,44 +442,13 @@ fn replay_format_broad_refuses_bad_files_with_one_line_naming_the_place() {
 /// were chosen on 01, 07, 28 and 32 only (docs/kalman-accuracy.md); the others are reported.
 #[test]
 fn kalman_filter_on_the_nine_trials_reaches_vqf_offline_and_stays_within_2_deg_of_causal_vqf() {
-    const NINE: [(&str, f64); 9] = [
-        ("01_undisturbed_slow_rotation_A", 1.986),
-        ("06_undisturbed_fast_rotation_A", 4.034),
-        ("07_undisturbed_fast_rotation_B", 1.755),
-        ("16_undisturbed_fast_translation_B", 0.742),
-        ("26_disturbed_phone_vibration_A", 1.754),
-        ("28_disturbed_stationary_magnet_A", 4.042),
-        ("30_disturbed_stationary_magnet_C", 2.574),
-        ("32_disturbed_attached_magnet_1cm", 7.673),
-        ("35_disturbed_attached_magnet_4cm", 1.086),
-    ];
-    let totals: Vec<f64> = std::thread::scope(|s| {
-        let handles: Vec<_> = NINE
-            .chunks(5)
-            .map(|chunk| {
-                s.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|(name, _)| {
-                            let trial = broad::read(&trial_path(name)).expect("the trial reads");
-                            let mut p = Params::default();
-                            for (n, v) in broad::DEFAULT_PARAMS {
-                                p.set(n, v).unwrap();
-                            }
-                            p.set("SANS_FILTER", 1.0).unwrap();
-                            let q_es = broad::replay(&trial, &p);
-                            trial.rmse(&q_es).expect("movement with truth").total_deg
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect()
-    });
-    for ((name, vqf), total) in NINE.iter().zip(&totals) {
+    // Causal VQF's total RMSE per trial: BROAD_PEERS's "VQF online 9D" row.
+    let (_, causal) = BROAD_PEERS
+        .iter()
+        .find(|(name, _)| name.starts_with("VQF online"))
+        .expect("causal VQF is a peer");
+    let totals = nine_trial_totals(1.0);
+    for (((name, _), [vqf, ..]), total) in BROAD_TRIALS.iter().zip(causal).zip(&totals) {
         eprintln!("{}: Kalman {total:.3}°, causal VQF {vqf:.3}°", &name[..2]);
         assert!(
             *total <= vqf + 2.0,

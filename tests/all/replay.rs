@@ -500,18 +500,23 @@ fn a_recording_replays_bit_for_bit() {
     assert!(live.inputs[0].1.malformed >= 4, "{:?}", live.inputs);
 }
 
+/// The UTC time, µs, of t = 0 in the .tlogs written here: 2024-06-18 08:40 UTC.
+const T0_US: u64 = 1_718_700_000_000_000;
+
+/// Appends `msg` to a .tlog as QGroundControl writes one: the UTC time in µs (big-endian), then
+/// the frame; `t_s` is from [`T0_US`].
+fn tlog_push(tlog: &mut Vec<u8>, t_s: f64, msg: &MavMessage) {
+    tlog.extend_from_slice(&(T0_US + (t_s * 1e6) as u64).to_be_bytes());
+    tlog.extend(sans::mavlink::frame::encode(Default::default(), msg));
+}
+
 /// GPS_RAW_INT, HIGHRES_IMU and SCALED_PRESSURE of a simulated drive, written as a .tlog.
 #[test]
 fn a_tlog_replays_through_the_mavlink_decoders() {
-    use sans::mavlink::frame::encode;
     let spec = sans::sim::find_scenario("golf-cart").unwrap().build();
     let mut sim = sans::sim::Simulation::new(spec, 1);
-    let t0_us: u64 = 1_718_700_000_000_000;
     let mut tlog = Vec::new();
-    let mut push = |t_s: f64, msg: MavMessage| {
-        tlog.extend_from_slice(&(t0_us + (t_s * 1e6) as u64).to_be_bytes());
-        tlog.extend(encode(Default::default(), &msg));
-    };
+    let mut push = |t_s: f64, msg: MavMessage| tlog_push(&mut tlog, t_s, &msg);
     let mut buf = Vec::new();
     let mut last_truth = None;
     let mut last_depth_m = f64::NAN;
@@ -546,7 +551,7 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
                 Sample::Gps(g) => push(
                     m.t_s,
                     MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                        time_usec: t0_us + (m.t_s * 1e6) as u64,
+                        time_usec: T0_US + (m.t_s * 1e6) as u64,
                         fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
                         lat: (g.lat_deg * 1e7).round() as i32,
                         lon: (g.lon_deg * 1e7).round() as i32,
@@ -609,15 +614,10 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
 /// IMU is scaled as ArduPilot's and the log's speed reaches the filter.
 #[test]
 fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
-    use sans::mavlink::frame::encode;
     let spec = sans::sim::find_scenario("auv-survey").unwrap().build();
     let mut sim = sans::sim::Simulation::new(spec, 1);
-    let t0_us: u64 = 1_718_700_000_000_000;
     let mut tlog = Vec::new();
-    let mut push = |t_s: f64, msg: MavMessage| {
-        tlog.extend_from_slice(&(t0_us + (t_s * 1e6) as u64).to_be_bytes());
-        tlog.extend(encode(Default::default(), &msg));
-    };
+    let mut push = |t_s: f64, msg: MavMessage| tlog_push(&mut tlog, t_s, &msg);
     push(
         0.0,
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -676,7 +676,7 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
                     // UTC time): one fix once.
                     fixes += 1;
                     let raw = GPS_RAW_INT_DATA {
-                        time_usec: t0_us + (m.t_s * 1e6) as u64,
+                        time_usec: T0_US + (m.t_s * 1e6) as u64,
                         fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
                         lat: (g.lat_deg * 1e7).round() as i32,
                         lon: (g.lon_deg * 1e7).round() as i32,

@@ -28,6 +28,7 @@ import bisect
 import csv
 import json
 import math
+import os
 import random
 import signal
 import socket
@@ -63,7 +64,9 @@ DIVES = [
     [(-90, 6), (-90, 10), (-90, 6)],
 ]
 SURFACE_S = 12         # at the surface after a dive: the receiver's 4 s, then fixes
-HOLD_SURFACE_S = 30    # POSHOLD at the surface (fixes), then
+# POSHOLD at the surface (fixes), then; the test holds 30 s (the SITL tests' 6-minute budget),
+# docs/ardusub-closed-loop.md gives a longer hold measured with this variable set.
+HOLD_SURFACE_S = float(os.environ.get("SANS_CLOSED_LOOP_HOLD_SURFACE_S", "30"))
 HOLD_DIVE_M = 3.0      # down to this depth in POSHOLD (the pilot's throttle), and
 HOLD_SUBMERGED_S = 20  # held there on dead reckoning
 AFTER_FEED_S = 20      # after unit A stops: what the autopilot does (its flags drop at 7 s)
@@ -487,7 +490,13 @@ class ClosedLoop:
             p0 = ne(self.truth_at(t0).lat_int, self.truth_at(t0).lon_int)
             track = [(t, ne(m.lat_int, m.lon_int), -m.alt) for t, m in self._states if t0 <= t <= t1]
             wander = [math.hypot(n - p0[0], e - p0[1]) for _, (n, e), _ in track]
+            # The largest distance within each successive minute: whether the hold drifts on.
+            by_minute = {}
+            for (t, _, _), w in zip(track, wander):
+                k = int((t - t0) // 60)
+                by_minute[k] = max(by_minute.get(k, 0.0), w)
             return {"seconds": t1 - t0, "wander_max_m": max(wander, default=None),
+                    "wander_max_by_minute_m": [by_minute[k] for k in sorted(by_minute)],
                     "wander_end_m": wander[-1] if wander else None,
                     "depth_m": [min((d for *_, d in track), default=None), max((d for *_, d in track), default=None)],
                     "modes": sorted({m.custom_mode for t, m in s.of("HEARTBEAT", 1) if t0 + 2 <= t <= t1}),
