@@ -14,10 +14,9 @@
 //! * [`params`]: the one parameter registry, and [`config`]: the TOML file that sets it;
 //! * [`sim`]: truth trajectories, sensor error models and the named scenarios;
 //! * [`offline`]: a scenario run through the filter as fast as the machine allows, and its CSV;
-//! * [`sensors`]: the stateless decoders of sentences and frames (NMEA 0183, TCM2, the line
-//!   protocol, MAVLink sensor messages) and the magnetometer's arithmetic;
-//! * [`inputs`]: the `[[input]]` tables, and each input's stateful decoder (framing, mounting,
-//!   calibration) from bytes to measurements;
+//! * [`inputs`]: the `[[input]]` tables, each input's stateful decoder (framing, mounting,
+//!   calibration) from bytes to measurements, and below it one stateless decoder per format
+//!   (NMEA 0183, TCM2, the line protocol, MAVLink sensor messages);
 //! * [`replay`]: logs read into events (a recording, NMEA, .tlog, BROAD) and the runner that puts
 //!   them, or a live run's inputs, through the filter;
 //! * [`compare`]: both filters side by side on the scenarios, a real NMEA log and BROAD;
@@ -28,8 +27,8 @@
 //!   the real-time loop;
 //! * [`web`]: the unit's web page while it runs;
 //! * [`param_file`]: the parameters persisted atomically ([`atomic_file`]);
-//! * [`calibrate`]: `sans calibrate`, the compass deviation table, hard and soft iron, gyro
-//!   biases;
+//! * [`calibrate`]: `sans calibrate`, the compass deviation table, hard and soft iron (and the
+//!   magnetometer correction and tilt-compensated heading they feed), gyro biases;
 //! * [`plot`]: `sans plot`, a run's CSV drawn as the paper's figures;
 //! * [`tune`]: `sans tune`, the gains that minimise an error on a log (Nelder–Mead).
 
@@ -49,7 +48,6 @@ pub mod params;
 pub mod plot;
 pub mod replay;
 pub mod run;
-pub mod sensors;
 pub mod sim;
 pub mod tune;
 pub mod web;

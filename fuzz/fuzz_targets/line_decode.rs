@@ -3,5 +3,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|line: &str| {
-    let _ = sans::sensors::line::decode(line);
+    let _ = sans::inputs::line::decode(line);
 });

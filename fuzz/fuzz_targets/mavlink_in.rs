@@ -3,7 +3,7 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use sans::mavlink::frame::Framer;
-use sans::sensors::mavlink_in::{decode, RawImuScaling};
+use sans::inputs::mavlink::{decode, RawImuScaling};
 
 fuzz_target!(|bytes: &[u8]| {
     let mut framer = Framer::new();

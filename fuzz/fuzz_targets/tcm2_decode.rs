@@ -3,5 +3,5 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|line: &str| {
-    let _ = sans::sensors::tcm2::decode(line);
+    let _ = sans::inputs::tcm2::decode(line);
 });

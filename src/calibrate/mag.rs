@@ -12,7 +12,7 @@
 //! before `axes`); any unit, kept.
 
 use super::CalibError;
-use crate::sensors::mag::MagCalibration;
+use crate::calibrate::mag_correction::MagCalibration;
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
 /// Fewer readings than this do not fit nine coefficients with any redundancy.

@@ -4,6 +4,8 @@
 //!   swing against a reference (the paper's transit, Fig. 11) or from GPS course over ground;
 //! * [`mag`]: hard and soft iron of a 3-axis magnetometer from an ellipsoid fit, as the
 //!   `hard_iron` and `soft_iron` keys of an `[[input]]` table;
+//! * [`mag_correction`]: that calibration applied to a reading, and the tilt-compensated heading
+//!   of a corrected field (what every magnetometer input and both filters use);
 //! * [`gyro`]: the gyro biases of a stationary recording.
 //!
 //! Every fit is PURE: it takes numbers and returns numbers or a [`CalibError`] that says what is
@@ -14,6 +16,7 @@
 pub mod compass;
 pub mod gyro;
 pub mod mag;
+pub mod mag_correction;
 
 use crate::config::Config;
 use crate::measurement::Measurement;

@@ -24,8 +24,8 @@ use super::common::{
 use super::geo::{GeoPoint, LocalFrame};
 use super::logcal::LogCalibration;
 use super::{Counters, Estimator, FilterConfig, NavState, Rejection};
+use crate::calibrate::mag_correction::tilt_compensated_heading_rad;
 use crate::measurement::{CompassSample, GpsFix, ImuSample, Measurement, Sample, Sensor};
-use crate::sensors::mag::tilt_compensated_heading_rad;
 use nalgebra::{Matrix3, UnitQuaternion, Vector2, Vector3};
 use std::collections::VecDeque;
 

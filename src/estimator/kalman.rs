@@ -1344,7 +1344,7 @@ impl KalmanFilter {
                 if !self.core.align.done {
                     // Levelled with the tilt of the calibration, as a compass reading.
                     let (roll, pitch, _) = self.core.x.q.euler_angles();
-                    let h = crate::sensors::mag::tilt_compensated_heading_rad(
+                    let h = crate::calibrate::mag_correction::tilt_compensated_heading_rad(
                         s.field_body.into(),
                         roll,
                         pitch,

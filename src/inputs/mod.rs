@@ -3,11 +3,15 @@
 //! tasks (serial, UDP, TCP) stamped on arrival, or from a recording or a log being replayed.
 //!
 //! ```text
-//! device --bytes+arrival--> InputDecoder (lines or frames -> sensors:: decoder -> mounting,
+//! device --bytes+arrival--> InputDecoder (lines or frames -> format decoder -> mounting,
 //!                           calibration, latency) --Measurement--> estimator
 //! ```
 
+pub mod decode;
+pub mod line;
+pub mod mavlink;
 pub mod nmea;
+pub mod tcm2;
 
 use crate::link::LinkSpec;
 use crate::mavlink::dialect::sans::MavMessage;
@@ -17,9 +21,9 @@ use crate::measurement::{
     Sensor, WaterSpeedSample,
 };
 use crate::params::Params;
-use crate::sensors::mag::MagCalibration;
-use crate::sensors::mavlink_in::{self, MavReading, RawImuScaling};
-use crate::sensors::{line, tcm2, DecodeError};
+use crate::calibrate::mag_correction::MagCalibration;
+use decode::DecodeError;
+use mavlink::{MavReading, RawImuScaling};
 use nalgebra::{Matrix3, Vector3};
 use nmea::{NmeaAssembler, NmeaMounting, Outcome};
 
@@ -30,7 +34,7 @@ pub enum Format {
     Nmea,
     /// The TCM2 compass's own sentence.
     Tcm2,
-    /// The CSV line protocol of [`crate::sensors::line`].
+    /// The CSV line protocol of [`line`].
     Line,
     /// MAVLink sensor messages from an autopilot or an IMU board.
     Mavlink,
@@ -552,7 +556,7 @@ impl InputDecoder {
                 + u64::from(framer.skipped_bytes > skipped)
                 + framer.take_undecodable().len() as u64;
             for msg in frames {
-                let mut readings = mavlink_in::decode(&msg, &self.spec.mounting.raw_imu);
+                let mut readings = mavlink::decode(&msg, &self.spec.mounting.raw_imu);
                 if let Some(kind) = imu_message_name(&msg) {
                     // Two IMUs interleaved would be one IMU jittering between two biases.
                     let chosen = *self.spec.mounting.imu_message.get_or_insert(kind);
@@ -805,7 +809,7 @@ impl InputDecoder {
 }
 
 fn pressure_depth(abs_pa: f64, t: &Tuning) -> f64 {
-    mavlink_in::depth_from_pressure_m(abs_pa, t.surface_pa, t.water_density_kg_m3)
+    mavlink::depth_from_pressure_m(abs_pa, t.surface_pa, t.water_density_kg_m3)
 }
 
 /// `Ok(false)` for input that is well-formed but unused, `Err` for bad input.

@@ -8,9 +8,9 @@
 //! repeat and is not (see [`crate::inputs::nmea`]).
 
 use super::{Event, Log, LogError};
+use crate::inputs::nmea::sentence::{decode, Reading, UtcStamp};
 use crate::inputs::nmea::{formatter, NmeaAssembler, NmeaMounting};
 use crate::measurement::Sample;
-use crate::sensors::nmea::{decode, Reading, UtcStamp};
 
 /// The rank of a sentence as the log's clock; 0: it has no time to give.
 fn clock_rank(formatter: &str) -> u8 {

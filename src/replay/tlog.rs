@@ -18,11 +18,11 @@
 //! logged, against 0.4 m without.
 
 use super::{Event, Log, LogError};
+use crate::inputs::mavlink::RawImuScaling;
 use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Source, Tuning};
 use crate::mavlink::dialect::sans::{MavAutopilot, MavMessage};
 use crate::mavlink::frame::Framer;
 use crate::measurement::{FixType, Sample, Sensor};
-use crate::sensors::mavlink_in::RawImuScaling;
 
 /// A fix relayed by another component arrives within this of the original, s.
 const RELAYED_WITHIN_S: f64 = 1.5;

@@ -44,7 +44,7 @@
 //! The `:` prompt the compass prints after answering a query, and a blank line, are
 //! [`DecodeError::Unused`].
 
-use super::{finite, parse_hex_checksum, xor_checksum, DecodeError};
+use super::decode::{finite, parse_hex_checksum, xor_checksum, DecodeError};
 
 /// Error bit: the magnetic distortion flag (the manual's example `E001`).
 pub const ERR_DISTORTION: u16 = 0x001;

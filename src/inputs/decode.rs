@@ -1,19 +1,8 @@
-//! Sensor decoders: one per device format, PURE (bytes in, readings out). The tasks that read
-//! ports are in [`crate::link`]; readings become measurements in [`crate::inputs`].
-//!
-//! - [`nmea`]: NMEA 0183 sentences (GPS, heading, log, sounder).
-//! - [`tcm2`]: the PNI (Precision Navigation) TCM2 compass's standard output sentence.
-//! - [`mod@line`]: the SANS CSV line protocol, for IMU boards and sensors without a standard format.
-//! - [`mavlink_in`]: sensor messages from an autopilot or an IMU board over MAVLink.
-//! - [`mag`]: magnetometer calibration and tilt-compensated heading (no format: arithmetic).
+//! What the stateless decoders of [`super::nmea::sentence`], [`super::tcm2`] and
+//! [`super::line`] share: why a line gave no reading ([`DecodeError`]), the XOR checksum and the
+//! numbers the line formats write. PURE.
 //!
 //! No decoder judges whether a value is plausible: the estimator does, and counts.
-
-pub mod line;
-pub mod mag;
-pub mod mavlink_in;
-pub mod nmea;
-pub mod tcm2;
 
 /// Why a line or message gave no reading.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -33,12 +22,12 @@ pub enum DecodeError {
 }
 
 /// XOR of the bytes, the checksum of NMEA 0183 and of the formats that copy it.
-fn xor_checksum(bytes: &[u8]) -> u8 {
+pub(super) fn xor_checksum(bytes: &[u8]) -> u8 {
     bytes.iter().fold(0, |a, b| a ^ b)
 }
 
 /// Two hex digits, most significant first, as a checksum is written after `*`.
-fn parse_hex_checksum(s: &str) -> Option<u8> {
+pub(super) fn parse_hex_checksum(s: &str) -> Option<u8> {
     // from_str_radix would accept a sign ("+F"): a checksum is exactly two hex digits.
     if s.len() == 2 && s.bytes().all(|b| b.is_ascii_hexdigit()) {
         u8::from_str_radix(s, 16).ok()
@@ -49,7 +38,7 @@ fn parse_hex_checksum(s: &str) -> Option<u8> {
 
 /// A finite decimal number, as the line formats write them; `None` for an empty field, NaN,
 /// an infinity or anything that is not a number.
-fn finite(s: &str) -> Option<f64> {
+pub(super) fn finite(s: &str) -> Option<f64> {
     s.trim().parse::<f64>().ok().filter(|v| v.is_finite())
 }
 

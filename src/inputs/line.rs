@@ -47,7 +47,7 @@
 //! # board v2 started
 //! ```
 
-use super::{finite, parse_hex_checksum, xor_checksum, DecodeError};
+use super::decode::{finite, parse_hex_checksum, xor_checksum, DecodeError};
 
 const NAME: &str = "SANS line";
 

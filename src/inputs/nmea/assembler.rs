@@ -14,8 +14,8 @@
 use crate::measurement::{
     CompassSample, GpsFix, HeadingNorth, Measurement, Sample, WaterSpeedSample,
 };
-use crate::sensors::nmea::{decode, North, Reading, UtcStamp};
-use crate::sensors::DecodeError;
+use super::sentence::{decode, North, Reading, UtcStamp};
+use crate::inputs::decode::DecodeError;
 
 /// (year, month, day).
 type Date = (i32, u32, u32);
