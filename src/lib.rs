@@ -23,6 +23,7 @@
 //! * [`data`]: where those recordings are found (`--data`, `SANS_DATA`, `tests/data`);
 //! * [`mavlink`]: the dialect, framing, telemetry and the component's services (pure), and
 //!   signing (clock and file);
+//! * [`port`]: the URLs of links and inputs, parsed (pure);
 //! * [`link`]: the MAVLink links and sensor inputs (UDP, TCP, serial), and [`run`]: `sans run`,
 //!   the real-time loop;
 //! * [`web`]: the unit's web page while it runs;
@@ -46,6 +47,7 @@ pub mod offline;
 pub mod param_file;
 pub mod params;
 pub mod plot;
+pub mod port;
 pub mod replay;
 pub mod run;
 pub mod sim;
