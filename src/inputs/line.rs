@@ -1,6 +1,7 @@
 //! The SANS line protocol: a plain CSV line per reading, for IMU boards and other sensors that
-//! have no standard format of their own (a microcontroller printing what it reads). PURE: a
-//! line in, a reading out.
+//! have no standard format of their own (a microcontroller printing what it reads). Its
+//! stateless decoder ([`decode`]: a line in, a reading out), then what a line input makes of a
+//! reading ([`measure`]: a measurement, mounted). PURE.
 //!
 //! # The protocol
 //!
@@ -47,7 +48,10 @@
 //! # board v2 started
 //! ```
 
-use super::decode::{finite, parse_hex_checksum, xor_checksum, DecodeError};
+use super::decoder::{Tuning, Worth};
+use super::mounting::Mounting;
+use super::text::{finite, parse_hex_checksum, worth_of_error, xor_checksum, DecodeError};
+use crate::measurement::Measurement;
 
 const NAME: &str = "SANS line";
 
@@ -143,6 +147,36 @@ pub fn decode(line: &str) -> Result<LineReading, DecodeError> {
             heading_mag_rad: v[0].to_radians(),
         },
     })
+}
+
+// ---- One input's lines to measurements -------------------------------------------------------
+
+/// One line of a line-protocol input into its measurement, mounted; a pressure becomes a depth
+/// with `tuning`'s water and air.
+pub(super) fn measure(
+    text: &str,
+    t_s: f64,
+    mounting: &Mounting,
+    tuning: &Tuning,
+    out: &mut Vec<Measurement>,
+) -> Worth {
+    use LineReading as L;
+    let r = match decode(text) {
+        Ok(r) => r,
+        Err(e) => return worth_of_error(&e),
+    };
+    out.push(match r {
+        L::Imu {
+            gyro_rad_s,
+            accel_m_s2,
+        } => mounting.imu(t_s, gyro_rad_s, accel_m_s2),
+        L::Mag { field } => mounting.magnetometer(t_s, field),
+        L::Depth { depth_m } => mounting.depth(t_s, depth_m),
+        L::Pressure { abs_pa } => mounting.depth(t_s, tuning.pressure_depth_m(abs_pa)),
+        L::Speed { speed_m_s } => mounting.water_speed(t_s, speed_m_s),
+        L::Heading { heading_mag_rad } => mounting.compass(t_s, heading_mag_rad, None, None),
+    });
+    Worth::Used
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
-//! Sensor messages from an autopilot or an IMU board over MAVLink: PURE (a message in,
-//! readings out).
+//! Sensor messages from an autopilot or an IMU board over MAVLink: the stateless decoder
+//! ([`decode`]: a message in, readings out), then what a MAVLink input makes of its frames
+//! ([`frames`]: one IMU message chosen, the declared pressure instance, mounted). PURE.
 //!
 //! Units and fields are those of the pinned `dialect/common.xml`; readings come out in SI
 //! units, angles in radians, vectors in the sender's sensor axes (an autopilot's body FRD:
@@ -21,11 +22,14 @@
 //! Which IMU to use when an autopilot sends several (SCALED_IMU, SCALED_IMU2, ...) is the
 //! caller's choice, by message: readings do not say which message they came from.
 
+use super::decoder::{InputStats, Tuning, Worth};
+use super::mounting::Mounting;
 use crate::mavlink::dialect::sans::{
     AirspeedSensorFlags, GpsFixType, HighresImuUpdatedFlags, MavMessage, AIRSPEED_DATA,
     GPS_RAW_INT_DATA, HIGHRES_IMU_DATA,
 };
-use crate::measurement::{FixType, GpsFix};
+use crate::mavlink::frame::Framer;
+use crate::measurement::{FixType, GpsFix, Measurement, Sample};
 
 /// Standard gravity, m/s², the g of MAVLink's mG (and ArduPilot's GRAVITY_MSS).
 pub const G0_M_S2: f64 = 9.80665;
@@ -277,6 +281,108 @@ fn gps(m: &GPS_RAW_INT_DATA) -> MavReading {
         sog_m_s: (m.vel != u16::MAX).then(|| m.vel as f64 / 100.0),
         utc_unix_s: (m.time_usec >= UNIX_2000_US).then(|| m.time_usec as f64 / 1e6),
     })
+}
+
+// ---- One input's MAVLink frames to measurements ----------------------------------------------
+
+/// The MAVLink messages that carry an IMU (and a magnetometer).
+pub(super) const IMU_MESSAGES: [&str; 5] = [
+    "HIGHRES_IMU",
+    "SCALED_IMU",
+    "SCALED_IMU2",
+    "SCALED_IMU3",
+    "RAW_IMU",
+];
+
+fn imu_message_name(msg: &MavMessage) -> Option<&'static str> {
+    Some(match msg {
+        MavMessage::HIGHRES_IMU(_) => "HIGHRES_IMU",
+        MavMessage::SCALED_IMU(_) => "SCALED_IMU",
+        MavMessage::SCALED_IMU2(_) => "SCALED_IMU2",
+        MavMessage::SCALED_IMU3(_) => "SCALED_IMU3",
+        MavMessage::RAW_IMU(_) => "RAW_IMU",
+        _ => return None,
+    })
+}
+
+/// Bytes of a MAVLink input, framed by the input's own `framer`, into measurements, counted in
+/// `stats`. The first IMU message heard is the one used unless `mounting.imu_message` names one
+/// (it is set to the first heard).
+#[allow(clippy::too_many_arguments)] // the decoder's state, split so that each part is borrowed once
+pub(super) fn frames(
+    framer: &mut Framer,
+    bytes: &[u8],
+    datagram: bool,
+    arrival_s: f64,
+    mounting: &mut Mounting,
+    tuning: &Tuning,
+    stats: &mut InputStats,
+    out: &mut Vec<Measurement>,
+) {
+    if datagram {
+        // Each datagram on its own, as the MAVLink links take them: a truncated frame never
+        // holds up the next datagram's.
+        *framer = Framer::new();
+    }
+    let (skipped, bad) = (framer.skipped_bytes, framer.bad_frames);
+    framer.push(bytes);
+    let mut messages = Vec::new();
+    while let Some((_, msg, _)) = framer.next_message() {
+        messages.push(msg);
+    }
+    // A run of garbage counts once, as a bad line does; each bad frame (checksum) once, and
+    // each frame whose fields this dialect cannot decode once.
+    stats.malformed += (framer.bad_frames - bad)
+        + u64::from(framer.skipped_bytes > skipped)
+        + framer.take_undecodable().len() as u64;
+    for msg in messages {
+        let mut readings = decode(&msg, &mounting.raw_imu);
+        if let Some(kind) = imu_message_name(&msg) {
+            // Two IMUs interleaved would be one IMU jittering between two biases.
+            let chosen = *mounting.imu_message.get_or_insert(kind);
+            if chosen != kind {
+                readings.retain(|r| !matches!(r, MavReading::Imu { .. } | MavReading::Mag { .. }));
+            }
+        }
+        stats.count(if readings.is_empty() {
+            Worth::Unused
+        } else {
+            Worth::Used
+        });
+        for r in readings {
+            measure(r, arrival_s, mounting, tuning, out);
+        }
+    }
+}
+
+/// One reading of a MAVLink input, mounted; a GPS fix is moved back by the receiver's latency,
+/// and only the declared SCALED_PRESSURE instance is the depth.
+fn measure(
+    r: MavReading,
+    t_s: f64,
+    mounting: &Mounting,
+    tuning: &Tuning,
+    out: &mut Vec<Measurement>,
+) {
+    match r {
+        MavReading::Imu {
+            gyro_rad_s,
+            accel_m_s2,
+        } => out.push(mounting.imu(t_s, gyro_rad_s, accel_m_s2)),
+        MavReading::Mag { field_gauss } => out.push(mounting.magnetometer(t_s, field_gauss)),
+        MavReading::Pressure {
+            abs_pa, instance, ..
+        } => {
+            if instance == mounting.pressure_instance {
+                out.push(mounting.depth(t_s, tuning.pressure_depth_m(abs_pa)));
+            }
+        }
+        MavReading::Gps(fix) => out.push(Measurement {
+            t_s: t_s - tuning.gps_latency_s,
+            sample: Sample::Gps(fix),
+        }),
+        MavReading::WaterSpeed { speed_m_s } => out.push(mounting.water_speed(t_s, speed_m_s)),
+    }
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
-//! The PNI (formerly Precision Navigation) TCM2 compass's standard output sentence: PURE (a
-//! line in, a reading out).
+//! The PNI (formerly Precision Navigation) TCM2 compass's standard output sentence: its
+//! stateless decoder ([`decode`]: a line in, a reading out), then what a TCM2 input makes of a
+//! reading ([`measure`]: a heading, or the raw field, mounted). PURE.
 //!
 //! # The format, and where it comes from
 //!
@@ -44,7 +45,10 @@
 //! The `:` prompt the compass prints after answering a query, and a blank line, are
 //! [`DecodeError::Unused`].
 
-use super::decode::{finite, parse_hex_checksum, xor_checksum, DecodeError};
+use super::decoder::Worth;
+use super::mounting::Mounting;
+use super::text::{finite, parse_hex_checksum, worth_of_error, xor_checksum, DecodeError};
+use crate::measurement::Measurement;
 
 /// Error bit: the magnetic distortion flag (the manual's example `E001`).
 pub const ERR_DISTORTION: u16 = 0x001;
@@ -175,6 +179,38 @@ fn is_decimal(s: &str) -> bool {
     !(int.is_empty() && frac.is_empty())
         && int.bytes().all(|b| b.is_ascii_digit())
         && frac.bytes().all(|b| b.is_ascii_digit())
+}
+
+// ---- One input's TCM2 lines to measurements --------------------------------------------------
+
+/// One line of a TCM2 input into its measurement: the compass's heading (with its pitch and
+/// roll) when it sends one, else its raw field for the filter to level. A sentence whose error
+/// code says the heading is not to be trusted (magnetic distortion, field out of range) is
+/// malformed input, not a heading.
+pub(super) fn measure(
+    text: &str,
+    t_s: f64,
+    mounting: &Mounting,
+    out: &mut Vec<Measurement>,
+) -> Worth {
+    match decode(text) {
+        Ok(r)
+            if r.error_flags
+                .is_some_and(|e| e & (ERR_DISTORTION | ERR_MAGNETOMETER_RANGE) != 0) =>
+        {
+            Worth::Malformed
+        }
+        Ok(r) => {
+            match (r.heading_mag_rad, r.field_ut) {
+                (Some(h), _) => out.push(mounting.compass(t_s, h, r.pitch_rad, r.roll_rad)),
+                // Heading output turned off: level the raw field with the filter's attitude.
+                (None, Some(f)) => out.push(mounting.magnetometer(t_s, f)),
+                (None, None) => {}
+            }
+            Worth::Used
+        }
+        Err(e) => worth_of_error(&e),
+    }
 }
 
 #[cfg(test)]

@@ -11,11 +11,11 @@
 //! repeats are not fixes. After [`FROZEN_AFTER`] of them in a row the GPS counts as frozen until
 //! its time moves again.
 
+use super::sentence::{decode, North, Reading, UtcStamp};
+use crate::inputs::text::DecodeError;
 use crate::measurement::{
     CompassSample, GpsFix, HeadingNorth, Measurement, Sample, WaterSpeedSample,
 };
-use super::sentence::{decode, North, Reading, UtcStamp};
-use crate::inputs::decode::DecodeError;
 
 /// (year, month, day).
 type Date = (i32, u32, u32);

@@ -5,6 +5,4 @@
 pub mod assembler;
 pub mod sentence;
 
-pub use assembler::{
-    formatter, NmeaAssembler, NmeaCounts, NmeaMounting, Outcome, FROZEN_AFTER,
-};
+pub use assembler::{formatter, NmeaAssembler, NmeaCounts, NmeaMounting, Outcome, FROZEN_AFTER};

@@ -6,7 +6,7 @@
 //! Readings are in SI units, angles in radians; nothing here judges whether a value is
 //! plausible (the estimator does, and counts).
 
-use crate::inputs::decode::DecodeError;
+use crate::inputs::text::DecodeError;
 use crate::measurement::FixType;
 
 /// The format's name in errors.

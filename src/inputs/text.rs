@@ -4,6 +4,8 @@
 //!
 //! No decoder judges whether a value is plausible: the estimator does, and counts.
 
+use super::decoder::Worth;
+
 /// Why a line or message gave no reading.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
@@ -40,6 +42,14 @@ pub(super) fn parse_hex_checksum(s: &str) -> Option<u8> {
 /// an infinity or anything that is not a number.
 pub(super) fn finite(s: &str) -> Option<f64> {
     s.trim().parse::<f64>().ok().filter(|v| v.is_finite())
+}
+
+/// What a line that gave no reading is worth: well-formed but unused, or bad input.
+pub(super) fn worth_of_error(e: &DecodeError) -> Worth {
+    match e {
+        DecodeError::Unused(_) => Worth::Unused,
+        _ => Worth::Malformed,
+    }
 }
 
 #[cfg(test)]
