@@ -67,6 +67,12 @@ pub enum Sink {
 }
 
 impl Sink {
+    fn stats(&self) -> &LinkStats {
+        match self {
+            Sink::Mavlink { stats, .. } | Sink::Raw { stats, .. } => stats,
+        }
+    }
+
     fn is_closed(&self) -> bool {
         match self {
             Sink::Mavlink { tx, .. } => tx.is_closed(),
@@ -164,6 +170,18 @@ impl LinkStats {
     pub fn dropped_received(&self) -> u64 {
         self.undecodable.load(Ordering::Relaxed) + self.dropped_in.load(Ordering::Relaxed)
     }
+}
+
+/// Frames and chunks received and dropped on every link and sensor input, for whatever reason
+/// (SYS_STATUS `errors_comm`, the page's "received" count): the links' undecodable frames and
+/// queue overflows, and the inputs' chunks lost on a full queue.
+pub fn received_dropped(links: &[Link], inputs: &[Link]) -> u64 {
+    let links: u64 = links.iter().map(|l| l.stats.dropped_received()).sum();
+    let inputs: u64 = inputs
+        .iter()
+        .map(|l| l.stats.dropped_in.load(Ordering::Relaxed))
+        .sum();
+    links + inputs
 }
 
 /// The core's side of a link.
@@ -337,7 +355,10 @@ async fn tcp_server(
                 let Some(frame) = frame else { return };
                 clients.retain(|c| !c.is_closed());
                 for c in &clients {
-                    let _ = c.try_send(frame.clone());
+                    // One client that does not read loses frames; the others do not wait for it.
+                    if let Err(mpsc::error::TrySendError::Full(_)) = c.try_send(frame.clone()) {
+                        sink.stats().dropped_frames.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
             }
         }
@@ -470,6 +491,7 @@ mod tests {
         // A MAVLink link: three frames in one datagram, room for one.
         let (tx, mut rx) = mpsc::channel(1);
         let stats = Arc::new(LinkStats::default());
+        let link_stats = stats.clone();
         let sink = Sink::Mavlink {
             link: 0,
             tx,
@@ -507,10 +529,19 @@ mod tests {
         let link = Link {
             spec: LinkSpec::UdpOut("127.0.0.1:9".into()),
             tx: out_tx,
-            stats: Arc::default(),
+            stats: link_stats,
         };
         link.send(frame.clone().into());
         link.send(frame.into());
         assert_eq!(link.stats.dropped_frames.load(Ordering::Relaxed), 1);
+        // What the unit reports as received and dropped (SYS_STATUS errors_comm, the page):
+        // the link's two frames and the input's two chunks, not the frame it could not send.
+        let (input_tx, _input_rx) = mpsc::channel(1);
+        let input = Link {
+            spec: LinkSpec::UdpIn("127.0.0.1:10110".into()),
+            tx: input_tx,
+            stats,
+        };
+        assert_eq!(received_dropped(&[link], &[input]), 4);
     }
 }

@@ -726,7 +726,7 @@ struct DropReport {
 
 impl DropReport {
     fn report(&mut self, links: &[Link], inputs: &[Link], component: &mut Component) {
-        component.received_dropped = links.iter().map(|l| l.stats.dropped_received()).sum();
+        component.received_dropped = link::received_dropped(links, inputs);
         if self.last.is_some_and(|t| t.elapsed() < LOG_EVERY) {
             return;
         }

@@ -130,8 +130,9 @@ pub struct Component {
     /// When the state handed to `tick` was valid, on the unit's clock, µs (the caller knows);
     /// `None`: at the tick's time.
     pub state_valid_us: Option<u64>,
-    /// Frames received on the links and dropped (undecodable, or a full queue), since the
-    /// start; the caller counts them (SYS_STATUS `errors_comm`).
+    /// Frames received on the links and dropped (undecodable, or a full queue), and sensor
+    /// inputs' chunks dropped on a full queue, since the start; the caller counts them
+    /// (SYS_STATUS `errors_comm`).
     pub received_dropped: u64,
 }
 

@@ -24,7 +24,8 @@ pub struct Context<'a> {
     pub nav: &'a NavState,
     /// The last fix the GPS delivered, as received, with its age in seconds.
     pub last_gps: Option<(&'a GpsFix, f64)>,
-    /// Frames received on the links and dropped since the start (SYS_STATUS `errors_comm`).
+    /// Frames received on the links and dropped, and sensor inputs' chunks dropped, since the
+    /// start (SYS_STATUS `errors_comm`).
     pub received_dropped: u64,
 }
 

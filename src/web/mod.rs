@@ -72,7 +72,8 @@ pub struct Snapshot {
     /// The newest raw GPS fix, with its time on the measurement clock, s.
     pub last_fix: Option<(GpsFix, f64)>,
     pub inputs: Vec<InputHealth>,
-    /// Frames the links dropped: outgoing on full queues, received (undecodable or queue full).
+    /// Frames the links dropped: outgoing on full queues, received (undecodable or queue full,
+    /// a sensor input's chunks on a full queue included).
     pub sent_dropped: u64,
     pub received_dropped: u64,
     /// The parameter file holds every value set (false after a failed save).
