@@ -401,3 +401,167 @@ fn parse_axes(v: &toml::Value) -> Result<Matrix3<f64>, String> {
     }
     Ok(m)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(text: &str) -> Result<InputSpec, String> {
+        let t: toml::Table = text.parse().expect("test TOML");
+        InputSpec::from_toml(2, &t).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_full_table_is_read_key_by_key() {
+        let s = read(
+            r#"name = "imu"
+            url = "serial:/dev/ttyUSB1:115200"
+            format = "mavlink"
+            use = ["imu", "depth"]
+            axes = ["y", "x", "-z"]
+            heading_offset_deg = 90
+            speed_scale = 1.5
+            depth_offset_m = -0.25
+            gyro_scale = 1.01
+            accel_scale = 0.99
+            hard_iron = [1, -2, 3.5]
+            soft_iron = [[1.1, 0, 0], [0, 0.9, 0], [0, 0, 1]]
+            raw_gyro_rad_s_per_count = 0.001
+            raw_accel_m_s2_per_count = 0.002
+            raw_mag_gauss_per_count = 0.003
+            pressure_instance = 1
+            imu_message = "SCALED_IMU2""#,
+        )
+        .unwrap();
+        assert_eq!(s.name, "imu");
+        assert_eq!(s.url.to_string(), "serial:/dev/ttyUSB1:115200");
+        assert_eq!(s.format, Format::Mavlink);
+        assert_eq!(s.feeds, [Sensor::Imu, Sensor::Depth]);
+        let m = &s.mounting;
+        // Sensor x along body y, sensor y along body x, sensor z up: body = axes · sensor.
+        assert_eq!(
+            m.axes,
+            Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0)
+        );
+        assert_eq!(m.heading_offset_rad, 90f64.to_radians());
+        assert_eq!((m.speed_scale, m.depth_offset_m), (1.5, -0.25));
+        assert_eq!((m.gyro_scale, m.accel_scale), (1.01, 0.99));
+        assert_eq!(m.mag.hard_iron, [1.0, -2.0, 3.5]);
+        assert_eq!(m.mag.soft_iron[0], [1.1, 0.0, 0.0]);
+        assert_eq!(m.mag.soft_iron[1], [0.0, 0.9, 0.0]);
+        assert_eq!(m.raw_imu.gyro_rad_s_per_count, 0.001);
+        assert_eq!(m.raw_imu.accel_m_s2_per_count, 0.002);
+        assert_eq!(m.raw_imu.mag_gauss_per_count, 0.003);
+        assert_eq!(m.pressure_instance, 1);
+        assert_eq!(m.imu_message, Some("SCALED_IMU2"));
+        // The least a table needs: the defaults, every sensor of the format, a name of its own.
+        let s = read("url = \"link:0\"\nformat = \"mavlink\"").unwrap();
+        assert_eq!(s.name, "input3");
+        assert_eq!(s.url, Source::Link(0));
+        assert_eq!(s.feeds, Format::Mavlink.sensors());
+        assert_eq!(s.mounting, Mounting::default());
+    }
+
+    #[test]
+    fn every_refusal_names_the_input_and_the_key_and_the_first_problem_wins() {
+        let nmea = "url = \"udpin:0.0.0.0:10110\"\nformat = \"nmea\"\n";
+        let cases: &[(&str, &str)] = &[
+            ("name = \"\"", "input '#3': name must be a non-empty string"),
+            // An unknown key is reported before a missing url.
+            (
+                "name = \"g\"\nbaud = 4800",
+                "input 'g': unknown key 'baud' (known: name, url, format, use, axes, heading_offset_deg, speed_scale, depth_offset_m, gyro_scale, accel_scale, hard_iron, soft_iron, raw_gyro_rad_s_per_count, raw_accel_m_s2_per_count, raw_mag_gauss_per_count, pressure_instance, imu_message)",
+            ),
+            (
+                "format = \"nmea\"",
+                "input 'input3': url is missing (serial:DEVICE:BAUD, udpin:ADDR:PORT, tcpout:HOST:PORT, tcpin:ADDR:PORT, link:N)",
+            ),
+            ("url = 5", "input 'input3': url must be a string"),
+            // The url is read before the format, parsed after it.
+            (
+                "url = \"nonsense\"",
+                "input 'input3': format is missing (nmea, tcm2, line, mavlink)",
+            ),
+            (
+                "url = \"link:0\"\nformat = \"sirf\"",
+                "input 'input3': unknown format 'sirf' (nmea, tcm2, line, mavlink)",
+            ),
+            (
+                "url = \"link:x\"\nformat = \"mavlink\"",
+                "input 'input3': 'link:x': link:N takes the number of a --link, from 0",
+            ),
+            (
+                "url = \"link:0\"\nformat = \"nmea\"",
+                "input 'input3': link:N carries MAVLink: use format = \"mavlink\"",
+            ),
+            (
+                "url = \"udpout:1.2.3.4:5\"\nformat = \"nmea\"",
+                "input 'input3': udpout sends; a sensor input listens: use udpin:ADDR:PORT (NMEA over UDP is usually port 10110)",
+            ),
+            (
+                "url = \"serial:/dev/x\"\nformat = \"nmea\"",
+                "input 'input3': link 'serial:/dev/x': expected serial:DEVICE:BAUD",
+            ),
+            (
+                "use = [\"imu\"]",
+                "input 'input3': use: a nmea input gives no imu",
+            ),
+            (
+                "use = [\"sonar\"]",
+                "input 'input3': use: '\"sonar\"' is not a sensor (imu, compass, water_speed, depth, gps)",
+            ),
+            ("use = []", "input 'input3': use is empty: the input would feed nothing"),
+            ("use = \"gps\"", "input 'input3': use must be an array of sensor names"),
+            (
+                "axes = [\"x\", \"y\", \"-z\"]",
+                "input 'input3': axes: the mapping is a reflection (left-handed); check the signs",
+            ),
+            (
+                "axes = [\"x\", \"x\", \"z\"]",
+                "input 'input3': axes: two sensor axes along body x",
+            ),
+            ("axes = [\"x\", \"w\", \"z\"]", "input 'input3': axes: 'w' is not an axis"),
+            ("speed_scale = \"1\"", "input 'input3': speed_scale must be a number"),
+            ("depth_offset_m = nan", "input 'input3': depth_offset_m must be finite"),
+            ("gyro_scale = 0", "input 'input3': gyro_scale 0 is not in (0, 10]"),
+            ("accel_scale = 11", "input 'input3': accel_scale 11 is not in (0, 10]"),
+            // The scales are read before any is checked: a bad number wins over a bad range.
+            (
+                "speed_scale = 0\naccel_scale = true",
+                "input 'input3': accel_scale must be a number",
+            ),
+            ("hard_iron = [1, 2]", "input 'input3': hard_iron must have 3 numbers"),
+            ("hard_iron = [1, 2, nan]", "input 'input3': hard_iron must be an array of numbers"),
+            (
+                "soft_iron = [[1, 0, 0], [0, 1, 0]]",
+                "input 'input3': soft_iron must be 3 rows of 3 numbers",
+            ),
+            (
+                "soft_iron = [[1, 0, 0], [0, 1], [0, 0, 1]]",
+                "input 'input3': soft_iron must be 3 rows of 3 numbers",
+            ),
+            (
+                "raw_mag_gauss_per_count = inf",
+                "input 'input3': raw_mag_gauss_per_count must be finite",
+            ),
+            (
+                "pressure_instance = 3",
+                "input 'input3': pressure_instance must be 0, 1 or 2 (SCALED_PRESSURE, 2, 3)",
+            ),
+            (
+                "imu_message = \"ATTITUDE\"",
+                "input 'input3': imu_message 'ATTITUDE' is not one of HIGHRES_IMU, SCALED_IMU, SCALED_IMU2, SCALED_IMU3, RAW_IMU",
+            ),
+        ];
+        for (extra, want) in cases {
+            // The url and format come first unless the case sets its own.
+            let text =
+                if extra.contains("url") || extra.contains("format") || extra.contains("name") {
+                    extra.to_string()
+                } else {
+                    format!("{nmea}{extra}")
+                };
+            assert_eq!(read(&text).unwrap_err(), *want, "{text}");
+        }
+    }
+}
