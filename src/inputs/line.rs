@@ -1,7 +1,7 @@
 //! The SANS line protocol: a plain CSV line per reading, for IMU boards and other sensors that
 //! have no standard format of their own (a microcontroller printing what it reads). Its
 //! stateless decoder ([`decode`]: a line in, a reading out), then what a line input makes of a
-//! reading ([`measure`]: a measurement, mounted). PURE.
+//! reading (`measure`: a measurement, mounted). PURE.
 //!
 //! # The protocol
 //!

@@ -1,6 +1,6 @@
 //! Sensor messages from an autopilot or an IMU board over MAVLink: the stateless decoder
 //! ([`decode`]: a message in, readings out), then what a MAVLink input makes of its frames
-//! ([`frames`]: one IMU message chosen, the declared pressure instance, mounted). PURE.
+//! (`frames`: one IMU message chosen, the declared pressure instance, mounted). PURE.
 //!
 //! Units and fields are those of the pinned `dialect/common.xml`; readings come out in SI
 //! units, angles in radians, vectors in the sender's sensor axes (an autopilot's body FRD:

@@ -15,7 +15,7 @@
 //!   calibration, applied to every format's readings;
 //! - one file per format, each its stateless decoder (a sentence or message in, a reading out)
 //!   and then the input's use of it: [`nmea`] (its [`nmea::sentence`] decoder and the
-//!   [`nmea::assembler`] that picks one fix and one heading per epoch), [`tcm2`], [`line`] (the
+//!   [`nmea::assembler`] that picks one fix and one heading per epoch), [`tcm2`], [`mod@line`] (the
 //!   SANS line protocol), [`mavlink`] (sensor messages from an autopilot or an IMU board);
 //! - [`text`]: what the text decoders share (their error, the XOR checksum, numbers).
 //!

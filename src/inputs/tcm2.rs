@@ -1,6 +1,6 @@
 //! The PNI (formerly Precision Navigation) TCM2 compass's standard output sentence: its
 //! stateless decoder ([`decode`]: a line in, a reading out), then what a TCM2 input makes of a
-//! reading ([`measure`]: a heading, or the raw field, mounted). PURE.
+//! reading (`measure`: a heading, or the raw field, mounted). PURE.
 //!
 //! # The format, and where it comes from
 //!
