@@ -23,82 +23,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::mpsc;
 
-/// A parsed link URL.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum LinkSpec {
-    UdpOut(String),
-    UdpIn(String),
-    TcpIn(String),
-    TcpOut(String),
-    Serial { device: String, baud: u32 },
-}
-
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error("link '{url}': {why}")]
-pub struct LinkError {
-    pub url: String,
-    pub why: String,
-}
-
-impl std::str::FromStr for LinkSpec {
-    type Err = LinkError;
-    fn from_str(url: &str) -> Result<Self, LinkError> {
-        let err = |why: &str| LinkError {
-            url: url.to_string(),
-            why: why.to_string(),
-        };
-        let (scheme, rest) = url
-            .split_once(':')
-            .ok_or_else(|| err("expected SCHEME:ADDRESS (udpout, udpin, tcpin, tcpout, serial)"))?;
-        let host_port = |rest: &str| -> Result<String, LinkError> {
-            let (host, port) = rest
-                .rsplit_once(':')
-                .ok_or_else(|| err("expected HOST:PORT"))?;
-            let port: u16 = port
-                .parse()
-                .map_err(|_| err("the port is not a number from 1 to 65535"))?;
-            if host.is_empty() || port == 0 {
-                return Err(err("expected HOST:PORT"));
-            }
-            Ok(format!("{host}:{port}"))
-        };
-        match scheme {
-            "udpout" | "udp" => Ok(LinkSpec::UdpOut(host_port(rest)?)),
-            "udpin" => Ok(LinkSpec::UdpIn(host_port(rest)?)),
-            "tcpin" => Ok(LinkSpec::TcpIn(host_port(rest)?)),
-            "tcpout" | "tcp" => Ok(LinkSpec::TcpOut(host_port(rest)?)),
-            "serial" => {
-                let (device, baud) = rest
-                    .rsplit_once(':')
-                    .ok_or_else(|| err("expected serial:DEVICE:BAUD"))?;
-                let baud: u32 = baud
-                    .parse()
-                    .map_err(|_| err("the baud rate is not a number"))?;
-                if device.is_empty() || baud == 0 {
-                    return Err(err("expected serial:DEVICE:BAUD"));
-                }
-                Ok(LinkSpec::Serial {
-                    device: device.to_string(),
-                    baud,
-                })
-            }
-            _ => Err(err("unknown scheme (udpout, udpin, tcpin, tcpout, serial)")),
-        }
-    }
-}
-
-impl std::fmt::Display for LinkSpec {
-    /// The URL it was parsed from.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            LinkSpec::UdpOut(a) => write!(f, "udpout:{a}"),
-            LinkSpec::UdpIn(a) => write!(f, "udpin:{a}"),
-            LinkSpec::TcpIn(a) => write!(f, "tcpin:{a}"),
-            LinkSpec::TcpOut(a) => write!(f, "tcpout:{a}"),
-            LinkSpec::Serial { device, baud } => write!(f, "serial:{device}:{baud}"),
-        }
-    }
-}
+pub use crate::port::{LinkError, LinkSpec};
 
 /// A message received on a link.
 #[derive(Debug, Clone)]
@@ -142,6 +67,12 @@ pub enum Sink {
 }
 
 impl Sink {
+    fn stats(&self) -> &LinkStats {
+        match self {
+            Sink::Mavlink { stats, .. } | Sink::Raw { stats, .. } => stats,
+        }
+    }
+
     fn is_closed(&self) -> bool {
         match self {
             Sink::Mavlink { tx, .. } => tx.is_closed(),
@@ -239,6 +170,18 @@ impl LinkStats {
     pub fn dropped_received(&self) -> u64 {
         self.undecodable.load(Ordering::Relaxed) + self.dropped_in.load(Ordering::Relaxed)
     }
+}
+
+/// Frames and chunks received and dropped on every link and sensor input, for whatever reason
+/// (SYS_STATUS `errors_comm`, the page's "received" count): the links' undecodable frames and
+/// queue overflows, and the inputs' chunks lost on a full queue.
+pub fn received_dropped(links: &[Link], inputs: &[Link]) -> u64 {
+    let links: u64 = links.iter().map(|l| l.stats.dropped_received()).sum();
+    let inputs: u64 = inputs
+        .iter()
+        .map(|l| l.stats.dropped_in.load(Ordering::Relaxed))
+        .sum();
+    links + inputs
 }
 
 /// The core's side of a link.
@@ -412,7 +355,10 @@ async fn tcp_server(
                 let Some(frame) = frame else { return };
                 clients.retain(|c| !c.is_closed());
                 for c in &clients {
-                    let _ = c.try_send(frame.clone());
+                    // One client that does not read loses frames; the others do not wait for it.
+                    if let Err(mpsc::error::TrySendError::Full(_)) = c.try_send(frame.clone()) {
+                        sink.stats().dropped_frames.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
             }
         }
@@ -545,6 +491,7 @@ mod tests {
         // A MAVLink link: three frames in one datagram, room for one.
         let (tx, mut rx) = mpsc::channel(1);
         let stats = Arc::new(LinkStats::default());
+        let link_stats = stats.clone();
         let sink = Sink::Mavlink {
             link: 0,
             tx,
@@ -582,44 +529,19 @@ mod tests {
         let link = Link {
             spec: LinkSpec::UdpOut("127.0.0.1:9".into()),
             tx: out_tx,
-            stats: Arc::default(),
+            stats: link_stats,
         };
         link.send(frame.clone().into());
         link.send(frame.into());
         assert_eq!(link.stats.dropped_frames.load(Ordering::Relaxed), 1);
-    }
-
-    #[test]
-    fn urls_parse_and_bad_ones_say_why() {
-        assert_eq!(
-            "udpout:127.0.0.1:14550".parse::<LinkSpec>(),
-            Ok(LinkSpec::UdpOut("127.0.0.1:14550".into()))
-        );
-        assert_eq!(
-            "udpin:0.0.0.0:14551".parse::<LinkSpec>(),
-            Ok(LinkSpec::UdpIn("0.0.0.0:14551".into()))
-        );
-        assert_eq!(
-            "serial:/dev/ttyUSB0:57600".parse::<LinkSpec>(),
-            Ok(LinkSpec::Serial {
-                device: "/dev/ttyUSB0".into(),
-                baud: 57600
-            })
-        );
-        for url in [
-            "udpout:127.0.0.1:14550",
-            "tcpin:0.0.0.0:5760",
-            "serial:/dev/ttyUSB0:57600",
-        ] {
-            assert_eq!(url.parse::<LinkSpec>().unwrap().to_string(), url);
-        }
-        let e = "udpout:127.0.0.1:99999".parse::<LinkSpec>().unwrap_err();
-        assert!(e.to_string().contains("port"), "{e}");
-        assert!("carrier-pigeon:x"
-            .parse::<LinkSpec>()
-            .unwrap_err()
-            .to_string()
-            .contains("unknown scheme"));
-        assert!("serial:/dev/ttyS0".parse::<LinkSpec>().is_err());
+        // What the unit reports as received and dropped (SYS_STATUS errors_comm, the page):
+        // the link's two frames and the input's two chunks, not the frame it could not send.
+        let (input_tx, _input_rx) = mpsc::channel(1);
+        let input = Link {
+            spec: LinkSpec::UdpIn("127.0.0.1:10110".into()),
+            tx: input_tx,
+            stats,
+        };
+        assert_eq!(received_dropped(&[link], &[input]), 4);
     }
 }
