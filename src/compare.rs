@@ -426,22 +426,15 @@ pub fn scenario_seed(
     req.sets = sets.to_vec();
     // A first pass of the simulation alone finds the fix the dead reckoning starts from (the
     // simulation is seeded: the second pass gives the same measurements).
-    let offline::Prepared {
-        sim: mut probe,
-        duration_s,
-        ..
-    } = offline::prepare(&req)?;
-    let half_s = duration_s / 2.0;
-    let ticks = (duration_s / probe.dt_s()).round() as u64;
-    let mut buf = Vec::with_capacity(8);
+    let probe = offline::prepare(&req)?;
+    let half_s = probe.duration_s / 2.0;
+    let mut probe = offline::SimSource::new(probe, Some(None));
     let mut dr_from_s = None;
-    for _ in 0..ticks {
-        buf.clear();
-        let t = probe.step(&mut buf);
+    while let Some((t, ms, _)) = probe.step_alone() {
         if t.t_s > half_s {
             break;
         }
-        if buf.iter().any(|m| matches!(m.sample, Sample::Gps(_))) {
+        if ms.iter().any(|m| matches!(m.sample, Sample::Gps(_))) {
             dr_from_s = Some(t.t_s);
         }
     }
@@ -457,17 +450,18 @@ pub fn scenario_seed(
         .round()
         .max(1.0) as u64;
     let configs = [0.0, 1.0].map(|f| prepared.config_for(&with_filter(&prepared.params, f)));
-    let mut sim = prepared.sim;
+    let mut source = offline::SimSource::new(prepared, Some(None));
     let mut filters = configs.map(NavFilter::new);
     let mut tracks = [Track::default(), Track::default()];
     // The dead-reckoning copies, made when the stream passes the fix at `dr_from_s`.
     let mut dr: Option<[NavFilter; 2]> = None;
     let mut dr_frames: [Option<LocalFrame>; 2] = [None, None];
     let mut dr_m = [[None; 3]; 2];
-    for tick in 0..ticks {
-        buf.clear();
-        let truth = sim.step(&mut buf);
-        for m in &buf {
+    let mut tick = 0u64;
+    while let Some((truth, buf, sim)) = source.step_alone() {
+        let sample_due = tick % out_every == 0;
+        tick += 1;
+        for m in buf {
             for f in filters.iter_mut() {
                 f.handle(m);
             }
@@ -487,21 +481,21 @@ pub fn scenario_seed(
             for (k, f) in d.iter().enumerate() {
                 for (j, h) in DR_HORIZONS_S.iter().enumerate() {
                     if dr_m[k][j].is_none() && truth.t_s >= from_s + h {
-                        let row = row_of(&f.state(), &truth, &sim, &mut dr_frames[k]);
+                        let row = row_of(&f.state(), truth, sim, &mut dr_frames[k]);
                         dr_m[k][j] = Some(row.horizontal_error_m());
                     }
                 }
             }
         }
-        if tick % out_every != 0 {
+        if !sample_due {
             continue;
         }
-        let current = apparent_current_ne_m_s(&truth, &told_speed);
+        let current = apparent_current_ne_m_s(truth, &told_speed);
         for (f, track) in filters.iter().zip(tracks.iter_mut()) {
             track.sample(
                 &f.state(),
-                &truth,
-                &sim,
+                truth,
+                sim,
                 current,
                 truth.t_s >= cal_s,
                 truth.t_s >= half_s,

@@ -3,9 +3,10 @@
 
 use crate::estimator::angles::wrap_2pi;
 use crate::estimator::geo::LocalFrame;
-use crate::estimator::{Counters, Estimator, FilterConfig, NavFilter, NavState};
-use crate::measurement::{Sample, Sensor};
+use crate::estimator::{Counters, FilterConfig, NavState};
+use crate::measurement::{Measurement, Sensor};
 use crate::params::{deviation_name, ParamError, Params};
+use crate::replay::Runner;
 use crate::sim::{find_scenario, Simulation, Truth, SCENARIOS};
 use std::io::Write;
 
@@ -295,6 +296,21 @@ impl Prepared {
     pub fn config_for(&self, params: &Params) -> FilterConfig {
         self.filter_config.with_params(params)
     }
+
+    /// The pipeline for this simulation with `params`: no decoders (the simulation hands over
+    /// measurements), the request's GPS outages and withheld sensors.
+    pub fn runner(&self, params: &Params, req: &RunRequest) -> Runner {
+        let mut r = Runner::new(
+            params.clone(),
+            self.filter_config.clone(),
+            Vec::new(),
+            req.gps_outages.clone(),
+        );
+        r.withhold_sensors(&req.withheld_sensors);
+        // A simulation's fixes are its own; only a replay's are scored afterwards.
+        r.forget_fixes();
+        r
+    }
 }
 
 /// Builds the simulation and the parameters of a request.
@@ -344,62 +360,122 @@ pub fn run_each(
     req: &RunRequest,
     mut each: impl FnMut(Row) -> bool,
 ) -> Result<RunOutput, RunError> {
-    let Prepared {
-        mut sim,
-        params,
-        filter_config: cfg,
-        duration_s,
-    } = prepare(req)?;
-    let mut filter = NavFilter::new(cfg);
-
-    let dt_s = sim.dt_s();
-    let ticks = (duration_s / dt_s).round() as u64;
-    let out_every = ((1.0 / params.get("SANS_OUT_HZ")) / dt_s).round().max(1.0) as u64;
-    let mut buf = Vec::with_capacity(8);
-    let mut gps_withheld = 0;
-    let mut fixes_at_last_row = 0;
-    let mut frame_cache: Option<LocalFrame> = None;
-    for tick in 0..ticks {
-        buf.clear();
-        let truth = sim.step(&mut buf);
-        for m in &buf {
-            if req.withheld_sensors.contains(&m.sample.sensor()) {
-                continue;
-            }
-            if matches!(m.sample, Sample::Gps(_))
-                && req.gps_outages.iter().any(|o| o.contains(m.t_s))
-            {
-                gps_withheld += 1;
-                continue;
-            }
-            filter.handle(m);
-        }
-        if tick % out_every == 0 {
-            let s = filter.state();
-            if frame_cache.map(|f| f.origin) != s.origin {
-                frame_cache = s.origin.map(LocalFrame::new);
-            }
-            let row = make_row(
-                &s,
-                &truth,
-                &sim,
-                frame_cache.as_ref(),
-                s.gps_fixes_used > fixes_at_last_row,
-            );
-            fixes_at_last_row = s.gps_fixes_used;
+    let prepared = prepare(req)?;
+    let params = prepared.params.clone();
+    let mut runner = prepared.runner(&params, req);
+    let mut source = SimSource::new(prepared, Some(req.duration_s));
+    'run: while source.step(&mut runner).is_some() {
+        for row in runner.take_rows() {
             if !each(row) {
-                break;
+                break 'run;
             }
         }
     }
-    let last = filter.state();
+    let done = runner.finish();
     Ok(RunOutput {
         rows: Vec::new(),
         params,
-        counters: last.counters,
-        last,
-        gps_withheld,
+        counters: done.last.counters,
+        last: done.last,
+        gps_withheld: done.gps_withheld,
     })
+}
+
+/// The simulation as an input source: one step of it at a time, its measurements handed to a
+/// [`Runner`] (the pipeline every source shares), as fast as the caller asks. `sans sim`, the
+/// tests and compare step it unpaced; `sans run --sim` steps it up to the wall clock × speedup.
+pub struct SimSource {
+    sim: Simulation,
+    /// Steps taken.
+    steps: u64,
+    /// Steps the run lasts (its duration over the step); `None`: until stopped.
+    last_step: Option<u64>,
+    /// Simulated time reached, s: the sum of the steps (as `sans run` has always paced it).
+    t_s: f64,
+    buf: Vec<Measurement>,
+    truth: Option<Truth>,
+}
+
+impl SimSource {
+    /// `duration_s`: `Some(None)` the scenario's own length (`prepared.duration_s`),
+    /// `Some(Some(s))` that many simulated seconds, `None` until stopped.
+    pub fn new(prepared: Prepared, duration_s: Option<Option<f64>>) -> SimSource {
+        let dt_s = prepared.sim.dt_s();
+        let last_step =
+            duration_s.map(|d| (d.unwrap_or(prepared.duration_s) / dt_s).round() as u64);
+        SimSource {
+            sim: prepared.sim,
+            steps: 0,
+            last_step,
+            t_s: 0.0,
+            buf: Vec::with_capacity(8),
+            truth: None,
+        }
+    }
+
+    /// One step, its measurements given to `runner`; the measurements, or `None` when the
+    /// duration is over.
+    pub fn step(&mut self, runner: &mut Runner) -> Option<&[Measurement]> {
+        self.advance()?;
+        let truth = self.truth.as_ref().expect("advance set it");
+        runner.sim_step(truth, &self.sim, &self.buf);
+        Some(&self.buf)
+    }
+
+    /// One step without a filter (a recording, a first pass, compare's several filters): the
+    /// truth, the measurements and the simulation, or `None` when the duration is over.
+    pub fn step_alone(&mut self) -> Option<(&Truth, &[Measurement], &Simulation)> {
+        self.advance()?;
+        Some((
+            self.truth.as_ref().expect("advance set it"),
+            &self.buf,
+            &self.sim,
+        ))
+    }
+
+    fn advance(&mut self) -> Option<()> {
+        if self.last_step.is_some_and(|last| self.steps >= last) {
+            return None;
+        }
+        self.buf.clear();
+        self.truth = Some(self.sim.step(&mut self.buf));
+        self.steps += 1;
+        self.t_s += self.sim.dt_s();
+        Some(())
+    }
+
+    /// Steps until the simulated time reaches `target_s`, at most `max_steps` of them (a paced
+    /// run's catch-up is bounded, so that a stalled machine never makes the unit unresponsive);
+    /// `each` sees every step's measurements. Returns the steps taken.
+    pub fn step_until(
+        &mut self,
+        target_s: f64,
+        max_steps: usize,
+        runner: &mut Runner,
+        mut each: impl FnMut(&[Measurement]),
+    ) -> usize {
+        let mut steps = 0;
+        while self.t_s < target_s && steps < max_steps {
+            let Some(ms) = self.step(runner) else { break };
+            each(ms);
+            steps += 1;
+        }
+        steps
+    }
+
+    /// Simulated seconds so far.
+    pub fn t_s(&self) -> f64 {
+        self.t_s
+    }
+
+    /// The duration is over.
+    pub fn finished(&self) -> bool {
+        self.last_step.is_some_and(|last| self.steps >= last)
+    }
+
+    pub fn sim(&self) -> &Simulation {
+        &self.sim
+    }
 }
 
 /// The row of a state with the truth beside it, in the filter's own frame (`frame`: the

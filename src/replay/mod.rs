@@ -24,6 +24,7 @@ use crate::inputs::{InputDecoder, InputSpec, Tuning};
 use crate::measurement::{HeadingNorth, Measurement, Sample, Sensor};
 use crate::offline::{Outage, Row};
 use crate::params::{ParamError, Params};
+use crate::sim::{Simulation, Truth};
 use nalgebra::Vector2;
 
 /// One thing that happened, on the run's clock (s).
@@ -101,8 +102,10 @@ pub struct ReplayOutput {
     pub inputs: Vec<(String, crate::inputs::InputStats)>,
 }
 
-/// The filter and everything around it that a replay and `sans run` share. PURE: it is given
-/// the bytes and their times, and reads no file and no clock.
+/// The filter and everything around it that every source shares (a replay, `sans run` on real
+/// inputs or on the simulation, `sans sim`, compare, tune): decoders -> filter -> rows, GPS
+/// outages, withheld sensors, the truth columns of a simulation. PURE: it is given the bytes
+/// or measurements and their times, and reads no file and no clock.
 pub struct Runner {
     filter: NavFilter,
     base: FilterConfig,
@@ -121,6 +124,14 @@ pub struct Runner {
     fixes_at_last_row: u64,
     scratch: Vec<Measurement>,
     keep_fixes: bool,
+    /// Sensors whose every measurement is dropped before the filter (a sensor not fitted).
+    withheld_sensors: Vec<Sensor>,
+    /// The frame the truth columns of a simulated row are put in: the filter's origin's, kept
+    /// until the origin changes.
+    truth_frame: Option<LocalFrame>,
+    /// The time of the decoded bytes' newest measurements, whose row (when one is due) waits
+    /// until every measurement of that instant is in.
+    open_instant_s: Option<f64>,
 }
 
 impl Runner {
@@ -149,7 +160,15 @@ impl Runner {
             fixes_at_last_row: 0,
             scratch: Vec::new(),
             keep_fixes: true,
+            withheld_sensors: Vec::new(),
+            truth_frame: None,
+            open_instant_s: None,
         }
+    }
+
+    /// Drops every measurement of these sensors before the filter sees it.
+    pub fn withhold_sensors(&mut self, sensors: &[Sensor]) {
+        self.withheld_sensors = sensors.to_vec();
     }
 
     fn config(&self) -> FilterConfig {
@@ -205,15 +224,85 @@ impl Runner {
             d.feed(t_s, bytes, datagram, &self.tuning, &mut out);
         }
         for m in &out {
-            self.measurement(m);
+            // Several inputs speak at one instant (a recorded simulation's line and NMEA
+            // inputs): its row holds all of them, as a simulated row holds its whole step.
+            self.close_instant_before(m.t_s);
+            self.fuse(m);
+            self.open_instant_s = Some(self.open_instant_s.map_or(m.t_s, |o| o.max(m.t_s)));
         }
         self.scratch = out;
         &self.scratch
     }
 
-    /// Takes one measurement: notes a fix's error before the filter sees it, withholds GPS in
-    /// an outage, runs plain dead reckoning beside the filter, and makes the rows.
+    /// The row of the open instant, if one is due, once the stream has passed it (`t_s` later).
+    fn close_instant_before(&mut self, t_s: f64) {
+        if let Some(open_s) = self.open_instant_s {
+            if t_s > open_s {
+                self.close_instant();
+            }
+        }
+    }
+
+    /// The row of the decoded bytes' last instant, if one is due: at the end of a replay, or
+    /// when a live run stops.
+    pub fn close_instant(&mut self) {
+        if let Some(open_s) = self.open_instant_s.take() {
+            if self.row_due(open_s) {
+                let s = self.filter.state();
+                self.maybe_row(&s);
+            }
+        }
+    }
+
+    /// Takes one measurement and makes the row that is due at its time (a replay's rows, one
+    /// measurement at a time).
     pub fn measurement(&mut self, m: &Measurement) {
+        self.close_instant_before(m.t_s);
+        self.fuse(m);
+        // The state (positions through WGS-84, live flags) is built only when a row may be due:
+        // this runs for every measurement, 100 times a second and more.
+        if self.row_due(m.t_s) {
+            let s = self.filter.state();
+            self.maybe_row(&s);
+        }
+    }
+
+    /// One step of the simulation: its measurements (all at `truth.t_s`) taken, then the row
+    /// due at that time, with the truth beside the estimate. The rule is the replay's (a row
+    /// per output period, by time); only the instant is the whole step, not each measurement,
+    /// so that a simulated row holds every sensor of its step.
+    pub fn sim_step(&mut self, truth: &Truth, sim: &Simulation, measurements: &[Measurement]) {
+        for m in measurements {
+            self.fuse(m);
+        }
+        if !self.row_due(truth.t_s) {
+            return;
+        }
+        let periods = (truth.t_s / self.out_period_s + 1e-6).floor();
+        self.next_row_s = (periods + 1.0) * self.out_period_s;
+        // A simulated row carries the truth instead of the logged fix.
+        self.pending_fix = None;
+        let s = self.filter.state();
+        if self.truth_frame.map(|f| f.origin) != s.origin {
+            self.truth_frame = s.origin.map(LocalFrame::new);
+        }
+        self.rows.push(crate::offline::make_row(
+            &s,
+            truth,
+            sim,
+            self.truth_frame.as_ref(),
+            s.gps_fixes_used > self.fixes_at_last_row,
+        ));
+        self.fixes_at_last_row = s.gps_fixes_used;
+    }
+
+    /// Takes one measurement, making no row: drops a withheld sensor's, notes a fix's error
+    /// before the filter sees it, withholds GPS in an outage (the one place that does), runs
+    /// plain dead reckoning beside the filter.
+    fn fuse(&mut self, m: &Measurement) {
+        if self.withheld_sensors.contains(&m.sample.sensor()) {
+            return;
+        }
         self.plain.advance(m.t_s);
         match &m.sample {
             Sample::Gps(fix) => {
@@ -272,12 +361,6 @@ impl Runner {
             }
             _ => self.filter.handle(m),
         }
-        // The state (positions through WGS-84, live flags) is built only when a row may be due:
-        // this runs for every measurement, 100 times a second and more.
-        if self.row_due(m.t_s) {
-            let s = self.filter.state();
-            self.maybe_row(&s);
-        }
     }
 
     /// A row is due at `t_s`: at or after the next multiple of the period, give or take the
@@ -315,7 +398,8 @@ impl Runner {
         self.keep_fixes = false;
     }
 
-    pub fn finish(self) -> ReplayOutput {
+    pub fn finish(mut self) -> ReplayOutput {
+        self.close_instant();
         ReplayOutput {
             last: self.filter.state(),
             rows: self.rows,

@@ -49,7 +49,8 @@ pub struct Recorded {
     pub gps_fixes: u64,
 }
 
-fn inputs() -> Vec<InputSpec> {
+/// The simulated inputs, as a recording declares them.
+pub fn inputs() -> Vec<InputSpec> {
     crate::config::Config::parse(INPUTS_TOML, "sim inputs")
         .expect("the simulated inputs are valid")
         .inputs
@@ -141,6 +142,38 @@ fn line_of(m: &Measurement) -> Option<String> {
     })
 }
 
+/// One simulation step's measurements as the two inputs' bytes: the line input's chunk (when
+/// the step has a non-GPS measurement), then one NMEA chunk per fix. `utc0`: the simulation's
+/// UTC at t = 0, for a fix that carries no time of its own.
+pub fn events_of(buf: &[Measurement], utc0: f64) -> Vec<Event> {
+    let mut events = Vec::new();
+    let Some(t_s) = buf.first().map(|m| m.t_s) else {
+        return events;
+    };
+    let lines: String = buf.iter().filter_map(line_of).collect();
+    if !lines.is_empty() {
+        events.push(Event::Bytes {
+            t_s,
+            input: 0,
+            bytes: lines.into_bytes(),
+            datagram: false,
+        });
+    }
+    for m in buf {
+        if let Sample::Gps(fix) = &m.sample {
+            // A late fix (SIM_GPS_LAT) is written when it arrives, as a receiver's would be:
+            // replay it with SANS_GPS_LAT set to the same latency to date it back.
+            events.push(Event::Bytes {
+                t_s,
+                input: 1,
+                bytes: gps_lines(fix, utc0 + m.t_s).into_bytes(),
+                datagram: false,
+            });
+        }
+    }
+    events
+}
+
 /// Simulates `req` and writes its sensors' output as a recording to `out`.
 pub fn record<W: Write>(req: &RunRequest, out: W) -> Result<std::io::Result<Recorded>, RunError> {
     let prepared = prepare(req)?;
@@ -154,51 +187,27 @@ pub fn write_recording<W: Write>(
     prepared: crate::offline::Prepared,
     out: W,
 ) -> std::io::Result<Recorded> {
-    let crate::offline::Prepared {
-        mut sim,
-        params,
-        duration_s,
-        ..
-    } = prepared;
+    let (params, duration_s, utc0) = (
+        prepared.params.clone(),
+        prepared.duration_s,
+        prepared.sim.utc_at_t0_s(),
+    );
     let comment = format!(
         "simulated: sans sim {} --seed {} --duration {duration_s} --record (the input urls are placeholders)",
         req.scenario, req.seed
     );
-    let mut rec = Recorder::start(out, &comment, sim.utc_at_t0_s(), &params, &inputs())?;
-    let ticks = (duration_s / sim.dt_s()).round() as u64;
-    let mut buf = Vec::with_capacity(8);
+    let mut rec = Recorder::start(out, &comment, utc0, &params, &inputs())?;
+    let mut source = crate::offline::SimSource::new(prepared, Some(None));
     let mut done = Recorded {
         duration_s,
         chunks: 0,
         gps_fixes: 0,
     };
-    for _ in 0..ticks {
-        buf.clear();
-        sim.step(&mut buf);
-        let Some(t_s) = buf.first().map(|m| m.t_s) else {
-            continue;
-        };
-        let lines: String = buf.iter().filter_map(line_of).collect();
-        if !lines.is_empty() {
-            rec.event(&Event::Bytes {
-                t_s,
-                input: 0,
-                bytes: lines.into_bytes(),
-                datagram: false,
-            })?;
+    while let Some((_, buf, _)) = source.step_alone() {
+        for e in events_of(buf, utc0) {
+            rec.event(&e)?;
             done.chunks += 1;
-        }
-        for m in &buf {
-            if let Sample::Gps(fix) = &m.sample {
-                // A late fix (SIM_GPS_LAT) is written when it arrives, as a receiver's would
-                // be: replay it with SANS_GPS_LAT set to the same latency to date it back.
-                rec.event(&Event::Bytes {
-                    t_s,
-                    input: 1,
-                    bytes: gps_lines(fix, sim.utc_at_t0_s() + m.t_s).into_bytes(),
-                    datagram: false,
-                })?;
-                done.chunks += 1;
+            if let Event::Bytes { input: 1, .. } = e {
                 done.gps_fixes += 1;
             }
         }

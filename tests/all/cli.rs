@@ -339,8 +339,8 @@ fn run_refuses_bad_links_and_identities_with_one_line() {
         (vec!["run", "--sim", "nope"], "unknown scenario 'nope'"),
         (vec!["run", "--link", &busy_url], "Address already in use"),
         (
-            vec!["run", "--record", "/tmp/x.rec"],
-            "--record and --out need real sensors",
+            vec!["run", "--record", "/nonexistent-dir/x.rec"],
+            "cannot write the recording '/nonexistent-dir/x.rec'",
         ),
         (
             vec![

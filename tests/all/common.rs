@@ -133,31 +133,31 @@ pub fn survey(sets: &[(&str, f64)], seconds: f64, edit: Edit, look: Look) {
     for (n, v) in sets {
         req = req.set(n, *v);
     }
-    let mut prep = prepare(&req).expect("the scenario starts");
+    let prep = prepare(&req).expect("the scenario starts");
     let mut f = NavFilter::new(prep.filter_config.clone());
-    let ticks = (seconds / prep.sim.dt_s()).round() as u64;
-    let mut buf = Vec::new();
-    for tick in 0..ticks {
-        buf.clear();
-        let truth = prep.sim.step(&mut buf);
-        for m in buf.iter_mut() {
-            if edit(m) {
-                f.handle(m);
+    let mut source = sans::offline::SimSource::new(prep, Some(None));
+    let mut tick = 0u64;
+    while let Some((truth, ms, sim)) = source.step_alone() {
+        for m in ms {
+            let mut m = m.clone();
+            if edit(&mut m) {
+                f.handle(&m);
             }
         }
-        if tick % 10 != 0 {
+        tick += 1;
+        if (tick - 1) % 10 != 0 {
             continue;
         }
         let s = f.state();
         let v = truth.vehicle.pos_ned_m;
         let true_ne = match s.origin {
             Some(o) => {
-                let g = prep.sim.frame().to_geo([v.x, v.y, v.z]);
+                let g = sim.frame().to_geo([v.x, v.y, v.z]);
                 let p = LocalFrame::new(o).to_ned(&g);
                 Vector2::new(p[0], p[1])
             }
             None => Vector2::new(v.x, v.y),
         };
-        look(&mut f, &s, true_ne, &truth);
+        look(&mut f, &s, true_ne, truth);
     }
 }

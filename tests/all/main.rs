@@ -18,4 +18,5 @@ mod properties;
 mod reference;
 mod replay;
 mod robustness;
+mod run_modes;
 mod tune;

@@ -12,7 +12,8 @@
 use sans::mavlink::component::{Component, Identity};
 use sans::mavlink::frame::encode;
 use sans::measurement::Sample;
-use sans::offline::{prepare, RunRequest};
+use sans::offline::{prepare, RunRequest, SimSource};
+use sans::replay::Runner;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -174,35 +175,37 @@ fn reference_replay_broad_trial_both_filters() {
 }
 
 /// `sans run --sim auv-survey`'s MAVLink byte stream over its first 300 simulated seconds, as
-/// its loop makes it at one times real time: the simulation stepped up to each 10 ms tick, the
-/// state handed to the component, every frame it sends encoded. The loop itself paces on the
-/// wall clock, so the stream of a real process is not reproducible byte for byte; this is the
-/// same chain without the pacing.
+/// its unit makes it at one times real time: the simulation source stepped up to each 10 ms
+/// tick through the runner, the state handed to the component, every frame it sends encoded.
+/// The loop itself paces on the wall clock, so the stream of a real process is not
+/// reproducible byte for byte; this is the same chain (src/run/unit.rs `Unit::advance`) without
+/// the pacing.
 #[test]
 fn reference_run_sim_mavlink_stream() {
     let req = RunRequest::new("auv-survey").seed(1);
-    let mut prepared = prepare(&req).unwrap();
+    let prepared = prepare(&req).unwrap();
     let mut component = Component::new(Identity::standalone(), prepared.params.clone());
-    let mut filter = sans::estimator::NavFilter::new(prepared.config_for(&component.params));
+    // The unit's chain on the simulation: the source stepped up to each tick, through the
+    // runner (no decoders, no outages), its fixes noted by the component.
+    let mut runner = Runner::new(
+        component.params.clone(),
+        prepared.filter_config.clone(),
+        Vec::new(),
+        Vec::new(),
+    );
+    runner.forget_fixes();
+    let mut source = SimSource::new(prepared, None);
     let mut stream = Vec::new();
-    let mut sim_t_s = 0.0;
-    let mut buf = Vec::new();
     for tick in 1..=30_000u64 {
         let now_us = tick * 10_000;
-        let target_s = now_us as f64 * 1e-6;
-        while sim_t_s < target_s {
-            buf.clear();
-            prepared.sim.step(&mut buf);
-            for m in &buf {
+        source.step_until(now_us as f64 * 1e-6, usize::MAX, &mut runner, |ms| {
+            for m in ms {
                 if let Sample::Gps(fix) = &m.sample {
                     component.note_gps(*fix, m.t_s, now_us);
                 }
-                sans::estimator::Estimator::handle(&mut filter, m);
             }
-            sim_t_s += prepared.sim.dt_s();
-        }
-        let nav = sans::estimator::Estimator::state(&filter);
-        for (_, msg) in component.tick(now_us, &nav) {
+        });
+        for (_, msg) in component.tick(now_us, &runner.state()) {
             let header = component.next_header();
             stream.extend_from_slice(&encode(header, &msg));
         }
