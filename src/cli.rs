@@ -151,8 +151,9 @@ pub enum Command {
         /// Simulated seconds per wall-clock second (default 1).
         #[arg(long, value_name = "X", value_parser = number, allow_negative_numbers = true)]
         speedup: Option<f64>,
-        /// Stop after this many seconds: simulated ones with the simulation, wall-clock ones
-        /// with real sensors (default: until Ctrl-C).
+        /// Stop after this many seconds of the unit's own data: simulated seconds with the
+        /// simulation (as `sans sim --duration`), seconds since the start with real sensors
+        /// (default: until Ctrl-C).
         #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_negative_numbers = true)]
         duration: Option<f64>,
         /// Pose as the vehicle (system 1, component 1, MAV_AUTOPILOT_GENERIC, MAV_TYPE_SUBMARINE)
@@ -174,10 +175,12 @@ pub enum Command {
         /// ~/.local/state/sans/params.toml).
         #[arg(long, value_name = "FILE")]
         param_file: Option<std::path::PathBuf>,
-        /// Record every input as received (with real sensors), for `sans replay`.
+        /// Record every input as received, for `sans replay` (with the simulation, its sensors'
+        /// bytes, as `sans sim --record` writes them).
         #[arg(long, value_name = "FILE")]
         record: Option<std::path::PathBuf>,
-        /// Write the output rows, as `sans replay` does, when the run stops (with real sensors).
+        /// Write the output rows as they come, as `sans replay` does (with the simulation, the
+        /// truth beside them, as `sans sim --out` does).
         #[arg(long, value_name = "FILE.csv")]
         out: Option<std::path::PathBuf>,
         /// Serve the unit's web page here (default 127.0.0.1:8750, this machine only; an

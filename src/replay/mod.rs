@@ -348,6 +348,11 @@ impl Runner {
             }
             Sample::Compass(c) => {
                 self.filter.handle(m);
+                // Plain dead reckoning only scores the kept fixes; its heading needs the state
+                // (built through WGS-84), which a simulation or a live run need not pay for.
+                if !self.keep_fixes {
+                    return;
+                }
                 let decl = match (c.north, c.variation_rad) {
                     (HeadingNorth::True, _) => 0.0,
                     (_, Some(v)) => v,
@@ -393,7 +398,8 @@ impl Runner {
         std::mem::take(&mut self.rows)
     }
 
-    /// Stops keeping the logged fixes (a live run never reads them back).
+    /// Stops keeping the logged fixes (a live run or a simulation never reads them back), and
+    /// with them the plain dead reckoning that scores them.
     pub fn forget_fixes(&mut self) {
         self.keep_fixes = false;
     }
