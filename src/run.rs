@@ -89,6 +89,11 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
         Some(path) => Config::load(path)?,
         None => Config::default(),
     };
+    // The unit's clock, and the UTC time its recording and filter are dated by.
+    let boot = std::time::Instant::now();
+    let utc_at_start_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
     let (in_tx, mut in_rx) = mpsc::channel(4096);
     let (chunk_tx, mut chunk_rx) = mpsc::channel::<Chunk>(4096);
     let mut links: Vec<Link> = Vec::new();
@@ -137,7 +142,7 @@ async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     drop(chunk_tx);
     let mut inputs_open = !inputs.is_empty();
 
-    let (mut unit, mut web_in) = Unit::start(&opts, config, links, inputs)?;
+    let (mut unit, mut web_in) = Unit::start(&opts, config, links, inputs, (boot, utc_at_start_s))?;
     let mut ticker = tokio::time::interval(TICK);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     // Ctrl-C, or SIGTERM from a service manager: both stop cleanly with the parameters saved.

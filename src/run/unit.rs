@@ -110,14 +110,16 @@ fn create(path: &std::path::Path, what: &str) -> Result<BufWriter<File>, StartEr
 }
 
 impl Unit {
-    /// Builds the unit: the parameter layers read, the source made, the recording and `--out`
-    /// opened (an unwritable path fails before the run, not after hours of it), the web page
-    /// started.
+    /// Builds the unit (its clock started at `boot`, UTC `utc_at_start_s` s after 1970, before
+    /// the links opened, so that their first bytes are dated after it): the parameter layers
+    /// read, the source made, the recording and `--out` opened (an unwritable path fails
+    /// before the run, not after hours of it), the web page started.
     pub(super) fn start(
         opts: &RunOptions,
         config: Config,
         links: Vec<Link>,
         input_links: Vec<Link>,
+        (boot, utc_at_start_s): (Instant, f64),
     ) -> Result<(Unit, Option<WebIn>), StartError> {
         let simulated = config.inputs.is_empty();
         // The parameters the saved file is applied over: the scenario's (registry defaults,
@@ -159,95 +161,15 @@ impl Unit {
             ),
             None => None,
         };
-        let utc_at_start_s = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64());
-        let (runner, sim) = match prepared {
-            Some(prepared) => {
-                let mut runner = Runner::new(
-                    component.params.clone(),
-                    prepared.filter_config.clone(),
-                    Vec::new(),
-                    Vec::new(),
-                );
-                runner.forget_fixes();
-                let utc_at_t0_s = prepared.sim.utc_at_t0_s();
-                let source = SimSource::new(prepared, opts.duration_s.map(Some));
-                let sim = PacedSim {
-                    source,
-                    speedup: opts.speedup,
-                    scenario: opts.scenario.clone(),
-                    utc_at_t0_s,
-                };
-                (runner, Some(sim))
-            }
-            None => {
-                let base_cfg = crate::estimator::FilterConfig {
-                    utc_at_t0_s: Some(utc_at_start_s),
-                    ..crate::estimator::FilterConfig::from_params(&component.params)
-                };
-                let mut runner = Runner::new(
-                    component.params.clone(),
-                    base_cfg,
-                    config.inputs.clone(),
-                    Vec::new(),
-                );
-                runner.forget_fixes();
-                (runner, None)
-            }
-        };
-        let recorder = match &opts.record {
-            None => None,
-            Some(path) => {
-                let w = create(path, "the recording ")?;
-                let (comment, utc0, inputs) = match &sim {
-                    Some(s) => (
-                        format!(
-                            "sans run --sim {} --seed {}, simulated (the input urls are placeholders); replay with `sans replay {}`",
-                            s.scenario,
-                            opts.seed,
-                            path.display()
-                        ),
-                        s.utc_at_t0_s,
-                        sim_record::inputs(),
-                    ),
-                    None => (
-                        format!(
-                            "sans run, started {utc_at_start_s:.3} s after 1970 (UTC); replay with `sans replay {}`",
-                            path.display()
-                        ),
-                        utc_at_start_s,
-                        config.inputs.clone(),
-                    ),
-                };
-                let r = Recorder::start(w, &comment, utc0, &component.params, &inputs).map_err(
-                    |e| {
-                        StartError::Input(format!(
-                            "cannot write the recording '{}': {e}",
-                            path.display()
-                        ))
-                    },
-                )?;
-                Some(Output {
-                    w: r,
-                    path: path.clone(),
-                })
-            }
-        };
-        let csv = match &opts.out {
-            None => None,
-            Some(path) => {
-                // The simulation's rows carry the truth, not a logged fix (as `sans sim`'s).
-                let gps = sim.is_none() && crate::replay::gps_columns(&config.inputs);
-                let w = CsvRows::new(create(path, "")?, gps).map_err(|e| {
-                    StartError::Input(format!("cannot write '{}': {e}", path.display()))
-                })?;
-                Some(Output {
-                    w,
-                    path: path.clone(),
-                })
-            }
-        };
+        let (runner, sim) = make_source(prepared, opts, &config, &component.params, utc_at_start_s);
+        let recorder = open_recording(
+            opts,
+            sim.as_ref(),
+            &config,
+            &component.params,
+            utc_at_start_s,
+        )?;
+        let csv = open_out(opts, sim.is_some(), &config)?;
         let (web, web_in) = match super::start_web(opts, &config, sim.is_some())? {
             Some((w, i)) => (Some(w), Some(i)),
             None => (None, None),
@@ -255,19 +177,7 @@ impl Unit {
         let n = config.inputs.len();
         eprintln!(
             "sans: running {} as system {} component {} on {} link(s); parameters in {}",
-            match &sim {
-                None => format!(
-                    "on {} real input(s) ({})",
-                    n,
-                    config
-                        .inputs
-                        .iter()
-                        .map(|i| format!("{} {} {}", i.name, i.format.name(), i.url))
-                        .collect::<Vec<_>>()
-                        .join("; ")
-                ),
-                Some(s) => format!("{} ({}x real time)", s.scenario, s.speedup),
-            },
+            describe(sim.as_ref(), &config),
             component.id.system_id,
             component.id.component_id,
             links.len(),
@@ -296,7 +206,7 @@ impl Unit {
             input_links,
             web,
             last_publish: None,
-            boot: Instant::now(),
+            boot,
             ticks: 0,
             end_s: opts.duration_s.unwrap_or(f64::INFINITY),
         };
@@ -494,58 +404,65 @@ impl Unit {
             .handle(&inc.header, &inc.msg, inc.link, now_us, &nav);
         self.send(out);
         for e in effects {
-            let changed = match e {
-                Effect::ParamsChanged => {
-                    note_set(&mut self.params.saved, &before, &self.component.params);
-                    self.params.save(&mut self.component);
-                    true
-                }
-                Effect::ResetParams => {
-                    self.params.saved.clear();
-                    self.component.params = self.params.base.clone();
-                    self.params.save(&mut self.component);
-                    true
-                }
-                Effect::LoadParams => {
-                    self.params.load(&mut self.component, false);
-                    true
-                }
-                Effect::SaveParams => {
-                    self.params.save(&mut self.component);
-                    false
-                }
-                _ => false,
-            };
-            if changed {
-                for (def, value) in self.component.params.iter() {
-                    if before.get(def.name).to_bits() != value.to_bits() {
-                        let name = def.name.to_string();
-                        record(&mut self.recorder, || {
-                            vec![Event::Param {
-                                t_s: own_s,
-                                name,
-                                value,
-                            }]
-                        });
-                    }
-                }
-                self.runner.set_params(self.component.params.clone());
-            }
-            let (event, text) = match e {
-                Effect::RestartFilter => (Event::Restart { t_s: own_s }, "filter restarted"),
-                Effect::CalibrateGyros => (
-                    Event::Calibrate { t_s: own_s },
-                    "gyro calibration: hold still",
-                ),
-                _ => continue,
-            };
-            record(&mut self.recorder, || vec![event.clone()]);
-            let _ = self.runner.event(&event);
-            self.component.say(MavSeverity::MAV_SEVERITY_NOTICE, text);
+            self.apply(e, &before, own_s);
         }
         if let Some(w) = web_in {
             answer_web(w, &self.component, &before, !self.params.dirty);
         }
+    }
+
+    /// One effect of a message on the unit: the parameter layers changed (saved, recorded,
+    /// given to the runner), the filter restarted or calibrated (recorded, said). `before`:
+    /// the parameters before the message; `own_s`: the unit's own time.
+    fn apply(&mut self, e: Effect, before: &Params, own_s: f64) {
+        let changed = match e {
+            Effect::ParamsChanged => {
+                note_set(&mut self.params.saved, before, &self.component.params);
+                self.params.save(&mut self.component);
+                true
+            }
+            Effect::ResetParams => {
+                self.params.saved.clear();
+                self.component.params = self.params.base.clone();
+                self.params.save(&mut self.component);
+                true
+            }
+            Effect::LoadParams => {
+                self.params.load(&mut self.component, false);
+                true
+            }
+            Effect::SaveParams => {
+                self.params.save(&mut self.component);
+                false
+            }
+            _ => false,
+        };
+        if changed {
+            for (def, value) in self.component.params.iter() {
+                if before.get(def.name).to_bits() != value.to_bits() {
+                    let name = def.name.to_string();
+                    record(&mut self.recorder, || {
+                        vec![Event::Param {
+                            t_s: own_s,
+                            name,
+                            value,
+                        }]
+                    });
+                }
+            }
+            self.runner.set_params(self.component.params.clone());
+        }
+        let (event, text) = match e {
+            Effect::RestartFilter => (Event::Restart { t_s: own_s }, "filter restarted"),
+            Effect::CalibrateGyros => (
+                Event::Calibrate { t_s: own_s },
+                "gyro calibration: hold still",
+            ),
+            _ => return,
+        };
+        record(&mut self.recorder, || vec![event.clone()]);
+        let _ = self.runner.event(&event);
+        self.component.say(MavSeverity::MAV_SEVERITY_NOTICE, text);
     }
 
     /// Frames the component made, encoded (signed per link with a key) and queued on their
@@ -690,6 +607,132 @@ impl Unit {
             }
         }
         Ok(())
+    }
+}
+
+/// The runner and its source: the simulation `prepared` (paced), or the config's real inputs.
+fn make_source(
+    prepared: Option<crate::offline::Prepared>,
+    opts: &RunOptions,
+    config: &Config,
+    params: &Params,
+    utc_at_start_s: f64,
+) -> (Runner, Option<PacedSim>) {
+    match prepared {
+        Some(prepared) => {
+            let mut runner = Runner::new(
+                params.clone(),
+                prepared.filter_config.clone(),
+                Vec::new(),
+                Vec::new(),
+            );
+            runner.forget_fixes();
+            let utc_at_t0_s = prepared.sim.utc_at_t0_s();
+            let source = SimSource::new(prepared, opts.duration_s.map(Some));
+            let sim = PacedSim {
+                source,
+                speedup: opts.speedup,
+                scenario: opts.scenario.clone(),
+                utc_at_t0_s,
+            };
+            (runner, Some(sim))
+        }
+        None => {
+            let base_cfg = crate::estimator::FilterConfig {
+                utc_at_t0_s: Some(utc_at_start_s),
+                ..crate::estimator::FilterConfig::from_params(params)
+            };
+            let mut runner =
+                Runner::new(params.clone(), base_cfg, config.inputs.clone(), Vec::new());
+            runner.forget_fixes();
+            (runner, None)
+        }
+    }
+}
+
+/// The recording, opened and its header written: the simulated sensors' inputs with the
+/// simulation (its UTC at t = 0), the config's with real sensors (the start's UTC).
+fn open_recording(
+    opts: &RunOptions,
+    sim: Option<&PacedSim>,
+    config: &Config,
+    params: &Params,
+    utc_at_start_s: f64,
+) -> Result<Option<Output<Recorder<BufWriter<File>>>>, StartError> {
+    Ok(match &opts.record {
+        None => None,
+        Some(path) => {
+            let w = create(path, "the recording ")?;
+            let (comment, utc0, inputs) = match sim {
+                Some(s) => (
+                    format!(
+                        "sans run --sim {} --seed {}, simulated (the input urls are placeholders); replay with `sans replay {}`",
+                        s.scenario,
+                        opts.seed,
+                        path.display()
+                    ),
+                    s.utc_at_t0_s,
+                    sim_record::inputs(),
+                ),
+                None => (
+                    format!(
+                        "sans run, started {utc_at_start_s:.3} s after 1970 (UTC); replay with `sans replay {}`",
+                        path.display()
+                    ),
+                    utc_at_start_s,
+                    config.inputs.clone(),
+                ),
+            };
+            let r = Recorder::start(w, &comment, utc0, params, &inputs).map_err(|e| {
+                StartError::Input(format!(
+                    "cannot write the recording '{}': {e}",
+                    path.display()
+                ))
+            })?;
+            Some(Output {
+                w: r,
+                path: path.clone(),
+            })
+        }
+    })
+}
+
+/// `--out`, opened and its header written.
+fn open_out(
+    opts: &RunOptions,
+    simulated: bool,
+    config: &Config,
+) -> Result<Option<Output<CsvRows<BufWriter<File>>>>, StartError> {
+    Ok(match &opts.out {
+        None => None,
+        Some(path) => {
+            // The simulation's rows carry the truth, not a logged fix (as `sans sim`'s).
+            let gps = !simulated && crate::replay::gps_columns(&config.inputs);
+            let w = CsvRows::new(create(path, "")?, gps).map_err(|e| {
+                StartError::Input(format!("cannot write '{}': {e}", path.display()))
+            })?;
+            Some(Output {
+                w,
+                path: path.clone(),
+            })
+        }
+    })
+}
+
+/// What the unit runs on, for its first line.
+fn describe(sim: Option<&PacedSim>, config: &Config) -> String {
+    match sim {
+        None => format!(
+            "on {} real input(s) ({})",
+            config.inputs.len(),
+            config
+                .inputs
+                .iter()
+                .map(|i| format!("{} {} {}", i.name, i.format.name(), i.url))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ),
+        Some(s) => format!("{} ({}x real time)", s.scenario, s.speedup),
     }
 }
 
