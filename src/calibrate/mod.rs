@@ -146,7 +146,7 @@ pub fn log_measurements(log: &Log, params: &Params) -> Vec<Measurement> {
         .events
         .into_iter()
         .filter_map(|e| match e {
-            Event::Measurement(m) => Some(m),
+            Event::Measurement(m) | Event::Decoded(m) => Some(m),
             _ => None,
         })
         .collect()

@@ -39,6 +39,10 @@ pub enum Event {
     },
     /// A measurement already decoded (a log read by its own reader).
     Measurement(Measurement),
+    /// A measurement decoded from an input's bytes ahead of the run ([`predecode`]): taken as
+    /// the bytes' measurements are, its row waiting until its instant is complete, so that a
+    /// predecoded log gives the rows of the raw one.
+    Decoded(Measurement),
     /// A parameter set while running (MAVLink PARAM_SET).
     Param { t_s: f64, name: String, value: f64 },
     /// MAV_CMD_PREFLIGHT_CALIBRATION: a new calibration at rest.
@@ -198,6 +202,7 @@ impl Runner {
                 self.bytes(*t_s, *input, bytes, *datagram);
             }
             Event::Measurement(m) => self.measurement(m),
+            Event::Decoded(m) => self.decoded(m),
             Event::Param { name, value, .. } => {
                 let mut p = self.params.clone();
                 p.set(name, *value)?;
@@ -224,14 +229,19 @@ impl Runner {
             d.feed(t_s, bytes, datagram, &self.tuning, &mut out);
         }
         for m in &out {
-            // Several inputs speak at one instant (a recorded simulation's line and NMEA
-            // inputs): its row holds all of them, as a simulated row holds its whole step.
-            self.close_instant_before(m.t_s);
-            self.fuse(m);
-            self.open_instant_s = Some(self.open_instant_s.map_or(m.t_s, |o| o.max(m.t_s)));
+            self.decoded(m);
         }
         self.scratch = out;
         &self.scratch
+    }
+
+    /// A measurement decoded from an input's bytes. Several inputs speak at one instant (a
+    /// recorded simulation's line and NMEA inputs): its row holds all of them, as a simulated
+    /// row holds its whole step.
+    fn decoded(&mut self, m: &Measurement) {
+        self.close_instant_before(m.t_s);
+        self.fuse(m);
+        self.open_instant_s = Some(self.open_instant_s.map_or(m.t_s, |o| o.max(m.t_s)));
     }
 
     /// The row of the open instant, if one is due, once the stream has passed it (`t_s` later).
@@ -573,7 +583,7 @@ pub fn predecode(log: &Log, params: &Params) -> Log {
                 if let Some(d) = decoders.get_mut(*input) {
                     d.feed(*t_s, bytes, *datagram, &tuning, &mut out);
                 }
-                events.extend(out.drain(..).map(Event::Measurement));
+                events.extend(out.drain(..).map(Event::Decoded));
             }
             Event::Param { name, value, .. } => {
                 // An invalid set is left for the replay to refuse, as `sans replay` does.

@@ -97,7 +97,7 @@ impl<W: Write> Recorder<W> {
             Event::Calibrate { t_s } => writeln!(self.out, "c {} calibrate", num(*t_s)),
             Event::Restart { t_s } => writeln!(self.out, "c {} restart", num(*t_s)),
             // Measurements come from bytes; a recording holds the bytes.
-            Event::Measurement(_) => Ok(()),
+            Event::Measurement(_) | Event::Decoded(_) => Ok(()),
         }
     }
 

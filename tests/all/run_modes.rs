@@ -233,3 +233,32 @@ fn run_duration_is_the_units_own_seconds_in_both_modes() {
         "rows after the duration: {t:?}"
     );
 }
+
+#[test]
+fn a_predecoded_recording_replays_to_the_rows_of_the_raw_one() {
+    // `sans tune` decodes a recording once (predecode) and replays the measurements; its
+    // attitude objective scores the rows, which must be the raw replay's.
+    let path = tmp("predecode.rec");
+    let req = sans::offline::RunRequest::new("golf-cart").duration(30.0);
+    let mut bytes = Vec::new();
+    sans::tune::sim_record::record(&req, &mut bytes)
+        .unwrap()
+        .unwrap();
+    std::fs::write(&path, bytes).unwrap();
+    let log = sans::replay::read_log(&path, &sans::params::Params::default(), Default::default())
+        .unwrap();
+    let mut params = sans::params::Params::default();
+    for (n, v) in &log.params {
+        params.set(n, *v).unwrap();
+    }
+    let raw = sans::replay::replay(&log, &params, &[]).unwrap();
+    let decoded = sans::replay::predecode(&log, &params);
+    assert!(decoded.inputs.is_empty());
+    let once = sans::replay::replay(&decoded, &params, &[]).unwrap();
+    assert_eq!(raw.rows.len(), 300);
+    // Bit for bit (NaN truth columns compared as bits).
+    let bits = |rows: &[sans::offline::Row]| -> Vec<String> {
+        rows.iter().map(|r| format!("{r:?}")).collect()
+    };
+    assert_eq!(bits(&raw.rows), bits(&once.rows));
+}
