@@ -326,6 +326,18 @@ impl Params {
         Ok(())
     }
 
+    /// The defaults, then each `(name, value)` in order (a later one wins): a config's
+    /// `[params]`, a log's own, the user's `--set`s. The first value refused stops it.
+    pub fn with_values<'a, N: AsRef<str> + 'a>(
+        values: impl IntoIterator<Item = &'a (N, f64)>,
+    ) -> Result<Params, ParamError> {
+        let mut p = Params::default();
+        for (name, value) in values {
+            p.set(name.as_ref(), *value)?;
+        }
+        Ok(p)
+    }
+
     /// Parses and applies `NAME=VALUE`.
     pub fn set_from_str(&mut self, assignment: &str) -> Result<(), ParamError> {
         let (name, value) = parse_assignment(assignment)?;
@@ -508,6 +520,31 @@ mod tests {
                 d.name
             );
         }
+    }
+
+    #[test]
+    fn with_values_applies_in_order_and_stops_at_the_first_refused() {
+        let defaults = Params::default();
+        let values = vec![
+            ("SANS_K1".to_string(), 0.3),
+            ("SANS_K2".to_string(), 0.05),
+            ("SANS_K1".to_string(), 0.4),
+        ];
+        let p = Params::with_values(&values).unwrap();
+        // A later value of the same name wins; the others keep their defaults.
+        assert_eq!(p.get("SANS_K1"), 0.4);
+        assert_eq!(p.get("SANS_K2"), 0.05);
+        assert_eq!(p.get("SANS_K3"), defaults.get("SANS_K3"));
+        let bad = [("SANS_K2", 0.05), ("SANS_K1", 11.0), ("NOPE", 1.0)];
+        assert!(matches!(
+            Params::with_values(&bad),
+            Err(ParamError::OutOfRange {
+                name: "SANS_K1",
+                ..
+            })
+        ));
+        let none: [(&str, f64); 0] = [];
+        assert_eq!(Params::with_values(&none).unwrap(), defaults);
     }
 
     #[test]
