@@ -19,4 +19,5 @@ mod properties;
 mod reference;
 mod replay;
 mod robustness;
+mod run_modes;
 mod tune;
