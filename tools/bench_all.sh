@@ -15,7 +15,7 @@ for r in $(seq "$runs"); do
   [ "$only" = whole ] && break
   echo "== cargo bench, run $r"
   # Without the progress lines, and the library's tests that cargo bench lists as ignored.
-  cargo bench 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished)|test .* ignored$|running [0-9]+ tests|test result:)' | grep -v '^$' || true
+  cargo bench -p sans -p sans-peers 2>&1 | grep -vE '^(Found|  +[0-9]+ \(|Benchmarking| +(Running|Compiling|Finished)|test .* ignored$|running [0-9]+ tests|test result:)' | grep -v '^$' || true
 done
 nmea=tests/data/nmea/irene-2014-06-18.nmea
 broad=tests/data/broad/07_undisturbed_fast_rotation_B.csv

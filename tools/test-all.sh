@@ -48,6 +48,9 @@ cargo test --release --all-targets
 # The fuzz targets (their own crate, outside the workspace) still build against the library;
 # running them needs nightly and cargo-fuzz (docs/testing.md, "Fuzzing").
 cargo check --quiet --manifest-path fuzz/Cargo.toml --target-dir target/fuzz-check
+# The peers bench (its own crate, so that ahrs's features stay out of the unit's test build)
+# still builds; `cargo bench -p sans-peers` runs it (docs/performance.md).
+cargo check --quiet -p sans-peers --benches
 # The real-client tests: pymavlink, MAVProxy and MAVSDK against `sans run` on loopback, and a
 # serial link through socat's pseudo-terminals.
 PATH="$PWD/.venv/bin:$PATH" .venv/bin/pytest -q tests/mavlink

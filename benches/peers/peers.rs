@@ -74,7 +74,9 @@ fn sans_params(filter: f64) -> Params {
 
 fn peers(c: &mut Criterion) {
     // This crate is benches/peers/ of the repository.
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(TRIAL);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(TRIAL);
     // `cargo test --all-targets` runs the benches once as tests: a missing trial fails them
     // with the command that gets it, rather than passing with nothing measured.
     assert!(path.is_file(), "{}", sans::data::missing(&path));

@@ -220,3 +220,41 @@ fn reference_run_sim_mavlink_stream() {
     out.extend_from_slice(lines.as_bytes());
     check("run-sim-auv-survey-mavlink-300s", &out, 1);
 }
+
+/// The outputs above are those of the test build of `sans`; users run `cargo build --release`'s.
+/// The two are the same binary only while no dev-dependency changes a feature of what the unit
+/// itself uses: ahrs (the peers bench) once turned on simba's `libm_force` and moved the BROAD
+/// replay's last digits. So no feature of the unit's dependency tree, with the dev-dependencies,
+/// may force libm's maths.
+#[test]
+fn no_dev_dependency_forces_libm_on_the_units_maths() {
+    let out = Command::new(env!("CARGO"))
+        .args([
+            "tree",
+            "--offline",
+            "-p",
+            "sans",
+            "-e",
+            "features",
+            "--prefix",
+            "none",
+        ])
+        .current_dir(root())
+        .output()
+        .expect("cargo tree runs");
+    assert!(
+        out.status.success(),
+        "cargo tree: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tree = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        tree.contains("nalgebra feature"),
+        "not a features tree: {tree}"
+    );
+    let forcing: Vec<&str> = tree
+        .lines()
+        .filter(|l| l.contains("libm-force") || l.contains("libm_force"))
+        .collect();
+    assert!(forcing.is_empty(), "libm forced: {forcing:?}");
+}
