@@ -412,6 +412,25 @@ fn with_filter(base: &Params, filter: f64) -> Params {
     p
 }
 
+/// Half the run, s, and the time of the last GPS fix at or before it, where the dead reckoning
+/// starts: a first pass of the simulation alone (it is seeded: the second pass gives the same
+/// measurements).
+fn dr_start_s(req: &RunRequest) -> Result<(f64, Option<f64>), RunError> {
+    let probe = offline::prepare(req)?;
+    let half_s = probe.duration_s / 2.0;
+    let mut probe = offline::SimSource::new(probe, Some(None));
+    let mut dr_from_s = None;
+    while let Some((t, ms, _)) = probe.step_alone() {
+        if t.t_s > half_s {
+            break;
+        }
+        if ms.iter().any(|m| matches!(m.sample, Sample::Gps(_))) {
+            dr_from_s = Some(t.t_s);
+        }
+    }
+    Ok((half_s, dr_from_s))
+}
+
 /// One seed of one scenario: both filters on the same simulation, and each one's
 /// dead-reckoning copy from the last GPS fix at or before half the run. `[complementary,
 /// Kalman]`.
@@ -424,20 +443,7 @@ pub fn scenario_seed(
     let mut req = RunRequest::new(scenario).seed(seed);
     req.duration_s = duration_s;
     req.sets = sets.to_vec();
-    // A first pass of the simulation alone finds the fix the dead reckoning starts from (the
-    // simulation is seeded: the second pass gives the same measurements).
-    let probe = offline::prepare(&req)?;
-    let half_s = probe.duration_s / 2.0;
-    let mut probe = offline::SimSource::new(probe, Some(None));
-    let mut dr_from_s = None;
-    while let Some((t, ms, _)) = probe.step_alone() {
-        if t.t_s > half_s {
-            break;
-        }
-        if ms.iter().any(|m| matches!(m.sample, Sample::Gps(_))) {
-            dr_from_s = Some(t.t_s);
-        }
-    }
+    let (half_s, dr_from_s) = dr_start_s(&req)?;
 
     let told_speed = find_scenario(scenario)
         .expect("prepared, so it exists")
@@ -695,6 +701,20 @@ const FILTER_NAMES: [&str; 2] = ["complementary", "Kalman"];
 /// Runs the comparison. Inputs are checked (scenarios, parameters, duration, paths) before
 /// anything runs.
 pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
+    let broad_paths = check_request(req)?;
+    let results = run_jobs(req, &broad_paths)?;
+    // In the jobs' order: scenario by scenario and seed by seed, each NMEA log's two filters,
+    // the BROAD trials.
+    let mut table = Table::default();
+    let mut results = results.into_iter();
+    scenario_rows(req, &mut results, &mut table);
+    nmea_rows(req, &mut results, &mut table);
+    broad_rows(results, &mut table);
+    Ok(table)
+}
+
+/// Checks the request before any job runs; the BROAD trials' paths.
+fn check_request(req: &CompareRequest) -> Result<Vec<PathBuf>, CompareError> {
     if req.seeds == 0 {
         return Err(CompareError::Request("--seeds must be at least 1".into()));
     }
@@ -734,7 +754,11 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
     for p in &broad_paths {
         exists(p, "BROAD trial")?;
     }
+    Ok(broad_paths)
+}
 
+/// Every job on `req.threads` threads, each result in the jobs' order.
+fn run_jobs(req: &CompareRequest, broad_paths: &[PathBuf]) -> Result<Vec<Done>, CompareError> {
     // The scenarios' seeds first (the longest jobs), so that the threads finish together.
     let mut jobs = Vec::new();
     for i in 0..req.scenarios.len() {
@@ -772,15 +796,17 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
         }
     });
     let done = done.into_inner().expect("no worker panics holding it");
-    let mut results = Vec::with_capacity(done.len());
-    for d in done {
-        results.push(d.expect("every job ran")?);
-    }
+    done.into_iter()
+        .map(|d| d.expect("every job ran"))
+        .collect()
+}
 
-    // In the jobs' order: scenario by scenario and seed by seed, the NMEA log's two filters,
-    // the BROAD trials.
-    let mut table = Table::default();
-    let mut results = results.into_iter();
+/// Each scenario's two rows, over its seeds.
+fn scenario_rows(
+    req: &CompareRequest,
+    results: &mut impl Iterator<Item = Done>,
+    table: &mut Table,
+) {
     for name in &req.scenarios {
         let seeds: Vec<[SeedMetrics; 2]> = results
             .by_ref()
@@ -799,8 +825,11 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             });
         }
     }
-    // Per log: each filter's windows (mean ± sd, the median and its ratio to plain dead
-    // reckoning's median, the target), plain's; then the ratios over the logs.
+}
+
+/// Per log: each filter's windows (mean ± sd, the median and its ratio to plain dead
+/// reckoning's median, the target), plain's; then the ratios over the logs.
+fn nmea_rows(req: &CompareRequest, results: &mut impl Iterator<Item = Done>, table: &mut Table) {
     let mut ratios: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     for p in &req.nmea_logs {
         let source = p
@@ -848,6 +877,10 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             });
         }
     }
+}
+
+/// Each BROAD trial's rows (both filters, the peers), then the split's means and all nine's.
+fn broad_rows(results: impl Iterator<Item = Done>, table: &mut Table) {
     // Per estimator, the (total, heading, inclination) of each trial, for the mean rows.
     let mut ours: [Vec<[f64; 3]>; 2] = [Vec::new(), Vec::new()];
     let f3 = |v: f64| format!("{v:.3}");
@@ -906,7 +939,6 @@ pub fn run(req: &CompareRequest) -> Result<Table, CompareError> {
             }
         }
     }
-    Ok(table)
 }
 
 #[cfg(test)]

@@ -84,6 +84,8 @@ pub fn run(opts: RunOptions) -> Result<(), StartError> {
     rt.block_on(run_async(opts))
 }
 
+// Long (84 lines): the links opened, then the select! loop whose arms are one call each into
+// the Unit; the loop and what it selects on read best together.
 async fn run_async(opts: RunOptions) -> Result<(), StartError> {
     let config = match &opts.config {
         Some(path) => Config::load(path)?,

@@ -278,6 +278,9 @@ impl ComplementaryFilter {
     }
 
     /// Brings the state from its time to `t_s` with the held samples.
+    // Long: the paper's Fig. 2 step (attitude, biases, velocity, position) in the order of its
+    // equations, every part on the one rotation matrix of the step's start; split, the parts
+    // would pass a dozen shared locals between them, and the step is the unit's hot path.
     fn propagate_to(&mut self, t_s: f64) {
         let Some(t0) = self.book.t_s else {
             self.book.t_s = Some(t_s);

@@ -522,6 +522,8 @@ impl KalmanFilter {
 
     /// Applies the time not yet applied to P: P ← Φ P Φᵀ + Q over it, Φ = I + A·Δt with A at the
     /// current state (the step is short: 20 ms at most between measurements).
+    // Long: the transition's sparse entries (the error-state model, term by term), then
+    // Φ P Φᵀ + Q over them instead of two dense 18 × 18 products; the model reads as one list.
     fn propagate_covariance(&mut self) {
         let dt = self.core.p_pending_s;
         if dt <= 0.0 {

@@ -120,89 +120,14 @@ pub fn parse(bytes: &[u8], path: &str) -> Result<Log, LogError> {
         summary: String::new(),
     };
     for (n, line) in text.lines().enumerate().skip(1) {
-        let bad = |why: &str| LogError::Line {
-            path: path.to_string(),
-            line: n + 1,
-            why: why.to_string(),
-        };
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let (kind, rest) = line.split_once(' ').ok_or_else(|| bad("no fields"))?;
-        let time = |s: &str| -> Result<f64, LogError> {
-            s.parse::<f64>()
-                .ok()
-                .filter(|t| t.is_finite())
-                .ok_or_else(|| bad("the time is not a number"))
-        };
-        match kind {
-            "utc0" => log.utc_at_t0_s = Some(time(rest)?),
-            "param" => {
-                let (name, v) = rest
-                    .split_once(' ')
-                    .ok_or_else(|| bad("param NAME VALUE"))?;
-                let v: f64 = v.parse().map_err(|_| bad("the value is not a number"))?;
-                log.params.push((name.to_string(), v));
-            }
-            "input" => {
-                let (i, table) = rest
-                    .split_once(' ')
-                    .ok_or_else(|| bad("input INDEX TABLE"))?;
-                let i: usize = i
-                    .parse()
-                    .map_err(|_| bad("the input index is not a number"))?;
-                let value: toml::Value = toml::from_str(&format!("t = {table}"))
-                    .map_err(|e| bad(&format!("the input table is not TOML: {}", e.message())))?;
-                let t = value
-                    .get("t")
-                    .and_then(|t| t.as_table())
-                    .ok_or_else(|| bad("the input is not a table"))?;
-                if i != log.inputs.len() {
-                    return Err(bad("inputs must be numbered 0, 1, 2, ... in order"));
-                }
-                let spec = InputSpec::from_toml(i, t).map_err(|e| bad(&e.to_string()))?;
-                log.inputs.push(spec);
-            }
-            "d" | "u" => {
-                let mut f = rest.splitn(3, ' ');
-                let t_s = time(f.next().unwrap_or(""))?;
-                let input: usize = f
-                    .next()
-                    .and_then(|s| s.parse().ok())
-                    .filter(|i| *i < log.inputs.len())
-                    .ok_or_else(|| bad("the input index names no declared input"))?;
-                let bytes = unhex(f.next().unwrap_or("")).ok_or_else(|| bad("bad hex bytes"))?;
-                log.events.push(Event::Bytes {
-                    t_s,
-                    input,
-                    bytes,
-                    datagram: kind == "u",
-                });
-            }
-            "p" => {
-                let mut f = rest.splitn(3, ' ');
-                let t_s = time(f.next().unwrap_or(""))?;
-                let name = f
-                    .next()
-                    .ok_or_else(|| bad("p TIME NAME VALUE"))?
-                    .to_string();
-                let value: f64 = f
-                    .next()
-                    .and_then(|v| v.parse().ok())
-                    .ok_or_else(|| bad("the value is not a number"))?;
-                log.events.push(Event::Param { t_s, name, value });
-            }
-            "c" => {
-                let (t, what) = rest.split_once(' ').ok_or_else(|| bad("c TIME WHAT"))?;
-                let t_s = time(t)?;
-                log.events.push(match what {
-                    "calibrate" => Event::Calibrate { t_s },
-                    "restart" => Event::Restart { t_s },
-                    _ => return Err(bad("unknown command (calibrate, restart)")),
-                });
-            }
-            _ => return Err(bad(&format!("unknown record '{kind}'"))),
-        }
+        record_line(line, &mut log).map_err(|why| LogError::Line {
+            path: path.to_string(),
+            line: n + 1,
+            why,
+        })?;
     }
     log.summary = format!(
         "{} events from {} input(s)",
@@ -210,6 +135,84 @@ pub fn parse(bytes: &[u8], path: &str) -> Result<Log, LogError> {
         log.inputs.len()
     );
     Ok(log)
+}
+
+/// One line of a recording into `log`, or why it cannot be read.
+fn record_line(line: &str, log: &mut Log) -> Result<(), String> {
+    let (kind, rest) = line.split_once(' ').ok_or("no fields")?;
+    match kind {
+        "utc0" => log.utc_at_t0_s = Some(record_time(rest)?),
+        "param" => {
+            let (name, v) = rest.split_once(' ').ok_or("param NAME VALUE")?;
+            let v: f64 = v.parse().map_err(|_| "the value is not a number")?;
+            log.params.push((name.to_string(), v));
+        }
+        "input" => {
+            let spec = record_input(rest, log.inputs.len())?;
+            log.inputs.push(spec);
+        }
+        "d" | "u" => {
+            let mut f = rest.splitn(3, ' ');
+            let t_s = record_time(f.next().unwrap_or(""))?;
+            let input: usize = f
+                .next()
+                .and_then(|s| s.parse().ok())
+                .filter(|i| *i < log.inputs.len())
+                .ok_or("the input index names no declared input")?;
+            let bytes = unhex(f.next().unwrap_or("")).ok_or("bad hex bytes")?;
+            log.events.push(Event::Bytes {
+                t_s,
+                input,
+                bytes,
+                datagram: kind == "u",
+            });
+        }
+        "p" => {
+            let mut f = rest.splitn(3, ' ');
+            let t_s = record_time(f.next().unwrap_or(""))?;
+            let name = f.next().ok_or("p TIME NAME VALUE")?.to_string();
+            let value: f64 = f
+                .next()
+                .and_then(|v| v.parse().ok())
+                .ok_or("the value is not a number")?;
+            log.events.push(Event::Param { t_s, name, value });
+        }
+        "c" => {
+            let (t, what) = rest.split_once(' ').ok_or("c TIME WHAT")?;
+            let t_s = record_time(t)?;
+            log.events.push(match what {
+                "calibrate" => Event::Calibrate { t_s },
+                "restart" => Event::Restart { t_s },
+                _ => return Err("unknown command (calibrate, restart)".into()),
+            });
+        }
+        _ => return Err(format!("unknown record '{kind}'")),
+    }
+    Ok(())
+}
+
+/// A record's time, s: a finite number.
+fn record_time(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|t| t.is_finite())
+        .ok_or_else(|| "the time is not a number".into())
+}
+
+/// An `input INDEX TABLE` line: the input's spec, which must be number `expected`.
+fn record_input(rest: &str, expected: usize) -> Result<InputSpec, String> {
+    let (i, table) = rest.split_once(' ').ok_or("input INDEX TABLE")?;
+    let i: usize = i.parse().map_err(|_| "the input index is not a number")?;
+    let value: toml::Value = toml::from_str(&format!("t = {table}"))
+        .map_err(|e| format!("the input table is not TOML: {}", e.message()))?;
+    let t = value
+        .get("t")
+        .and_then(|t| t.as_table())
+        .ok_or("the input is not a table")?;
+    if i != expected {
+        return Err("inputs must be numbered 0, 1, 2, ... in order".into());
+    }
+    InputSpec::from_toml(i, t).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

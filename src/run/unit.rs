@@ -114,6 +114,8 @@ impl Unit {
     /// the links opened, so that their first bytes are dated after it): the parameter layers
     /// read, the source made, the recording and `--out` opened (an unwritable path fails
     /// before the run, not after hours of it), the web page started.
+    // Long: the unit's parts built in the order they depend on each other, each step a few
+    // lines with its own error; split, every part would take the ones before it as arguments.
     pub(super) fn start(
         opts: &RunOptions,
         config: Config,
@@ -953,6 +955,8 @@ fn note_set(saved: &mut Saved, before: &Params, after: &Params) {
 /// over `base` become the component's, and `sets` (`--set`) over them; what overrides the
 /// config is said on standard error. A corrupt file has been moved aside: where to is said
 /// there and as STATUSTEXT.
+// Long (82 lines): the file's three outcomes (read, absent, corrupt and moved aside), each
+// with what it says on standard error and as STATUSTEXT.
 fn load_saved(
     file: &ParamFile,
     base: &Params,
