@@ -78,3 +78,38 @@ fn the_command_line_has_no_function_over_80_lines_and_main_is_under_100() {
         main.lines().count()
     );
 }
+
+/// Issue 17, item 3, for the whole source: a function over 80 lines says why just above itself
+/// (a `// Long:` comment among the lines between its doc comment and its `fn`), and the README's
+/// layout section names it.
+#[test]
+fn every_function_over_80_lines_says_why_beside_it_and_the_readme_names_it() {
+    let (_, out) = fn_lengths(&["--over", "80", "src"]);
+    let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
+    let mut unexplained = Vec::new();
+    for row in out.lines() {
+        // "  154 src/estimator/complementary.rs:284 propagate_to"
+        let mut w = row.split_whitespace();
+        let (lines, place, name) = (w.next().unwrap(), w.next().unwrap(), w.next().unwrap());
+        let (path, at) = place.rsplit_once(':').unwrap();
+        let at: usize = at.parse().unwrap();
+        let text = std::fs::read_to_string(root().join(path)).unwrap();
+        let above: Vec<&str> = text.lines().take(at - 1).collect();
+        let explained = above
+            .iter()
+            .rev()
+            .take_while(|l| {
+                let l = l.trim_start();
+                l.starts_with("//") && !l.starts_with("///") || l.starts_with("#[")
+            })
+            .any(|l| l.trim_start().starts_with("// Long"));
+        if !explained || !readme.contains(&format!("{name}` (")) {
+            unexplained.push(format!("{lines} {place} {name}"));
+        }
+    }
+    assert!(
+        unexplained.is_empty(),
+        "over 80 lines without a `// Long:` reason above the fn or the README's mention:\n{}",
+        unexplained.join("\n")
+    );
+}
