@@ -184,305 +184,369 @@ pub fn gps_fix_type(f: FixType) -> GpsFixType {
 
 /// The messages of one stream (one, or two for the named-value mirrors).
 pub fn messages(stream: Stream, c: &Context) -> Vec<MavMessage> {
+    match stream {
+        Stream::Attitude => attitude(c),
+        Stream::AttitudeQuaternion => attitude_quaternion(c),
+        Stream::GlobalPosition => global_position(c),
+        Stream::LocalPosition => local_position(c),
+        Stream::GlobalPositionCov => global_position_cov(c),
+        Stream::LocalPositionCov => local_position_cov(c),
+        Stream::Current => current(c),
+        Stream::CurrentNamed => current_named(c),
+        Stream::FilterStatus => filter_status(c),
+        Stream::EstimatorStatus => estimator_status(c),
+        Stream::SysStatus => sys_status(c),
+        Stream::GpsRaw => gps_raw(c),
+    }
+}
+
+/// ATTITUDE: the Euler angles and body rates.
+fn attitude(c: &Context) -> Vec<MavMessage> {
     let n = c.nav;
     let t = c.time_boot_ms;
     let rates = n.rates_rad_s;
-    match stream {
-        Stream::Attitude => vec![MavMessage::ATTITUDE(ATTITUDE_DATA {
-            time_boot_ms: t,
-            roll: n.roll_rad as f32,
-            pitch: n.pitch_rad as f32,
-            yaw: wrap_pi(n.yaw_rad) as f32,
-            rollspeed: rates.x as f32,
-            pitchspeed: rates.y as f32,
-            yawspeed: rates.z as f32,
-        })],
-        Stream::AttitudeQuaternion => {
-            let q = nalgebra::UnitQuaternion::from_euler_angles(n.roll_rad, n.pitch_rad, n.yaw_rad);
-            vec![MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: t,
-                q1: q.w as f32,
-                q2: q.i as f32,
-                q3: q.j as f32,
-                q4: q.k as f32,
-                rollspeed: rates.x as f32,
-                pitchspeed: rates.y as f32,
-                yawspeed: rates.z as f32,
-                ..Default::default()
-            })]
-        }
-        Stream::GlobalPosition => {
-            let Some(p) = n.position else {
-                return Vec::new();
-            };
-            vec![MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                time_boot_ms: t,
-                lat: (p.lat_deg * 1e7).round() as i32,
-                lon: (p.lon_deg * 1e7).round() as i32,
-                alt: (-n.depth_m * 1000.0).round() as i32,
-                relative_alt: (-n.depth_m * 1000.0).round() as i32,
-                vx: (n.vel_ne_m_s.x * 100.0).round().clamp(-32767.0, 32767.0) as i16,
-                vy: (n.vel_ne_m_s.y * 100.0).round().clamp(-32767.0, 32767.0) as i16,
-                vz: 0,
-                hdg: ((wrap_2pi(n.yaw_rad).to_degrees() * 100.0).round() as u16) % 36000,
-            })]
-        }
-        Stream::LocalPosition => vec![MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: t,
+    vec![MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: t,
+        roll: n.roll_rad as f32,
+        pitch: n.pitch_rad as f32,
+        yaw: wrap_pi(n.yaw_rad) as f32,
+        rollspeed: rates.x as f32,
+        pitchspeed: rates.y as f32,
+        yawspeed: rates.z as f32,
+    })]
+}
+
+/// ATTITUDE_QUATERNION: the same attitude as a quaternion.
+fn attitude_quaternion(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let rates = n.rates_rad_s;
+    let q = nalgebra::UnitQuaternion::from_euler_angles(n.roll_rad, n.pitch_rad, n.yaw_rad);
+    vec![MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        time_boot_ms: t,
+        q1: q.w as f32,
+        q2: q.i as f32,
+        q3: q.j as f32,
+        q4: q.k as f32,
+        rollspeed: rates.x as f32,
+        pitchspeed: rates.y as f32,
+        yawspeed: rates.z as f32,
+        ..Default::default()
+    })]
+}
+
+/// GLOBAL_POSITION_INT, once there is a position (none before the first fix).
+fn global_position(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let Some(p) = n.position else {
+        return Vec::new();
+    };
+    vec![MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        time_boot_ms: t,
+        lat: (p.lat_deg * 1e7).round() as i32,
+        lon: (p.lon_deg * 1e7).round() as i32,
+        alt: (-n.depth_m * 1000.0).round() as i32,
+        relative_alt: (-n.depth_m * 1000.0).round() as i32,
+        vx: (n.vel_ne_m_s.x * 100.0).round().clamp(-32767.0, 32767.0) as i16,
+        vy: (n.vel_ne_m_s.y * 100.0).round().clamp(-32767.0, 32767.0) as i16,
+        vz: 0,
+        hdg: ((wrap_2pi(n.yaw_rad).to_degrees() * 100.0).round() as u16) % 36000,
+    })]
+}
+
+/// LOCAL_POSITION_NED: the position from the origin, depth down.
+fn local_position(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    vec![MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms: t,
+        x: n.pos_ne_m.x as f32,
+        y: n.pos_ne_m.y as f32,
+        z: n.depth_m as f32,
+        vx: n.vel_ne_m_s.x as f32,
+        vy: n.vel_ne_m_s.y as f32,
+        vz: 0.0,
+    })]
+}
+
+/// GLOBAL_POSITION_INT_COV, once there is a position.
+fn global_position_cov(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let Some(p) = n.position else {
+        return Vec::new();
+    };
+    vec![MavMessage::GLOBAL_POSITION_INT_COV(
+        GLOBAL_POSITION_INT_COV_DATA {
+            time_usec: t as u64 * 1000,
+            lat: (p.lat_deg * 1e7).round() as i32,
+            lon: (p.lon_deg * 1e7).round() as i32,
+            alt: (-n.depth_m * 1000.0).round() as i32,
+            relative_alt: (-n.depth_m * 1000.0).round() as i32,
+            vx: n.vel_ne_m_s.x as f32,
+            vy: n.vel_ne_m_s.y as f32,
+            vz: 0.0,
+            covariance: n
+                .uncertainty
+                .as_ref()
+                .map_or_else(unknown, global_position_covariance),
+            estimator_type: estimator_type(n.estimator),
+        },
+    )]
+}
+
+/// LOCAL_POSITION_NED_COV.
+fn local_position_cov(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    vec![MavMessage::LOCAL_POSITION_NED_COV(
+        LOCAL_POSITION_NED_COV_DATA {
+            time_usec: t as u64 * 1000,
             x: n.pos_ne_m.x as f32,
             y: n.pos_ne_m.y as f32,
             z: n.depth_m as f32,
             vx: n.vel_ne_m_s.x as f32,
             vy: n.vel_ne_m_s.y as f32,
             vz: 0.0,
-        })],
-        Stream::GlobalPositionCov => {
-            let Some(p) = n.position else {
-                return Vec::new();
+            ax: f32::NAN,
+            ay: f32::NAN,
+            az: f32::NAN,
+            covariance: n
+                .uncertainty
+                .as_ref()
+                .map_or_else(unknown, local_position_covariance),
+            estimator_type: estimator_type(n.estimator),
+        },
+    )]
+}
+
+/// SANS_CURRENT: the water current estimate, its 1σ and convergence.
+fn current(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let mut flags = SansCurrentFlags::empty();
+    let (sigma_n, sigma_e, converged, quality) = match &n.uncertainty {
+        // The Kalman filter's 1σ: converged at 0.05 m/s, the quality the share of that
+        // figure in the larger σ (100 exactly when converged).
+        Some(u) => {
+            let sn = u.current_ne[(0, 0)].max(0.0).sqrt();
+            let se = u.current_ne[(1, 1)].max(0.0).sqrt();
+            let worst = sn.max(se);
+            let q = if worst > 0.0 {
+                (100.0 * (CURRENT_CONVERGED_SD_M_S / worst).min(1.0)).round() as u8
+            } else {
+                100
             };
-            vec![MavMessage::GLOBAL_POSITION_INT_COV(
-                GLOBAL_POSITION_INT_COV_DATA {
-                    time_usec: t as u64 * 1000,
-                    lat: (p.lat_deg * 1e7).round() as i32,
-                    lon: (p.lon_deg * 1e7).round() as i32,
-                    alt: (-n.depth_m * 1000.0).round() as i32,
-                    relative_alt: (-n.depth_m * 1000.0).round() as i32,
-                    vx: n.vel_ne_m_s.x as f32,
-                    vy: n.vel_ne_m_s.y as f32,
-                    vz: 0.0,
-                    covariance: n
-                        .uncertainty
-                        .as_ref()
-                        .map_or_else(unknown, global_position_covariance),
-                    estimator_type: estimator_type(n.estimator),
-                },
-            )]
+            (sn as f32, se as f32, worst <= CURRENT_CONVERGED_SD_M_S, q)
         }
-        Stream::LocalPositionCov => vec![MavMessage::LOCAL_POSITION_NED_COV(
-            LOCAL_POSITION_NED_COV_DATA {
-                time_usec: t as u64 * 1000,
-                x: n.pos_ne_m.x as f32,
-                y: n.pos_ne_m.y as f32,
-                z: n.depth_m as f32,
-                vx: n.vel_ne_m_s.x as f32,
-                vy: n.vel_ne_m_s.y as f32,
-                vz: 0.0,
-                ax: f32::NAN,
-                ay: f32::NAN,
-                az: f32::NAN,
-                covariance: n
-                    .uncertainty
-                    .as_ref()
-                    .map_or_else(unknown, local_position_covariance),
-                estimator_type: estimator_type(n.estimator),
-            },
-        )],
-        Stream::Current => {
-            let mut flags = SansCurrentFlags::empty();
-            let (sigma_n, sigma_e, converged, quality) = match &n.uncertainty {
-                // The Kalman filter's 1σ: converged at 0.05 m/s, the quality the share of that
-                // figure in the larger σ (100 exactly when converged).
-                Some(u) => {
-                    let sn = u.current_ne[(0, 0)].max(0.0).sqrt();
-                    let se = u.current_ne[(1, 1)].max(0.0).sqrt();
-                    let worst = sn.max(se);
-                    let q = if worst > 0.0 {
-                        (100.0 * (CURRENT_CONVERGED_SD_M_S / worst).min(1.0)).round() as u8
-                    } else {
-                        100
-                    };
-                    (sn as f32, se as f32, worst <= CURRENT_CONVERGED_SD_M_S, q)
-                }
-                // No covariance: two minutes of 1 Hz fixes, several time constants at the
-                // default K4; the σ unknown.
-                None => {
-                    let fixes = n.gps_fixes_used;
-                    (
-                        f32::NAN,
-                        f32::NAN,
-                        fixes >= 120,
-                        (fixes.min(120) * 100 / 120) as u8,
-                    )
-                }
-            };
-            if converged {
-                flags |= SansCurrentFlags::SANS_CURRENT_CONVERGED;
-            }
-            if !n.live[Sensor::Gps as usize] {
-                flags |= SansCurrentFlags::SANS_CURRENT_HELD;
-            }
-            vec![MavMessage::SANS_CURRENT(SANS_CURRENT_DATA {
-                time_boot_ms: t,
-                current_n: n.current_ne_m_s.x as f32,
-                current_e: n.current_ne_m_s.y as f32,
-                current_n_sigma: sigma_n,
-                current_e_sigma: sigma_e,
-                quality,
-                flags,
-            })]
+        // No covariance: two minutes of 1 Hz fixes, several time constants at the
+        // default K4; the σ unknown.
+        None => {
+            let fixes = n.gps_fixes_used;
+            (
+                f32::NAN,
+                f32::NAN,
+                fixes >= 120,
+                (fixes.min(120) * 100 / 120) as u8,
+            )
         }
-        Stream::CurrentNamed => vec![
-            named("CUR_N", n.current_ne_m_s.x, t),
-            named("CUR_E", n.current_ne_m_s.y, t),
-        ],
-        Stream::FilterStatus => {
-            let mut live = SansSensorFlags::empty();
-            for (s, f) in [
-                (Sensor::Imu, SansSensorFlags::SANS_SENSOR_IMU),
-                (Sensor::Compass, SansSensorFlags::SANS_SENSOR_COMPASS),
-                (Sensor::WaterSpeed, SansSensorFlags::SANS_SENSOR_WATER_SPEED),
-                (Sensor::Depth, SansSensorFlags::SANS_SENSOR_DEPTH),
-                (Sensor::Gps, SansSensorFlags::SANS_SENSOR_GPS),
-            ] {
-                if n.live[s as usize] {
-                    live |= f;
-                }
-            }
-            let rej = |s: Sensor| n.counters.of(s).rejected.min(u32::MAX as u64) as u32;
-            vec![MavMessage::SANS_FILTER_STATUS(SANS_FILTER_STATUS_DATA {
-                time_boot_ms: t,
-                gyro_bias_x: n.gyro_bias_rad_s.x as f32,
-                gyro_bias_y: n.gyro_bias_rad_s.y as f32,
-                gyro_bias_z: n.gyro_bias_rad_s.z as f32,
-                compass_innovation: n.compass_innovation_rad as f32,
-                water_speed_innovation: n.water_speed_innovation_m_s as f32,
-                gps_innovation_n: n.gps_innovation_ne_m.x as f32,
-                gps_innovation_e: n.gps_innovation_ne_m.y as f32,
-                time_since_gps: n.last_gps_t_s.map_or(f32::NAN, |g| (n.t_s - g) as f32),
-                rejected_imu: rej(Sensor::Imu),
-                rejected_compass: rej(Sensor::Compass),
-                rejected_water_speed: rej(Sensor::WaterSpeed),
-                rejected_depth: rej(Sensor::Depth),
-                rejected_gps: rej(Sensor::Gps),
-                sensors_live: live,
-                estimator: n.estimator as u8,
-                aligned: u8::from(n.aligned),
-            })]
-        }
-        Stream::EstimatorStatus => {
-            let mut flags = EstimatorStatusFlags::empty();
-            if n.aligned {
-                flags |= EstimatorStatusFlags::ESTIMATOR_ATTITUDE
-                    | EstimatorStatusFlags::ESTIMATOR_VELOCITY_HORIZ
-                    | EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_REL
-                    | EstimatorStatusFlags::ESTIMATOR_POS_VERT_ABS;
-                if n.origin.is_some() {
-                    flags |= EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_ABS;
-                }
-            }
-            // The Kalman filter's test ratios; the complementary filter tests nothing and sends
-            // 0 (the message has no "unknown", and a NaN would stick in QGroundControl's
-            // running maximum).
-            let ratios = n.uncertainty.as_ref().map_or([0.0; 4], |u| {
-                [
-                    test_ratio(u.gps_ratio),
-                    test_ratio(u.depth_ratio),
-                    test_ratio(u.heading_ratio),
-                    test_ratio(u.speed_ratio),
-                ]
-            });
-            let [gps, depth, heading, speed] = ratios;
-            // A glitch: the last fix failed the gate and fixes are still arriving (a dive
-            // after a rejected fix is not a glitch that lasts the dive).
-            if gps > 1.0 && c.last_gps.is_some_and(|(_, age)| age <= GPS_ARRIVING_S) {
-                flags |= EstimatorStatusFlags::ESTIMATOR_GPS_GLITCH;
-            }
-            vec![MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
-                time_usec: t as u64 * 1000,
-                // The water speed is the only velocity measured (the speed through the water,
-                // the sideways one taken as zero), so it is both the velocity test and the
-                // "true airspeed" one: an AUV's airspeed is its water speed.
-                vel_ratio: speed,
-                pos_horiz_ratio: gps,
-                pos_vert_ratio: depth,
-                mag_ratio: heading,
-                hagl_ratio: 0.0,
-                tas_ratio: speed,
-                // The filter's 1σ, or the complementary filter's heuristic (2 m at a fix, 3 cm
-                // more per second without one): NaN before the first fix, when there is no
-                // horizontal position to be accurate about. QGroundControl shows a NaN as
-                // "--.--" (Fact::_variantToString) and computes nothing from it.
-                pos_horiz_accuracy: n.horizontal_sd_m() as f32,
-                pos_vert_accuracy: n
-                    .uncertainty
-                    .as_ref()
-                    .map_or(0.1, |u| u.vertical_sd_m() as f32),
-                flags,
-            })]
-        }
-        Stream::SysStatus => {
-            let s = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
-            let bits = [
-                (Sensor::Imu, s),
-                (
-                    Sensor::Compass,
-                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG,
-                ),
-                // No bit for a water-speed sensor: the nearest is the airspeed sensor's.
-                (
-                    Sensor::WaterSpeed,
-                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE,
-                ),
-                (
-                    Sensor::Depth,
-                    MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
-                ),
-                (Sensor::Gps, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS),
-            ];
-            let mut present = MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
-            let mut health = MavSysStatusSensor::empty();
-            for (sensor, bit) in bits {
-                present |= bit;
-                if n.live[sensor as usize] {
-                    health |= bit;
-                }
-            }
-            if n.aligned {
-                health |= MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
-            }
-            // No fence here, and none breached: MAVProxy announces "fence breach" for any
-            // SYS_STATUS whose fence health bit is clear, present or not (as ArduPilot sets it).
-            health |= MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
-            vec![MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                onboard_control_sensors_present: present,
-                onboard_control_sensors_enabled: present,
-                onboard_control_sensors_health: health,
-                voltage_battery: u16::MAX,
-                current_battery: -1,
-                battery_remaining: -1,
-                errors_count1: n.counters.total_rejected().min(u16::MAX as u64) as u16,
-                // MAVLink's "dropped packets on all links": frames we could not use.
-                errors_comm: c.received_dropped.min(u16::MAX as u64) as u16,
-                ..Default::default()
-            })]
-        }
-        Stream::GpsRaw => {
-            let Some((fix, _age)) = c.last_gps else {
-                return Vec::new();
-            };
-            let fix_type = gps_fix_type(fix.fix);
-            vec![MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                time_usec: fix.utc_unix_s.map_or(0, |u| (u * 1e6) as u64),
-                lat: (fix.lat_deg * 1e7).round() as i32,
-                lon: (fix.lon_deg * 1e7).round() as i32,
-                alt: (fix.alt_m * 1000.0).round() as i32,
-                eph: fix
-                    .hdop
-                    .map_or(u16::MAX, |h| (h * 100.0).round().clamp(0.0, 65534.0) as u16),
-                epv: u16::MAX,
-                vel: fix
-                    .sog_m_s
-                    .map_or(u16::MAX, |v| (v * 100.0).round().clamp(0.0, 65534.0) as u16),
-                cog: fix.cog_rad.map_or(u16::MAX, |c| {
-                    ((wrap_2pi(c).to_degrees() * 100.0).round() as u16) % 36000
-                }),
-                fix_type,
-                satellites_visible: fix.satellites.unwrap_or(u8::MAX),
-                ..Default::default()
-            })]
+    };
+    if converged {
+        flags |= SansCurrentFlags::SANS_CURRENT_CONVERGED;
+    }
+    if !n.live[Sensor::Gps as usize] {
+        flags |= SansCurrentFlags::SANS_CURRENT_HELD;
+    }
+    vec![MavMessage::SANS_CURRENT(SANS_CURRENT_DATA {
+        time_boot_ms: t,
+        current_n: n.current_ne_m_s.x as f32,
+        current_e: n.current_ne_m_s.y as f32,
+        current_n_sigma: sigma_n,
+        current_e_sigma: sigma_e,
+        quality,
+        flags,
+    })]
+}
+
+/// The current as two NAMED_VALUE_FLOATs (CUR_N, CUR_E) for ground stations without the dialect.
+fn current_named(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    vec![
+        named("CUR_N", n.current_ne_m_s.x, t),
+        named("CUR_E", n.current_ne_m_s.y, t),
+    ]
+}
+
+/// SANS_FILTER_STATUS: biases, innovations, rejections and live sensors.
+fn filter_status(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let mut live = SansSensorFlags::empty();
+    for (s, f) in [
+        (Sensor::Imu, SansSensorFlags::SANS_SENSOR_IMU),
+        (Sensor::Compass, SansSensorFlags::SANS_SENSOR_COMPASS),
+        (Sensor::WaterSpeed, SansSensorFlags::SANS_SENSOR_WATER_SPEED),
+        (Sensor::Depth, SansSensorFlags::SANS_SENSOR_DEPTH),
+        (Sensor::Gps, SansSensorFlags::SANS_SENSOR_GPS),
+    ] {
+        if n.live[s as usize] {
+            live |= f;
         }
     }
+    let rej = |s: Sensor| n.counters.of(s).rejected.min(u32::MAX as u64) as u32;
+    vec![MavMessage::SANS_FILTER_STATUS(SANS_FILTER_STATUS_DATA {
+        time_boot_ms: t,
+        gyro_bias_x: n.gyro_bias_rad_s.x as f32,
+        gyro_bias_y: n.gyro_bias_rad_s.y as f32,
+        gyro_bias_z: n.gyro_bias_rad_s.z as f32,
+        compass_innovation: n.compass_innovation_rad as f32,
+        water_speed_innovation: n.water_speed_innovation_m_s as f32,
+        gps_innovation_n: n.gps_innovation_ne_m.x as f32,
+        gps_innovation_e: n.gps_innovation_ne_m.y as f32,
+        time_since_gps: n.last_gps_t_s.map_or(f32::NAN, |g| (n.t_s - g) as f32),
+        rejected_imu: rej(Sensor::Imu),
+        rejected_compass: rej(Sensor::Compass),
+        rejected_water_speed: rej(Sensor::WaterSpeed),
+        rejected_depth: rej(Sensor::Depth),
+        rejected_gps: rej(Sensor::Gps),
+        sensors_live: live,
+        estimator: n.estimator as u8,
+        aligned: u8::from(n.aligned),
+    })]
+}
+
+/// ESTIMATOR_STATUS: solution flags, test ratios and accuracies.
+fn estimator_status(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let t = c.time_boot_ms;
+    let mut flags = EstimatorStatusFlags::empty();
+    if n.aligned {
+        flags |= EstimatorStatusFlags::ESTIMATOR_ATTITUDE
+            | EstimatorStatusFlags::ESTIMATOR_VELOCITY_HORIZ
+            | EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_REL
+            | EstimatorStatusFlags::ESTIMATOR_POS_VERT_ABS;
+        if n.origin.is_some() {
+            flags |= EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_ABS;
+        }
+    }
+    // The Kalman filter's test ratios; the complementary filter tests nothing and sends
+    // 0 (the message has no "unknown", and a NaN would stick in QGroundControl's
+    // running maximum).
+    let ratios = n.uncertainty.as_ref().map_or([0.0; 4], |u| {
+        [
+            test_ratio(u.gps_ratio),
+            test_ratio(u.depth_ratio),
+            test_ratio(u.heading_ratio),
+            test_ratio(u.speed_ratio),
+        ]
+    });
+    let [gps, depth, heading, speed] = ratios;
+    // A glitch: the last fix failed the gate and fixes are still arriving (a dive
+    // after a rejected fix is not a glitch that lasts the dive).
+    if gps > 1.0 && c.last_gps.is_some_and(|(_, age)| age <= GPS_ARRIVING_S) {
+        flags |= EstimatorStatusFlags::ESTIMATOR_GPS_GLITCH;
+    }
+    vec![MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
+        time_usec: t as u64 * 1000,
+        // The water speed is the only velocity measured (the speed through the water,
+        // the sideways one taken as zero), so it is both the velocity test and the
+        // "true airspeed" one: an AUV's airspeed is its water speed.
+        vel_ratio: speed,
+        pos_horiz_ratio: gps,
+        pos_vert_ratio: depth,
+        mag_ratio: heading,
+        hagl_ratio: 0.0,
+        tas_ratio: speed,
+        // The filter's 1σ, or the complementary filter's heuristic (2 m at a fix, 3 cm
+        // more per second without one): NaN before the first fix, when there is no
+        // horizontal position to be accurate about. QGroundControl shows a NaN as
+        // "--.--" (Fact::_variantToString) and computes nothing from it.
+        pos_horiz_accuracy: n.horizontal_sd_m() as f32,
+        pos_vert_accuracy: n
+            .uncertainty
+            .as_ref()
+            .map_or(0.1, |u| u.vertical_sd_m() as f32),
+        flags,
+    })]
+}
+
+/// SYS_STATUS: sensors present and healthy, error counts.
+fn sys_status(c: &Context) -> Vec<MavMessage> {
+    let n = c.nav;
+    let s = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+    let bits = [
+        (Sensor::Imu, s),
+        (
+            Sensor::Compass,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG,
+        ),
+        // No bit for a water-speed sensor: the nearest is the airspeed sensor's.
+        (
+            Sensor::WaterSpeed,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE,
+        ),
+        (
+            Sensor::Depth,
+            MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+        ),
+        (Sensor::Gps, MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS),
+    ];
+    let mut present = MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
+    let mut health = MavSysStatusSensor::empty();
+    for (sensor, bit) in bits {
+        present |= bit;
+        if n.live[sensor as usize] {
+            health |= bit;
+        }
+    }
+    if n.aligned {
+        health |= MavSysStatusSensor::MAV_SYS_STATUS_AHRS;
+    }
+    // No fence here, and none breached: MAVProxy announces "fence breach" for any
+    // SYS_STATUS whose fence health bit is clear, present or not (as ArduPilot sets it).
+    health |= MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
+    vec![MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+        onboard_control_sensors_present: present,
+        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_health: health,
+        voltage_battery: u16::MAX,
+        current_battery: -1,
+        battery_remaining: -1,
+        errors_count1: n.counters.total_rejected().min(u16::MAX as u64) as u16,
+        // MAVLink's "dropped packets on all links": frames we could not use.
+        errors_comm: c.received_dropped.min(u16::MAX as u64) as u16,
+        ..Default::default()
+    })]
+}
+
+/// GPS_RAW_INT: the last fix as received (none before one).
+fn gps_raw(c: &Context) -> Vec<MavMessage> {
+    let Some((fix, _age)) = c.last_gps else {
+        return Vec::new();
+    };
+    let fix_type = gps_fix_type(fix.fix);
+    vec![MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+        time_usec: fix.utc_unix_s.map_or(0, |u| (u * 1e6) as u64),
+        lat: (fix.lat_deg * 1e7).round() as i32,
+        lon: (fix.lon_deg * 1e7).round() as i32,
+        alt: (fix.alt_m * 1000.0).round() as i32,
+        eph: fix
+            .hdop
+            .map_or(u16::MAX, |h| (h * 100.0).round().clamp(0.0, 65534.0) as u16),
+        epv: u16::MAX,
+        vel: fix
+            .sog_m_s
+            .map_or(u16::MAX, |v| (v * 100.0).round().clamp(0.0, 65534.0) as u16),
+        cog: fix.cog_rad.map_or(u16::MAX, |c| {
+            ((wrap_2pi(c).to_degrees() * 100.0).round() as u16) % 36000
+        }),
+        fix_type,
+        satellites_visible: fix.satellites.unwrap_or(u8::MAX),
+        ..Default::default()
+    })]
 }
 
 #[cfg(test)]
