@@ -390,100 +390,127 @@ impl Component {
 
     // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are superseded upstream, but ground
     // stations still send them.
-    #[allow(deprecated, clippy::too_many_arguments)]
+    #[allow(deprecated)]
     fn command(
         &mut self,
         command: u16,
         p: [f32; 7],
-        h: &MavHeader,
-        link: usize,
-        time_boot_ms: u32,
-        nav: &NavState,
+        asked: &Asked,
         out: &mut Vec<(Dest, MavMessage)>,
         effects: &mut Vec<Effect>,
     ) {
-        let reply = Dest::Link(link);
-        let mut result = MavResult::MAV_RESULT_ACCEPTED;
-        let mut after = Vec::new();
+        let reply = Dest::Link(asked.link);
+        let unsupported = Err(MavResult::MAV_RESULT_UNSUPPORTED);
         // An id the dialect lacks is answered like a known one we do not implement.
-        match crate::mavlink::dialect::mav_cmd(command) {
-            Some(MavCmd::MAV_CMD_REQUEST_MESSAGE) => match p[0] as u32 {
-                148 => after.push(self.autopilot_version()),
-                396 => after.push(self.component_information_basic(time_boot_ms)),
-                0 => after.push(self.heartbeat(nav)),
-                id => match Stream::from_message_id(id) {
-                    Some(stream) => {
-                        let ctx = self.context(time_boot_ms, nav);
-                        after.extend(telemetry::messages(stream, &ctx));
-                    }
-                    None => result = MavResult::MAV_RESULT_UNSUPPORTED,
-                },
-            },
+        let answer = match crate::mavlink::dialect::mav_cmd(command) {
+            Some(MavCmd::MAV_CMD_REQUEST_MESSAGE) => self.request_message(p[0] as u32, asked),
             Some(MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) => {
-                after.push(self.autopilot_version())
+                Ok(vec![self.autopilot_version()])
             }
-            Some(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL) => {
-                let id = p[0] as u32;
-                let us = p[1];
-                let known = self.schedules.iter().any(|s| s.stream.message_id() == id);
-                if known && us.is_finite() {
-                    for s in self
-                        .schedules
-                        .iter_mut()
-                        .filter(|s| s.stream.message_id() == id)
-                    {
-                        s.override_us = if us == 0.0 { None } else { Some(us as i64) };
-                        s.next_us = 0;
-                    }
-                } else {
-                    result = MavResult::MAV_RESULT_DENIED;
-                }
-            }
+            Some(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL) => self
+                .set_message_interval(p[0] as u32, p[1])
+                .map(|()| Vec::new()),
             Some(MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL) => {
-                let id = p[0] as u32;
-                let interval_us = match Stream::from_message_id(id) {
-                    Some(s) => self.interval_us(s).map_or(-1, |us| us as i32),
-                    None if id == 0 => 1_000_000,
-                    None => 0,
-                };
-                after.push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
-                    interval_us,
-                    message_id: id as u16,
-                }));
+                Ok(vec![self.message_interval(p[0] as u32)])
             }
-            Some(MavCmd::MAV_CMD_PREFLIGHT_STORAGE) => match p[0] as i32 {
-                0 => effects.push(Effect::LoadParams),
-                1 => effects.push(Effect::SaveParams),
-                2 => {
-                    effects.push(Effect::ResetParams);
-                    self.say(
-                        MavSeverity::MAV_SEVERITY_NOTICE,
-                        "parameters reset: saved values cleared",
-                    );
-                }
-                _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
-            },
+            Some(MavCmd::MAV_CMD_PREFLIGHT_STORAGE) => self
+                .preflight_storage(p[0] as i32, effects)
+                .map(|()| Vec::new()),
             Some(MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN) => match p[0] as i32 {
-                0 => {}
-                1 => effects.push(Effect::RestartFilter),
-                _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
+                0 => Ok(Vec::new()),
+                1 => {
+                    effects.push(Effect::RestartFilter);
+                    Ok(Vec::new())
+                }
+                _ => unsupported,
             },
             Some(MavCmd::MAV_CMD_PREFLIGHT_CALIBRATION) => {
                 if p[0] == 1.0 && p[1..6].iter().all(|v| *v == 0.0) {
                     effects.push(Effect::CalibrateGyros);
+                    Ok(Vec::new())
                 } else {
-                    result = MavResult::MAV_RESULT_UNSUPPORTED;
+                    unsupported
                 }
             }
-            _ => result = MavResult::MAV_RESULT_UNSUPPORTED,
-        }
-        out.push((reply, self.ack(command, result, h)));
+            _ => unsupported,
+        };
+        let (result, after) = match answer {
+            Ok(after) => (MavResult::MAV_RESULT_ACCEPTED, after),
+            Err(refused) => (refused, Vec::new()),
+        };
         // The ack goes first, then what was asked for (the microservice's order).
-        if result == MavResult::MAV_RESULT_ACCEPTED {
-            for m in after {
-                out.push((reply, m));
-            }
+        out.push((reply, self.ack(command, result, asked.header)));
+        out.extend(after.into_iter().map(|m| (reply, m)));
+    }
+
+    /// MAV_CMD_REQUEST_MESSAGE: the message with id `id` now, or UNSUPPORTED for one we do not
+    /// send.
+    fn request_message(&self, id: u32, asked: &Asked) -> Result<Vec<MavMessage>, MavResult> {
+        match id {
+            148 => Ok(vec![self.autopilot_version()]),
+            396 => Ok(vec![self.component_information_basic(asked.time_boot_ms)]),
+            0 => Ok(vec![self.heartbeat(asked.nav)]),
+            id => match Stream::from_message_id(id) {
+                Some(stream) => {
+                    let ctx = self.context(asked.time_boot_ms, asked.nav);
+                    Ok(telemetry::messages(stream, &ctx))
+                }
+                None => Err(MavResult::MAV_RESULT_UNSUPPORTED),
+            },
         }
+    }
+
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: stream message `id` every `us` microseconds (0: back to
+    /// the parameter's rate; negative: stop), DENIED for a message we do not stream.
+    fn set_message_interval(&mut self, id: u32, us: f32) -> Result<(), MavResult> {
+        let known = self.schedules.iter().any(|s| s.stream.message_id() == id);
+        if !(known && us.is_finite()) {
+            return Err(MavResult::MAV_RESULT_DENIED);
+        }
+        for s in self
+            .schedules
+            .iter_mut()
+            .filter(|s| s.stream.message_id() == id)
+        {
+            s.override_us = if us == 0.0 { None } else { Some(us as i64) };
+            s.next_us = 0;
+        }
+        Ok(())
+    }
+
+    /// MESSAGE_INTERVAL for message `id`: its period in µs, -1 when stopped, 0 when we do not
+    /// send it (the heartbeat's 1 s for id 0).
+    fn message_interval(&self, id: u32) -> MavMessage {
+        let interval_us = match Stream::from_message_id(id) {
+            Some(s) => self.interval_us(s).map_or(-1, |us| us as i32),
+            None if id == 0 => 1_000_000,
+            None => 0,
+        };
+        MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+            interval_us,
+            message_id: id as u16,
+        })
+    }
+
+    /// MAV_CMD_PREFLIGHT_STORAGE's parameter action: 0 load, 1 save, 2 reset to defaults.
+    fn preflight_storage(
+        &mut self,
+        action: i32,
+        effects: &mut Vec<Effect>,
+    ) -> Result<(), MavResult> {
+        match action {
+            0 => effects.push(Effect::LoadParams),
+            1 => effects.push(Effect::SaveParams),
+            2 => {
+                effects.push(Effect::ResetParams);
+                self.say(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "parameters reset: saved values cleared",
+                );
+            }
+            _ => return Err(MavResult::MAV_RESULT_UNSUPPORTED),
+        }
+        Ok(())
     }
 
     /// An autopilot's heartbeat: join its system when it has been the only autopilot heard for
@@ -543,74 +570,32 @@ impl Component {
         let mut out = Vec::new();
         let mut effects = Vec::new();
         let reply = Dest::Link(link);
-        let time_boot_ms = (now_us / 1000) as u32;
+        let asked = Asked {
+            header: h,
+            link,
+            time_boot_ms: (now_us / 1000) as u32,
+            nav,
+        };
         self.heard_peer = true;
         if let MavMessage::HEARTBEAT(hb) = msg {
-            if self.is_our_autopilot(h) && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
-                self.autopilot_seen_us = Some(now_us);
-                if std::mem::take(&mut self.autopilot_lost) {
-                    // A link restored, or an autopilot back from a reboot: its origin and
-                    // clock may not be what they were.
-                    self.feed.restart_handshake();
-                    self.say(
-                        MavSeverity::MAV_SEVERITY_INFO,
-                        "autopilot back: reading its origin again",
-                    );
-                }
-            }
+            self.watch_our_autopilot(h, hb, now_us);
         }
         match msg {
-            // Latch the system id of the autopilot we sit beside, once it is the only one.
-            MavMessage::HEARTBEAT(hb)
-                if self.id.mode == Mode::Peripheral
-                    && !self.id.system_id_fixed
-                    && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
-                    && hb.mavtype != MavType::MAV_TYPE_GCS
-                    && h.component_id == 1
-                    && h.system_id <= 255 =>
-            {
+            MavMessage::HEARTBEAT(hb) if self.latches_system_id(h, hb) => {
                 self.heard_autopilot(h.system_id as u8, now_us);
             }
             MavMessage::PARAM_REQUEST_LIST(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
             {
-                self.param_queue.retain(|(_, d)| *d != reply);
-                for i in 0..registry().len() {
-                    self.param_queue.push_back((i as u16, reply));
-                }
+                self.queue_all_params(reply);
             }
             MavMessage::PARAM_REQUEST_READ(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
             {
-                let name = param_name(&r.param_id);
-                let i = if r.param_index >= 0 {
-                    Some(r.param_index as usize).filter(|i| *i < registry().len())
-                } else {
-                    index_of(&name)
-                };
-                match i {
-                    Some(i) => out.push((reply, self.param_value(i))),
-                    None => out.push((
-                        reply,
-                        self.param_error(
-                            &name,
-                            r.param_index,
-                            MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
-                            h,
-                        ),
-                    )),
-                }
+                out.push((reply, self.param_read(r, h)));
             }
             MavMessage::PARAM_SET(s) if for_us(&self.id, s.target_system, s.target_component) => {
-                let name = param_name(&s.param_id);
-                let (replies, changed) = self.param_set(&name, s.param_value, s.param_type, h);
-                // Every component on every link sees the new value (as autopilots broadcast it).
-                for m in replies {
-                    out.push((if changed { Dest::All } else { reply }, m));
-                }
-                if changed {
-                    effects.push(Effect::ParamsChanged);
-                }
+                self.param_set_message(s, reply, &asked, &mut out, &mut effects);
             }
             MavMessage::COMMAND_LONG(c)
                 if for_us(&self.id, c.target_system, c.target_component) =>
@@ -618,44 +603,16 @@ impl Component {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
                 ];
-                self.command(
-                    c.command,
-                    p,
-                    h,
-                    link,
-                    time_boot_ms,
-                    nav,
-                    &mut out,
-                    &mut effects,
-                );
+                self.command(c.command, p, &asked, &mut out, &mut effects);
             }
             MavMessage::COMMAND_INT(c) if for_us(&self.id, c.target_system, c.target_component) => {
                 let p = [
                     c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
                 ];
-                self.command(
-                    c.command,
-                    p,
-                    h,
-                    link,
-                    time_boot_ms,
-                    nav,
-                    &mut out,
-                    &mut effects,
-                );
+                self.command(c.command, p, &asked, &mut out, &mut effects);
             }
             MavMessage::TIMESYNC(t) if t.tc1 == 0 => {
-                // On the clock `time_usec` is sent in, so an autopilot that converts with this
-                // exchange converts those correctly.
-                out.push((
-                    reply,
-                    MavMessage::TIMESYNC(TIMESYNC_DATA {
-                        tc1: (self.feed.autopilot_time_us(now_us) * 1000) as i64,
-                        ts1: t.ts1,
-                        target_system: h.system_id as u8,
-                        target_component: h.component_id,
-                    }),
-                ));
+                out.push((reply, self.timesync_reply(t, h, now_us)));
             }
             MavMessage::GPS_GLOBAL_ORIGIN(_) | MavMessage::TIMESYNC(_)
                 if self.is_our_autopilot(h) =>
@@ -669,35 +626,102 @@ impl Component {
             MavMessage::MISSION_REQUEST_LIST(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
             {
-                // No missions here: an empty list completes a ground station's download at once.
-                out.push((
-                    reply,
-                    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-                        count: 0,
-                        target_system: h.system_id as u8,
-                        target_component: h.component_id,
-                        mission_type: r.mission_type,
-                        ..Default::default()
-                    }),
-                ));
+                out.push((reply, empty_mission(r.mission_type, h)));
             }
             MavMessage::MISSION_COUNT(r)
                 if for_us(&self.id, r.target_system, r.target_component) =>
             {
-                out.push((
-                    reply,
-                    MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-                        target_system: h.system_id as u8,
-                        target_component: h.component_id,
-                        mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                        mission_type: r.mission_type,
-                        ..Default::default()
-                    }),
-                ));
+                out.push((reply, mission_refused(r.mission_type, h)));
             }
             _ => {}
         }
         (out, effects)
+    }
+
+    /// A heartbeat from the autopilot we feed: note it alive, and after it was lost (a link
+    /// restored, or an autopilot back from a reboot) read its origin and clock again, as they
+    /// may not be what they were.
+    fn watch_our_autopilot(&mut self, h: &MavHeader, hb: &HEARTBEAT_DATA, now_us: u64) {
+        if self.is_our_autopilot(h) && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID {
+            self.autopilot_seen_us = Some(now_us);
+            if std::mem::take(&mut self.autopilot_lost) {
+                self.feed.restart_handshake();
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "autopilot back: reading its origin again",
+                );
+            }
+        }
+    }
+
+    /// Whether this heartbeat is an autopilot's whose system id we may latch: the system of the
+    /// autopilot we sit beside, once it is the only one.
+    fn latches_system_id(&self, h: &MavHeader, hb: &HEARTBEAT_DATA) -> bool {
+        self.id.mode == Mode::Peripheral
+            && !self.id.system_id_fixed
+            && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+            && hb.mavtype != MavType::MAV_TYPE_GCS
+            && h.component_id == 1
+            && h.system_id <= 255
+    }
+
+    /// PARAM_REQUEST_LIST: the whole list to `reply`, from the start (a download asked again
+    /// restarts).
+    fn queue_all_params(&mut self, reply: Dest) {
+        self.param_queue.retain(|(_, d)| *d != reply);
+        for i in 0..registry().len() {
+            self.param_queue.push_back((i as u16, reply));
+        }
+    }
+
+    /// PARAM_REQUEST_READ: the parameter by index (when not negative) or by name, or the
+    /// DOES_NOT_EXIST error.
+    fn param_read(&self, r: &PARAM_REQUEST_READ_DATA, h: &MavHeader) -> MavMessage {
+        let name = param_name(&r.param_id);
+        let i = if r.param_index >= 0 {
+            Some(r.param_index as usize).filter(|i| *i < registry().len())
+        } else {
+            index_of(&name)
+        };
+        match i {
+            Some(i) => self.param_value(i),
+            None => self.param_error(
+                &name,
+                r.param_index,
+                MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST,
+                h,
+            ),
+        }
+    }
+
+    /// PARAM_SET: the new value to every component on every link (as autopilots broadcast it),
+    /// or the refusal to the asker alone.
+    fn param_set_message(
+        &mut self,
+        s: &PARAM_SET_DATA,
+        reply: Dest,
+        asked: &Asked,
+        out: &mut Vec<(Dest, MavMessage)>,
+        effects: &mut Vec<Effect>,
+    ) {
+        let name = param_name(&s.param_id);
+        let (replies, changed) = self.param_set(&name, s.param_value, s.param_type, asked.header);
+        let dest = if changed { Dest::All } else { reply };
+        out.extend(replies.into_iter().map(|m| (dest, m)));
+        if changed {
+            effects.push(Effect::ParamsChanged);
+        }
+    }
+
+    /// The answer to a TIMESYNC request, on the clock `time_usec` is sent in, so an autopilot
+    /// that converts with this exchange converts those correctly.
+    fn timesync_reply(&self, t: &TIMESYNC_DATA, h: &MavHeader, now_us: u64) -> MavMessage {
+        MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: (self.feed.autopilot_time_us(now_us) * 1000) as i64,
+            ts1: t.ts1,
+            target_system: h.system_id as u8,
+            target_component: h.component_id,
+        })
     }
 
     /// What is due at `now_us`: heartbeat, telemetry, the next parameters of a download, event
@@ -709,6 +733,27 @@ impl Component {
             self.next_heartbeat_us = now_us + 1_000_000;
         }
         self.events(nav);
+        self.send_texts(&mut out);
+        let due = self.due_streams(now_us);
+        let ctx = self.context((now_us / 1000) as u32, nav);
+        for stream in due {
+            for m in telemetry::messages(stream, &ctx) {
+                out.push((Dest::All, m));
+            }
+        }
+        self.watch_autopilot_timeout(now_us);
+        if self.feeding() {
+            self.feed_tick(now_us, nav, &mut out);
+        } else {
+            self.feed_queue.clear();
+        }
+        self.send_params(now_us, &mut out);
+        out
+    }
+
+    /// The queued event texts as STATUSTEXTs, once a peer has been heard (before, no one
+    /// would read them).
+    fn send_texts(&mut self, out: &mut Vec<(Dest, MavMessage)>) {
         while self.heard_peer {
             let Some((severity, text)) = self.texts.pop_front() else {
                 break;
@@ -727,6 +772,10 @@ impl Component {
                 }),
             ));
         }
+    }
+
+    /// The streams due at `now_us`, each rescheduled one period on.
+    fn due_streams(&mut self, now_us: u64) -> Vec<Stream> {
         let mut due = Vec::new();
         for i in 0..self.schedules.len() {
             let stream = self.schedules[i].stream;
@@ -745,12 +794,11 @@ impl Component {
             };
             due.push(stream);
         }
-        let ctx = self.context((now_us / 1000) as u32, nav);
-        for stream in due {
-            for m in telemetry::messages(stream, &ctx) {
-                out.push((Dest::All, m));
-            }
-        }
+        due
+    }
+
+    /// The autopilot silent past the timeout: forget it, and as a peripheral say it is lost.
+    fn watch_autopilot_timeout(&mut self, now_us: u64) {
         if self
             .autopilot_seen_us
             .is_some_and(|t| now_us.saturating_sub(t) > AUTOPILOT_TIMEOUT_US)
@@ -761,24 +809,28 @@ impl Component {
                 self.say(MavSeverity::MAV_SEVERITY_WARNING, "autopilot lost");
             }
         }
-        if self.feeding() {
-            let cfg = FeedConfig::from_params(&self.params);
-            let mut texts = Vec::new();
-            let valid_us = self.state_valid_us.unwrap_or(now_us).min(now_us);
-            let sysid = self.id.system_id;
-            for m in self
-                .feed
-                .tick(&cfg, sysid, now_us, valid_us, nav, &mut texts)
-            {
-                out.push((Dest::All, m));
-            }
-            out.extend(self.feed_queue.drain(..).map(|m| (Dest::All, m)));
-            for (sev, t) in texts {
-                self.say(sev, t);
-            }
-        } else {
-            self.feed_queue.clear();
+    }
+
+    /// The autopilot feed's messages due at `now_us`, then those queued for it.
+    fn feed_tick(&mut self, now_us: u64, nav: &NavState, out: &mut Vec<(Dest, MavMessage)>) {
+        let cfg = FeedConfig::from_params(&self.params);
+        let mut texts = Vec::new();
+        let valid_us = self.state_valid_us.unwrap_or(now_us).min(now_us);
+        let sysid = self.id.system_id;
+        for m in self
+            .feed
+            .tick(&cfg, sysid, now_us, valid_us, nav, &mut texts)
+        {
+            out.push((Dest::All, m));
         }
+        out.extend(self.feed_queue.drain(..).map(|m| (Dest::All, m)));
+        for (sev, t) in texts {
+            self.say(sev, t);
+        }
+    }
+
+    /// The next parameters of a download, one per period (catching up at most one period).
+    fn send_params(&mut self, now_us: u64, out: &mut Vec<(Dest, MavMessage)>) {
         while now_us >= self.next_param_us {
             let Some((i, dest)) = self.param_queue.pop_front() else {
                 break;
@@ -789,7 +841,6 @@ impl Component {
                 .max(now_us.saturating_sub(PARAM_STREAM_PERIOD_US))
                 + PARAM_STREAM_PERIOD_US;
         }
-        out
     }
 
     /// Event texts for sensors lost and regained.
@@ -822,6 +873,36 @@ impl Component {
         }
         self.last_live = Some(live);
     }
+}
+
+/// Who asked, and when: what a command's answer depends on besides its parameters.
+struct Asked<'a> {
+    header: &'a MavHeader,
+    link: usize,
+    time_boot_ms: u32,
+    nav: &'a NavState,
+}
+
+/// No missions here: an empty MISSION_COUNT completes a ground station's download at once.
+fn empty_mission(mission_type: MavMissionType, h: &MavHeader) -> MavMessage {
+    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 0,
+        target_system: h.system_id as u8,
+        target_component: h.component_id,
+        mission_type,
+        ..Default::default()
+    })
+}
+
+/// A mission upload refused: MISSION_ACK with UNSUPPORTED.
+fn mission_refused(mission_type: MavMissionType, h: &MavHeader) -> MavMessage {
+    MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: h.system_id as u8,
+        target_component: h.component_id,
+        mavtype: MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        mission_type,
+        ..Default::default()
+    })
 }
 
 #[cfg(test)]
