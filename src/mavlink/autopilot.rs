@@ -299,46 +299,8 @@ impl Feed {
         }
         if now_us >= self.next_request_us {
             self.next_request_us = now_us + REQUEST_PERIOD_US;
-            // Until settled, once a second; then every RESYNC_PERIOD_US, if it answers at all.
-            let resync = self.clock_offset_us.is_some() && now_us >= self.next_resync_us;
-            if !self.timesync_done() || resync {
-                if self.clock_offset_us.is_none() {
-                    self.timesync_requests += 1;
-                }
-                self.next_resync_us = now_us + RESYNC_PERIOD_US;
-                let ts1 = (now_us * 1000) as i64;
-                self.timesync_pending_ns = Some(ts1);
-                out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
-                    tc1: 0,
-                    ts1,
-                    target_system: sysid,
-                    target_component: 1,
-                }));
-            }
-            match self.origin {
-                Origin::Asking { requests } if requests >= ORIGIN_REQUESTS => {
-                    // No answer: the autopilot has no origin. Give it ours, once we have one.
-                    // One it had before it was lost comes first: its positions stay put.
-                    if let Some(o) = self.previous_origin.or(nav.origin) {
-                        out.push(set_origin(sysid, &o, self.stamp(now_us)));
-                        self.origin = Origin::Set { requests: 0 };
-                        texts.push((
-                            MavSeverity::MAV_SEVERITY_INFO,
-                            "autopilot has no EKF origin: setting ours".into(),
-                        ));
-                    }
-                }
-                Origin::Asking { requests } | Origin::Set { requests } => {
-                    out.push(request_origin(sysid));
-                    match &mut self.origin {
-                        Origin::Asking { requests: r } | Origin::Set { requests: r } => {
-                            *r = requests + 1
-                        }
-                        Origin::Known(_) => {}
-                    }
-                }
-                Origin::Known(_) => {}
-            }
+            out.extend(self.request_timesync(sysid, now_us));
+            out.extend(self.origin_handshake(sysid, now_us, nav, texts));
         }
         let Origin::Known(origin) = self.origin else {
             return out;
@@ -346,92 +308,155 @@ impl Feed {
         if !self.timesync_done() || !nav.aligned {
             return out;
         }
-        let Some(position) = nav.position else {
+        let Some(pose) = Pose::of(nav, &origin) else {
             return out;
         };
-        let frame = LocalFrame::new(origin);
-        let ned = frame.to_ned(&position);
-        // Depth below the surface as z: the autopilots take the vertical from their own
-        // pressure sensor (EK3_SRC1_POSZ = 1), and the surface is the frame's level.
-        let pos = Vector3::new(ned[0], ned[1], nav.depth_m);
-        let vel_ned = Vector3::new(nav.vel_ne_m_s.x, nav.vel_ne_m_s.y, 0.0);
-        let r = Rotation3::from_euler_angles(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
-        let vel_body = r.inverse() * vel_ned;
-        let quality = quality(nav);
-
         if cfg.odometry != Flavour::Off && cfg.odometry_hz > 0.0 && now_us >= self.next_odometry_us
         {
             self.next_odometry_us = next_due(self.next_odometry_us, now_us, cfg.odometry_hz);
-            let jumped = self.last_odometry.is_some_and(|(t_s, p)| {
-                let dt = (nav.t_s - t_s).max(0.0);
-                ((pos - p) - vel_ned * dt).xy().norm() > JUMP_M
-            });
-            // The Kalman filter says when it reset its position or heading to measurements it
-            // had rejected for too long; a heading reset moves no position. A count that goes
-            // down is a new filter (a restart), whose jump, if any, the test above sees.
-            let resets = nav.counters.resets;
-            let filter_reset = self.last_filter_resets.is_some_and(|r| resets > r);
-            self.last_filter_resets = Some(resets);
-            // One step for one reset, seen both ways or one.
-            if jumped || filter_reset {
-                self.reset_counter = self.reset_counter.wrapping_add(1);
-            }
-            self.last_odometry = Some((nav.t_s, pos));
-            let q = UnitQuaternion::from_rotation_matrix(&r);
-            let frame_id = match cfg.odometry {
-                Flavour::Px4 => MavFrame::MAV_FRAME_LOCAL_NED,
-                _ => MavFrame::MAV_FRAME_LOCAL_FRD,
-            };
-            out.push(MavMessage::ODOMETRY(ODOMETRY_DATA {
-                time_usec: self.stamp(valid_us),
-                frame_id,
-                child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                x: pos.x as f32,
-                y: pos.y as f32,
-                z: pos.z as f32,
-                q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-                vx: vel_body.x as f32,
-                vy: vel_body.y as f32,
-                vz: vel_body.z as f32,
-                rollspeed: nav.rates_rad_s.x as f32,
-                pitchspeed: nav.rates_rad_s.y as f32,
-                yawspeed: nav.rates_rad_s.z as f32,
-                pose_covariance: pose_covariance(nav),
-                velocity_covariance: velocity_covariance(nav, &r),
-                reset_counter: self.reset_counter,
-                estimator_type: odometry_estimator_type(cfg.odometry, nav.estimator),
-                quality,
-            }));
+            out.push(self.odometry(cfg.odometry, &pose, nav, valid_us));
         }
-
         if cfg.delta_hz > 0.0 && now_us >= self.next_delta_us {
             self.next_delta_us = next_due(self.next_delta_us, now_us, cfg.delta_hz);
-            let euler = Vector3::new(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
-            if let (Some(t_us), Some(e0)) = (self.last_delta_us, self.last_euler) {
-                let dt_us = valid_us.saturating_sub(t_us);
-                if dt_us > 0 {
-                    // The move from the velocity, as a DVL measures it: a GPS reset of the
-                    // position is not a movement of the vehicle.
-                    let d = vel_body * (dt_us as f64 * 1e-6);
-                    out.push(MavMessage::VISION_POSITION_DELTA(
-                        VISION_POSITION_DELTA_DATA {
-                            time_usec: self.stamp(valid_us),
-                            time_delta_usec: dt_us,
-                            angle_delta: [
-                                wrap_pi(euler.x - e0.x) as f32,
-                                (euler.y - e0.y) as f32,
-                                wrap_pi(euler.z - e0.z) as f32,
-                            ],
-                            position_delta: [d.x as f32, d.y as f32, d.z as f32],
-                            confidence: quality.max(0) as f32,
-                        },
-                    ));
-                }
-            }
-            self.last_delta_us = Some(valid_us);
-            self.last_euler = Some(euler);
+            out.extend(self.position_delta(&pose, nav, valid_us));
         }
         out
+    }
+
+    /// A TIMESYNC request, until the clock is settled once a second, then every
+    /// RESYNC_PERIOD_US (if the autopilot answers at all).
+    fn request_timesync(&mut self, sysid: u8, now_us: u64) -> Option<MavMessage> {
+        let resync = self.clock_offset_us.is_some() && now_us >= self.next_resync_us;
+        if self.timesync_done() && !resync {
+            return None;
+        }
+        if self.clock_offset_us.is_none() {
+            self.timesync_requests += 1;
+        }
+        self.next_resync_us = now_us + RESYNC_PERIOD_US;
+        let ts1 = (now_us * 1000) as i64;
+        self.timesync_pending_ns = Some(ts1);
+        Some(MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1,
+            target_system: sysid,
+            target_component: 1,
+        }))
+    }
+
+    /// The next step of learning the autopilot's origin: ask for it, or after
+    /// ORIGIN_REQUESTS unanswered requests give it ours.
+    fn origin_handshake(
+        &mut self,
+        sysid: u8,
+        now_us: u64,
+        nav: &NavState,
+        texts: &mut Texts,
+    ) -> Option<MavMessage> {
+        match self.origin {
+            Origin::Asking { requests } if requests >= ORIGIN_REQUESTS => {
+                // No answer: the autopilot has no origin. Give it ours, once we have one.
+                // One it had before it was lost comes first: its positions stay put.
+                let o = self.previous_origin.or(nav.origin)?;
+                let set = set_origin(sysid, &o, self.stamp(now_us));
+                self.origin = Origin::Set { requests: 0 };
+                texts.push((
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "autopilot has no EKF origin: setting ours".into(),
+                ));
+                Some(set)
+            }
+            Origin::Asking { requests } | Origin::Set { requests } => {
+                match &mut self.origin {
+                    Origin::Asking { requests: r } | Origin::Set { requests: r } => {
+                        *r = requests + 1
+                    }
+                    Origin::Known(_) => {}
+                }
+                Some(request_origin(sysid))
+            }
+            Origin::Known(_) => None,
+        }
+    }
+
+    /// ODOMETRY of `pose`, stepping the reset counter on a jump of the position or a reset
+    /// the filter reports.
+    fn odometry(
+        &mut self,
+        flavour: Flavour,
+        pose: &Pose,
+        nav: &NavState,
+        valid_us: u64,
+    ) -> MavMessage {
+        let jumped = self.last_odometry.is_some_and(|(t_s, p)| {
+            let dt = (nav.t_s - t_s).max(0.0);
+            ((pose.pos - p) - pose.vel_ned * dt).xy().norm() > JUMP_M
+        });
+        // The Kalman filter says when it reset its position or heading to measurements it
+        // had rejected for too long; a heading reset moves no position. A count that goes
+        // down is a new filter (a restart), whose jump, if any, the test above sees.
+        let resets = nav.counters.resets;
+        let filter_reset = self.last_filter_resets.is_some_and(|r| resets > r);
+        self.last_filter_resets = Some(resets);
+        // One step for one reset, seen both ways or one.
+        if jumped || filter_reset {
+            self.reset_counter = self.reset_counter.wrapping_add(1);
+        }
+        self.last_odometry = Some((nav.t_s, pose.pos));
+        let q = UnitQuaternion::from_rotation_matrix(&pose.r);
+        let frame_id = match flavour {
+            Flavour::Px4 => MavFrame::MAV_FRAME_LOCAL_NED,
+            _ => MavFrame::MAV_FRAME_LOCAL_FRD,
+        };
+        MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: self.stamp(valid_us),
+            frame_id,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            x: pose.pos.x as f32,
+            y: pose.pos.y as f32,
+            z: pose.pos.z as f32,
+            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            vx: pose.vel_body.x as f32,
+            vy: pose.vel_body.y as f32,
+            vz: pose.vel_body.z as f32,
+            rollspeed: nav.rates_rad_s.x as f32,
+            pitchspeed: nav.rates_rad_s.y as f32,
+            yawspeed: nav.rates_rad_s.z as f32,
+            pose_covariance: pose_covariance(nav),
+            velocity_covariance: velocity_covariance(nav, &pose.r),
+            reset_counter: self.reset_counter,
+            estimator_type: odometry_estimator_type(flavour, nav.estimator),
+            quality: pose.quality,
+        })
+    }
+
+    /// VISION_POSITION_DELTA since the last one (none for the first, or no time passed).
+    fn position_delta(&mut self, pose: &Pose, nav: &NavState, valid_us: u64) -> Option<MavMessage> {
+        let euler = Vector3::new(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
+        let last = self.last_delta_us.zip(self.last_euler);
+        self.last_delta_us = Some(valid_us);
+        self.last_euler = Some(euler);
+        let (t_us, e0) = last?;
+        let dt_us = valid_us.saturating_sub(t_us);
+        if dt_us == 0 {
+            return None;
+        }
+        // The move from the velocity, as a DVL measures it: a GPS reset of the position is
+        // not a movement of the vehicle.
+        let d = pose.vel_body * (dt_us as f64 * 1e-6);
+        Some(MavMessage::VISION_POSITION_DELTA(
+            VISION_POSITION_DELTA_DATA {
+                time_usec: self.stamp(valid_us),
+                time_delta_usec: dt_us,
+                angle_delta: [
+                    wrap_pi(euler.x - e0.x) as f32,
+                    (euler.y - e0.y) as f32,
+                    wrap_pi(euler.z - e0.z) as f32,
+                ],
+                position_delta: [d.x as f32, d.y as f32, d.z as f32],
+                confidence: pose.quality.max(0) as f32,
+            },
+        ))
     }
 
     /// A raw fix as the GPS delivered it, received at `now_us`: GPS_INPUT, and after a dive
@@ -529,6 +554,39 @@ fn next_due(due_us: u64, now_us: u64, hz: f64) -> u64 {
         now_us + period
     } else {
         next
+    }
+}
+
+/// The state as the autopilot is sent it, in its origin's frame.
+struct Pose {
+    /// North, east from the autopilot's origin and depth below the surface, m: the autopilots
+    /// take the vertical from their own pressure sensor (EK3_SRC1_POSZ = 1), and the surface
+    /// is the frame's level.
+    pos: Vector3<f64>,
+    /// Velocity north, east, down (down taken as zero), m/s.
+    vel_ned: Vector3<f64>,
+    /// The same velocity in the body frame (forward, right, down), m/s.
+    vel_body: Vector3<f64>,
+    /// Body to NED.
+    r: Rotation3<f64>,
+    /// ODOMETRY's quality, 0..100 (-1: invalid).
+    quality: i8,
+}
+
+impl Pose {
+    /// The pose of `nav` from `origin`; `None` before the state has a position.
+    fn of(nav: &NavState, origin: &GeoPoint) -> Option<Pose> {
+        let position = nav.position?;
+        let ned = LocalFrame::new(*origin).to_ned(&position);
+        let vel_ned = Vector3::new(nav.vel_ne_m_s.x, nav.vel_ne_m_s.y, 0.0);
+        let r = Rotation3::from_euler_angles(nav.roll_rad, nav.pitch_rad, nav.yaw_rad);
+        Some(Pose {
+            pos: Vector3::new(ned[0], ned[1], nav.depth_m),
+            vel_ned,
+            vel_body: r.inverse() * vel_ned,
+            r,
+            quality: quality(nav),
+        })
     }
 }
 
