@@ -12,6 +12,7 @@ use crate::measurement::FixType;
 /// The format's name in errors.
 const NMEA: &str = "NMEA 0183";
 use chrono::{Datelike, NaiveDate, NaiveTime, Timelike};
+use nmea::sentences::{GgaData, GllData, GnsData, RmcData, VhwData, ZdaData};
 use nmea::{parse_nmea_sentence, parse_str, ParseResult, SentenceType};
 
 const KNOT_M_S: f64 = 1852.0 / 3600.0;
@@ -192,140 +193,22 @@ fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, DecodeErro
         _ => DecodeError::Field(static_name(id)),
     })?;
     Ok(match parsed {
-        ParseResult::RMC(r) => {
-            let utc = stamp(r.fix_time, r.fix_date);
-            match (r.status_of_fix, r.lat, r.lon) {
-                (nmea::sentences::rmc::RmcStatusOfFix::Invalid, _, _)
-                | (_, None, _)
-                | (_, _, None) => Reading::NoFix { utc },
-                (status, Some(lat), Some(lon)) => Reading::Fix {
-                    utc,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: None,
-                    fix: if status == nmea::sentences::rmc::RmcStatusOfFix::Differential {
-                        FixType::Dgps
-                    } else {
-                        FixType::Fix2d
-                    },
-                    hdop: None,
-                    satellites: None,
-                    cog_rad: deg(r.true_course),
-                    sog_m_s: knots(r.speed_over_ground),
-                    variation_rad: deg(r.magnetic_variation),
-                },
-            }
-        }
-        ParseResult::GGA(g) => {
-            let utc = stamp(g.fix_time, None);
-            let fix = match g.fix_type {
-                Some(nmea::sentences::FixType::Gps) => FixType::Fix3d,
-                Some(nmea::sentences::FixType::DGps) | Some(nmea::sentences::FixType::Pps) => {
-                    FixType::Dgps
-                }
-                Some(nmea::sentences::FixType::Rtk) => FixType::RtkFixed,
-                Some(nmea::sentences::FixType::FloatRtk) => FixType::RtkFloat,
-                _ => FixType::NoFix,
-            };
-            match (fix, g.latitude, g.longitude) {
-                (FixType::NoFix, _, _) | (_, None, _) | (_, _, None) => Reading::NoFix { utc },
-                (fix, Some(lat), Some(lon)) => Reading::Fix {
-                    utc,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: g.altitude.map(f64::from),
-                    fix,
-                    hdop: g.hdop.map(f64::from),
-                    satellites: g.fix_satellites.map(|n| n.min(255) as u8),
-                    cog_rad: None,
-                    sog_m_s: None,
-                    variation_rad: None,
-                },
-            }
-        }
-        ParseResult::GLL(g) => {
-            let utc = stamp(g.fix_time, None);
-            match (g.valid, g.latitude, g.longitude) {
-                (true, Some(lat), Some(lon)) => Reading::Fix {
-                    utc,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: None,
-                    fix: FixType::Fix2d,
-                    hdop: None,
-                    satellites: None,
-                    cog_rad: None,
-                    sog_m_s: None,
-                    variation_rad: None,
-                },
-                _ => Reading::NoFix { utc },
-            }
-        }
-        ParseResult::GNS(g) => {
-            let utc = stamp(g.fix_time, None);
-            match (g.lat, g.lon) {
-                (Some(lat), Some(lon)) => Reading::Fix {
-                    utc,
-                    lat_deg: lat,
-                    lon_deg: lon,
-                    alt_m: g.alt.map(f64::from),
-                    fix: FixType::Fix3d,
-                    hdop: g.hdop.map(f64::from),
-                    satellites: Some(g.nsattelites.min(255) as u8),
-                    cog_rad: None,
-                    sog_m_s: None,
-                    variation_rad: None,
-                },
-                _ => Reading::NoFix { utc },
-            }
-        }
+        ParseResult::RMC(r) => rmc(r),
+        ParseResult::GGA(g) => gga(g),
+        ParseResult::GLL(g) => gll(g),
+        ParseResult::GNS(g) => gns(g),
         ParseResult::VTG(v) => Reading::CourseOverGround {
             cog_rad: deg(v.true_course),
             sog_m_s: knots(v.speed_over_ground),
         },
-        ParseResult::ZDA(z) => {
-            let date = match (z.year, z.month, z.day) {
-                (Some(y), Some(m), Some(d)) => Some((y as i32, m as u32, d as u32)),
-                _ => None,
-            };
-            Reading::Time(UtcStamp {
-                time_of_day_s: stamp(z.utc_time, None).time_of_day_s,
-                date,
-            })
-        }
+        ParseResult::ZDA(z) => zda(z),
         ParseResult::HDT(h) => Reading::Heading {
             heading_rad: deg(h.heading).ok_or(DecodeError::Field("HDT"))?,
             north: North::True,
             deviation_rad: None,
             variation_rad: None,
         },
-        ParseResult::VHW(v) => {
-            let speed = v
-                .relative_speed_knots
-                .map(|k| k * KNOT_M_S)
-                .or(v.relative_speed_kmph.map(|k| k / 3.6));
-            match (speed, v.heading_magnetic, v.heading_true) {
-                (Some(speed_m_s), mag, true_) => Reading::WaterSpeed {
-                    speed_m_s,
-                    heading_mag_rad: mag.map(f64::to_radians),
-                    heading_true_rad: true_.map(f64::to_radians),
-                },
-                // A log wheel that is not turning yet still sends the heading.
-                (None, Some(mag), _) => Reading::Heading {
-                    heading_rad: mag.to_radians(),
-                    north: North::Magnetic,
-                    deviation_rad: None,
-                    variation_rad: None,
-                },
-                (None, None, Some(t)) => Reading::Heading {
-                    heading_rad: t.to_radians(),
-                    north: North::True,
-                    deviation_rad: None,
-                    variation_rad: None,
-                },
-                (None, None, None) => return Err(DecodeError::Field("VHW")),
-            }
-        }
+        ParseResult::VHW(v) => vhw(v)?,
         other => {
             return Err(DecodeError::Unused(
                 format!("{other:?}")
@@ -335,6 +218,141 @@ fn decode_with_crate(line: &str, id: SentenceType) -> Result<Reading, DecodeErro
             ));
         }
     })
+}
+
+/// The reading of an RMC: a fix, or none when its status says invalid or a coordinate is missing.
+fn rmc(r: RmcData) -> Reading {
+    let utc = stamp(r.fix_time, r.fix_date);
+    match (r.status_of_fix, r.lat, r.lon) {
+        (nmea::sentences::rmc::RmcStatusOfFix::Invalid, _, _) | (_, None, _) | (_, _, None) => {
+            Reading::NoFix { utc }
+        }
+        (status, Some(lat), Some(lon)) => Reading::Fix {
+            utc,
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: None,
+            fix: if status == nmea::sentences::rmc::RmcStatusOfFix::Differential {
+                FixType::Dgps
+            } else {
+                FixType::Fix2d
+            },
+            hdop: None,
+            satellites: None,
+            cog_rad: deg(r.true_course),
+            sog_m_s: knots(r.speed_over_ground),
+            variation_rad: deg(r.magnetic_variation),
+        },
+    }
+}
+
+/// The reading of a GGA: a fix of its quality, or none without one or a coordinate.
+fn gga(g: GgaData) -> Reading {
+    let utc = stamp(g.fix_time, None);
+    let fix = match g.fix_type {
+        Some(nmea::sentences::FixType::Gps) => FixType::Fix3d,
+        Some(nmea::sentences::FixType::DGps) | Some(nmea::sentences::FixType::Pps) => FixType::Dgps,
+        Some(nmea::sentences::FixType::Rtk) => FixType::RtkFixed,
+        Some(nmea::sentences::FixType::FloatRtk) => FixType::RtkFloat,
+        _ => FixType::NoFix,
+    };
+    match (fix, g.latitude, g.longitude) {
+        (FixType::NoFix, _, _) | (_, None, _) | (_, _, None) => Reading::NoFix { utc },
+        (fix, Some(lat), Some(lon)) => Reading::Fix {
+            utc,
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: g.altitude.map(f64::from),
+            fix,
+            hdop: g.hdop.map(f64::from),
+            satellites: g.fix_satellites.map(|n| n.min(255) as u8),
+            cog_rad: None,
+            sog_m_s: None,
+            variation_rad: None,
+        },
+    }
+}
+
+/// The reading of a GLL: a 2D fix when valid with both coordinates.
+fn gll(g: GllData) -> Reading {
+    let utc = stamp(g.fix_time, None);
+    match (g.valid, g.latitude, g.longitude) {
+        (true, Some(lat), Some(lon)) => Reading::Fix {
+            utc,
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: None,
+            fix: FixType::Fix2d,
+            hdop: None,
+            satellites: None,
+            cog_rad: None,
+            sog_m_s: None,
+            variation_rad: None,
+        },
+        _ => Reading::NoFix { utc },
+    }
+}
+
+/// The reading of a GNS: a 3D fix when both coordinates are there.
+fn gns(g: GnsData) -> Reading {
+    let utc = stamp(g.fix_time, None);
+    match (g.lat, g.lon) {
+        (Some(lat), Some(lon)) => Reading::Fix {
+            utc,
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: g.alt.map(f64::from),
+            fix: FixType::Fix3d,
+            hdop: g.hdop.map(f64::from),
+            satellites: Some(g.nsattelites.min(255) as u8),
+            cog_rad: None,
+            sog_m_s: None,
+            variation_rad: None,
+        },
+        _ => Reading::NoFix { utc },
+    }
+}
+
+/// The reading of a ZDA: the time of day, and the date when all three fields are there.
+fn zda(z: ZdaData) -> Reading {
+    let date = match (z.year, z.month, z.day) {
+        (Some(y), Some(m), Some(d)) => Some((y as i32, m as u32, d as u32)),
+        _ => None,
+    };
+    Reading::Time(UtcStamp {
+        time_of_day_s: stamp(z.utc_time, None).time_of_day_s,
+        date,
+    })
+}
+
+/// The reading of a VHW: the speed through the water, or without one the heading it carries.
+fn vhw(v: VhwData) -> Result<Reading, DecodeError> {
+    let speed = v
+        .relative_speed_knots
+        .map(|k| k * KNOT_M_S)
+        .or(v.relative_speed_kmph.map(|k| k / 3.6));
+    let reading = match (speed, v.heading_magnetic, v.heading_true) {
+        (Some(speed_m_s), mag, true_) => Reading::WaterSpeed {
+            speed_m_s,
+            heading_mag_rad: mag.map(f64::to_radians),
+            heading_true_rad: true_.map(f64::to_radians),
+        },
+        // A log wheel that is not turning yet still sends the heading.
+        (None, Some(mag), _) => Reading::Heading {
+            heading_rad: mag.to_radians(),
+            north: North::Magnetic,
+            deviation_rad: None,
+            variation_rad: None,
+        },
+        (None, None, Some(t)) => Reading::Heading {
+            heading_rad: t.to_radians(),
+            north: North::True,
+            deviation_rad: None,
+            variation_rad: None,
+        },
+        (None, None, None) => return Err(DecodeError::Field("VHW")),
+    };
+    Ok(reading)
 }
 
 fn static_name(id: SentenceType) -> &'static str {
