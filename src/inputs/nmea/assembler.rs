@@ -185,10 +185,6 @@ impl NmeaAssembler {
         reading: Reading,
         out: &mut Vec<Measurement>,
     ) -> Outcome {
-        let m = self.mounting;
-        let push = |out: &mut Vec<Measurement>, t_s: f64, sample: Sample| {
-            out.push(Measurement { t_s, sample })
-        };
         match reading {
             Reading::Fix {
                 utc,
@@ -202,31 +198,7 @@ impl NmeaAssembler {
                 sog_m_s,
                 variation_rad: _,
             } => {
-                self.note_date(&utc);
-                if !best_source(&mut self.fix_source, fix_priority(formatter), t_s) {
-                    return Outcome::Used;
-                }
-                if let Some(tod) = utc.time_of_day_s {
-                    let key = (self.date, tod);
-                    if self.last_fix_utc == Some(key) {
-                        if self.last_fix_formatter != formatter {
-                            // A better sentence of the fix already taken, seen for the first
-                            // time: the same fix, not a repeat.
-                            self.last_fix_formatter = formatter.to_string();
-                            return Outcome::Used;
-                        }
-                        self.repeats_in_row += 1;
-                        if self.repeats_in_row >= FROZEN_AFTER {
-                            self.frozen = true;
-                        }
-                        return Outcome::Repeated;
-                    }
-                    self.last_fix_utc = Some(key);
-                    self.last_fix_formatter = formatter.to_string();
-                }
-                self.repeats_in_row = 0;
-                self.frozen = false;
-                let vtg = self.vtg.filter(|(t, _, _)| t_s - t <= VTG_MAX_AGE_S);
+                // The course, speed and UTC seconds are completed in `take_fix`.
                 let fix = GpsFix {
                     lat_deg,
                     lon_deg,
@@ -234,15 +206,11 @@ impl NmeaAssembler {
                     fix,
                     hdop,
                     satellites,
-                    cog_rad: cog_rad.or(vtg.and_then(|v| v.1)),
-                    sog_m_s: sog_m_s.or(vtg.and_then(|v| v.2)),
-                    utc_unix_s: self
-                        .date
-                        .zip(utc.time_of_day_s)
-                        .and_then(|(d, tod)| unix_seconds(d, tod)),
+                    cog_rad,
+                    sog_m_s,
+                    utc_unix_s: None,
                 };
-                push(out, t_s - self.gps_latency_s, Sample::Gps(fix));
-                Outcome::Used
+                self.take_fix(t_s, formatter, &utc, fix, out)
             }
             Reading::NoFix { utc } => {
                 self.note_date(&utc);
@@ -263,24 +231,14 @@ impl NmeaAssembler {
                 deviation_rad,
                 variation_rad,
             } => {
-                if best_source(&mut self.heading_source, heading_priority(formatter), t_s) {
-                    let north = match (north, deviation_rad) {
-                        (North::True, _) => HeadingNorth::True,
-                        // HDG with its deviation filled in: corrected to magnetic here.
-                        (North::Magnetic, Some(_)) => HeadingNorth::Magnetic,
-                        (North::Magnetic, None) => HeadingNorth::Compass,
-                    };
-                    let sample = CompassSample {
-                        heading_rad: heading_rad
-                            + deviation_rad.unwrap_or(0.0)
-                            + m.heading_offset_rad,
-                        north,
-                        variation_rad,
-                        pitch_rad: None,
-                        roll_rad: None,
-                    };
-                    push(out, t_s, Sample::Compass(sample));
-                }
+                let sample = heading_sample(
+                    heading_rad,
+                    north,
+                    deviation_rad,
+                    variation_rad,
+                    self.mounting.heading_offset_rad,
+                );
+                self.take_heading(t_s, formatter, sample, out);
                 Outcome::Used
             }
             Reading::WaterSpeed {
@@ -288,37 +246,141 @@ impl NmeaAssembler {
                 heading_mag_rad,
                 heading_true_rad,
             } => {
-                push(
-                    out,
-                    t_s,
-                    Sample::WaterSpeed(WaterSpeedSample {
-                        speed_m_s: speed_m_s * m.speed_scale,
-                    }),
-                );
                 let heading = heading_mag_rad
                     .map(|h| (h, HeadingNorth::Compass))
                     .or(heading_true_rad.map(|h| (h, HeadingNorth::True)));
-                if let Some((h, north)) = heading {
-                    if best_source(&mut self.heading_source, heading_priority(formatter), t_s) {
-                        push(
-                            out,
-                            t_s,
-                            Sample::Compass(CompassSample {
-                                heading_rad: h + m.heading_offset_rad,
-                                north,
-                                variation_rad: None,
-                                pitch_rad: None,
-                                roll_rad: None,
-                            }),
-                        );
-                    }
-                }
+                self.take_water_speed(t_s, formatter, speed_m_s, heading, out);
                 Outcome::Used
             }
             // A sounder's depth of water below the keel is not the vehicle's depth below the
             // surface, which is what the filter's depth is.
             Reading::WaterDepth { .. } => Outcome::Unused,
         }
+    }
+
+    /// A fix of sentence `formatter` at `t_s` (UTC `utc`): taken from the best source only,
+    /// once per UTC time, its course and speed from a recent VTG when it has none.
+    fn take_fix(
+        &mut self,
+        t_s: f64,
+        formatter: &str,
+        utc: &UtcStamp,
+        mut fix: GpsFix,
+        out: &mut Vec<Measurement>,
+    ) -> Outcome {
+        self.note_date(utc);
+        if !best_source(&mut self.fix_source, fix_priority(formatter), t_s) {
+            return Outcome::Used;
+        }
+        if let Some(seen) = self.seen_fix(utc, formatter) {
+            return seen;
+        }
+        self.repeats_in_row = 0;
+        self.frozen = false;
+        let vtg = self.vtg.filter(|(t, _, _)| t_s - t <= VTG_MAX_AGE_S);
+        fix.cog_rad = fix.cog_rad.or(vtg.and_then(|v| v.1));
+        fix.sog_m_s = fix.sog_m_s.or(vtg.and_then(|v| v.2));
+        fix.utc_unix_s = self
+            .date
+            .zip(utc.time_of_day_s)
+            .and_then(|(d, tod)| unix_seconds(d, tod));
+        out.push(Measurement {
+            t_s: t_s - self.gps_latency_s,
+            sample: Sample::Gps(fix),
+        });
+        Outcome::Used
+    }
+
+    /// The outcome of a fix whose UTC time was taken already (another sentence of it, or a
+    /// repeat, frozen after FROZEN_AFTER in a row); `None` for a new time, now noted.
+    fn seen_fix(&mut self, utc: &UtcStamp, formatter: &str) -> Option<Outcome> {
+        let tod = utc.time_of_day_s?;
+        let key = (self.date, tod);
+        if self.last_fix_utc == Some(key) {
+            if self.last_fix_formatter != formatter {
+                // A better sentence of the fix already taken, seen for the first
+                // time: the same fix, not a repeat.
+                self.last_fix_formatter = formatter.to_string();
+                return Some(Outcome::Used);
+            }
+            self.repeats_in_row += 1;
+            if self.repeats_in_row >= FROZEN_AFTER {
+                self.frozen = true;
+            }
+            return Some(Outcome::Repeated);
+        }
+        self.last_fix_utc = Some(key);
+        self.last_fix_formatter = formatter.to_string();
+        None
+    }
+
+    /// A water speed, scaled by the mounting, and the heading it carries when this sentence is
+    /// the best heading source.
+    fn take_water_speed(
+        &mut self,
+        t_s: f64,
+        formatter: &str,
+        speed_m_s: f64,
+        heading: Option<(f64, HeadingNorth)>,
+        out: &mut Vec<Measurement>,
+    ) {
+        let m = self.mounting;
+        out.push(Measurement {
+            t_s,
+            sample: Sample::WaterSpeed(WaterSpeedSample {
+                speed_m_s: speed_m_s * m.speed_scale,
+            }),
+        });
+        if let Some((h, north)) = heading {
+            let sample = CompassSample {
+                heading_rad: h + m.heading_offset_rad,
+                north,
+                variation_rad: None,
+                pitch_rad: None,
+                roll_rad: None,
+            };
+            self.take_heading(t_s, formatter, sample, out);
+        }
+    }
+
+    /// A heading from sentence `formatter`, taken when that sentence is the best heading source.
+    fn take_heading(
+        &mut self,
+        t_s: f64,
+        formatter: &str,
+        sample: CompassSample,
+        out: &mut Vec<Measurement>,
+    ) {
+        if best_source(&mut self.heading_source, heading_priority(formatter), t_s) {
+            out.push(Measurement {
+                t_s,
+                sample: Sample::Compass(sample),
+            });
+        }
+    }
+}
+
+/// A heading sentence's compass sample: a deviation filled in corrects it to magnetic, and the
+/// mounting's `offset_rad` is added.
+fn heading_sample(
+    heading_rad: f64,
+    north: North,
+    deviation_rad: Option<f64>,
+    variation_rad: Option<f64>,
+    offset_rad: f64,
+) -> CompassSample {
+    let north = match (north, deviation_rad) {
+        (North::True, _) => HeadingNorth::True,
+        // HDG with its deviation filled in: corrected to magnetic here.
+        (North::Magnetic, Some(_)) => HeadingNorth::Magnetic,
+        (North::Magnetic, None) => HeadingNorth::Compass,
+    };
+    CompassSample {
+        heading_rad: heading_rad + deviation_rad.unwrap_or(0.0) + offset_rad,
+        north,
+        variation_rad,
+        pitch_rad: None,
+        roll_rad: None,
     }
 }
 
