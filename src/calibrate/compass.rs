@@ -17,7 +17,7 @@
 use super::{rms_max, CalibError};
 use crate::estimator::angles::wrap_pi;
 use crate::estimator::compass::{wmm_declination_rad, DeviationTable};
-use crate::measurement::{HeadingNorth, Sample};
+use crate::measurement::{HeadingNorth, Measurement, Sample};
 use crate::params::{deviation_name, Params, DEVIATION_ENTRIES, DEVIATION_STEP_DEG};
 use crate::replay::Log;
 use nalgebra::{DMatrix, DVector};
@@ -131,6 +131,33 @@ fn largest_gap_deg(readings_deg: &[f64]) -> f64 {
 /// Refused: fewer than [`MIN_POINTS`], a gap in the readings wider than [`MAX_GAP_DEG`], a pair
 /// that disagrees by more than [`MAX_DEVIATION_DEG`], a table entry beyond ±30°.
 pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
+    let gap = check_pairs(pairs)?;
+    let coefficients = least_squares(pairs)?;
+    let table_deg = coefficients.table_deg();
+    check_table(&table_deg)?;
+    let table = DeviationTable::from_degrees(&table_deg);
+    let after = |p: &Pair| {
+        let corrected = table.correct(p.compass_deg.to_radians()).to_degrees();
+        wrap_pi((p.magnetic_deg - corrected).to_radians()).to_degrees()
+    };
+    let (before_rms_deg, before_max_deg) = rms_max(pairs.iter().map(Pair::deviation_deg));
+    let (after_rms_deg, after_max_deg) = rms_max(pairs.iter().map(after));
+    Ok(CompassFit {
+        coefficients,
+        table_deg,
+        points: pairs.len(),
+        before_rms_deg,
+        before_max_deg,
+        after_rms_deg,
+        after_max_deg,
+        largest_gap_deg: gap,
+        sectors: sector_residuals(pairs, after),
+    })
+}
+
+/// The refusals before a fit (too few pairs, one not finite or too far apart, a gap in the
+/// readings too wide); the largest gap in the readings, degrees, when none applies.
+fn check_pairs(pairs: &[Pair]) -> Result<f64, CalibError> {
     if pairs.len() < MIN_POINTS {
         return Err(CalibError::Data(format!(
             "{} points (swing readings, or for --from-gps 10° sectors with enough pairs): at least {MIN_POINTS} are needed, over all headings (the paper swung the compass through 360° every 10°: 36)",
@@ -164,6 +191,12 @@ pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
             "the compass readings leave a gap of {gap:.0}° (at most {MAX_GAP_DEG:.0}°): swing through every heading, or for --from-gps run on more headings"
         )));
     }
+    Ok(gap)
+}
+
+/// The deviation series' coefficients by least squares (SVD), refused when the readings do
+/// not determine them.
+fn least_squares(pairs: &[Pair]) -> Result<Coefficients, CalibError> {
     let n = pairs.len();
     let x = DMatrix::from_fn(n, 5, |i, j| {
         let p = pairs[i].compass_deg.to_radians();
@@ -188,14 +221,17 @@ pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
     let beta = svd
         .solve(&y, 1e-12)
         .map_err(|e| CalibError::Data(format!("least squares failed: {e}")))?;
-    let coefficients = Coefficients {
+    Ok(Coefficients {
         a_deg: beta[0],
         b_deg: beta[1],
         c_deg: beta[2],
         d_deg: beta[3],
         e_deg: beta[4],
-    };
-    let table_deg = coefficients.table_deg();
+    })
+}
+
+/// A table entry beyond ±[`MAX_DEVIATION_DEG`] refused: such data are not compass deviation.
+fn check_table(table_deg: &[f64]) -> Result<(), CalibError> {
     if let Some((i, d)) = table_deg
         .iter()
         .enumerate()
@@ -206,13 +242,12 @@ pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
             i * DEVIATION_STEP_DEG
         )));
     }
-    let table = DeviationTable::from_degrees(&table_deg);
-    let after = |p: &Pair| {
-        let corrected = table.correct(p.compass_deg.to_radians()).to_degrees();
-        wrap_pi((p.magnetic_deg - corrected).to_radians()).to_degrees()
-    };
-    let (before_rms_deg, before_max_deg) = rms_max(pairs.iter().map(Pair::deviation_deg));
-    let (after_rms_deg, after_max_deg) = rms_max(pairs.iter().map(after));
+    Ok(())
+}
+
+/// The mean deviation before and after the correction (`after`) in each 10° sector of the
+/// compass reading that holds a pair.
+fn sector_residuals(pairs: &[Pair], after: impl Fn(&Pair) -> f64) -> Vec<SectorResidual> {
     let mut sums = [(0usize, 0.0, 0.0); DEVIATION_ENTRIES];
     for p in pairs {
         let i = ((p.compass_deg.rem_euclid(360.0) / DEVIATION_STEP_DEG as f64) as usize)
@@ -221,8 +256,7 @@ pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
         sums[i].1 += p.deviation_deg();
         sums[i].2 += after(p);
     }
-    let sectors = sums
-        .iter()
+    sums.iter()
         .enumerate()
         .filter(|(_, s)| s.0 > 0)
         .map(|(i, s)| SectorResidual {
@@ -231,18 +265,7 @@ pub fn fit(pairs: &[Pair]) -> Result<CompassFit, CalibError> {
             before_deg: s.1 / s.0 as f64,
             after_deg: s.2 / s.0 as f64,
         })
-        .collect();
-    Ok(CompassFit {
-        coefficients,
-        table_deg,
-        points: n,
-        before_rms_deg,
-        before_max_deg,
-        after_rms_deg,
-        after_max_deg,
-        largest_gap_deg: gap,
-        sectors,
-    })
+        .collect()
 }
 
 /// A swing: the CSV columns `reference_deg` (the magnetic heading of the reference, a transit
@@ -327,10 +350,70 @@ pub fn pairs_from_log(
 ) -> Result<(Vec<Pair>, GpsPairing), CalibError> {
     let measurements = super::log_measurements(log, params);
     let mut stats = GpsPairing::default();
+    let (fixes, mut headings) = fixes_and_readings(&measurements, &mut stats);
+    if headings.is_empty() {
+        return Err(CalibError::Data(format!(
+            "the log has no compass readings to calibrate ({} heading readings, {} of them already magnetic or true: HDT, or HDG with its deviation field; a magnetometer is calibrated with `sans calibrate mag`)",
+            stats.headings, stats.headings_not_compass
+        )));
+    }
+    if fixes.is_empty() {
+        return Err(CalibError::Data(format!(
+            "the log has no GPS fixes with course and speed over ground ({} fixes; NMEA: RMC or VTG give them)",
+            stats.fixes
+        )));
+    }
+    headings.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut pairs = Vec::new();
+    let mut no_date = false;
+    for (k, f) in fixes.iter().enumerate() {
+        if f.sog_m_s < opts.min_speed_m_s {
+            continue;
+        }
+        stats.fast_enough += 1;
+        if !steady(&fixes, k, opts) {
+            continue;
+        }
+        stats.steady += 1;
+        let Some(&(t_h, reading_deg, variation_deg)) = nearest_reading(&headings, f.t_s) else {
+            continue;
+        };
+        if (t_h - f.t_s).abs() > opts.max_dt_s {
+            continue;
+        }
+        let Some(decl_deg) = declination_deg(log, f, opts, variation_deg) else {
+            no_date = true;
+            continue;
+        };
+        stats.paired += 1;
+        pairs.push(Pair {
+            compass_deg: reading_deg,
+            magnetic_deg: (f.cog_deg - decl_deg).rem_euclid(360.0),
+        });
+    }
+    if pairs.is_empty() {
+        return Err(no_pairs(&stats, opts, no_date));
+    }
+    // Outliers first (a gust, a wave): a pair more than MAX_DEVIATION_DEG away says nothing
+    // about deviation.
+    pairs.retain(|p| p.deviation_deg().abs() <= MAX_DEVIATION_DEG);
+    let points = sector_means(&pairs, opts.min_per_sector);
+    stats.sectors_used = points.len();
+    Ok((points, stats))
+}
+
+/// A compass reading: (t_s, reading deg, variation deg).
+type Reading = (f64, f64, Option<f64>);
+
+/// The log's fixes with course and speed, and its compass readings (not the magnetic or true
+/// headings), counted into `stats`.
+fn fixes_and_readings(
+    measurements: &[Measurement],
+    stats: &mut GpsPairing,
+) -> (Vec<Fix>, Vec<Reading>) {
     let mut fixes = Vec::new();
-    // (t_s, reading deg, variation deg)
-    let mut headings: Vec<(f64, f64, Option<f64>)> = Vec::new();
-    for m in &measurements {
+    let mut headings = Vec::new();
+    for m in measurements {
         match &m.sample {
             Sample::Gps(f) => {
                 stats.fixes += 1;
@@ -361,91 +444,75 @@ pub fn pairs_from_log(
             _ => {}
         }
     }
-    if headings.is_empty() {
-        return Err(CalibError::Data(format!(
-            "the log has no compass readings to calibrate ({} heading readings, {} of them already magnetic or true: HDT, or HDG with its deviation field; a magnetometer is calibrated with `sans calibrate mag`)",
-            stats.headings, stats.headings_not_compass
-        )));
+    (fixes, headings)
+}
+
+/// Whether fix `k` is steady: the course from the previous fix (within 5 s, itself at speed)
+/// turns slowly enough.
+fn steady(fixes: &[Fix], k: usize, opts: &GpsOptions) -> bool {
+    let f = &fixes[k];
+    k > 0 && {
+        let p = &fixes[k - 1];
+        let dt = f.t_s - p.t_s;
+        dt > 0.0
+            && dt <= 5.0
+            && p.sog_m_s >= opts.min_speed_m_s
+            && (wrap_pi((f.cog_deg - p.cog_deg).to_radians()).to_degrees() / dt).abs()
+                <= opts.max_turn_deg_s
     }
-    if fixes.is_empty() {
-        return Err(CalibError::Data(format!(
-            "the log has no GPS fixes with course and speed over ground ({} fixes; NMEA: RMC or VTG give them)",
-            stats.fixes
-        )));
+}
+
+/// The compass reading nearest in time to `t_s` (`headings` sorted by time).
+fn nearest_reading(headings: &[Reading], t_s: f64) -> Option<&Reading> {
+    let i = headings.partition_point(|h| h.0 < t_s);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter_map(|j| headings.get(j))
+        .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))
+}
+
+/// The declination at fix `f`, degrees: the one given, else the reading's variation, else the
+/// World Magnetic Model's at the fix's date (`None` without a date).
+fn declination_deg(
+    log: &Log,
+    f: &Fix,
+    opts: &GpsOptions,
+    variation_deg: Option<f64>,
+) -> Option<f64> {
+    let utc = f.utc_s.or(log.utc_at_t0_s.map(|u| u + f.t_s));
+    match (opts.declination_deg, variation_deg) {
+        (Some(d), _) => Some(d),
+        (None, Some(v)) => Some(v),
+        (None, None) => utc
+            .and_then(|u| wmm_declination_rad(f.lat_deg, f.lon_deg, 0.0, u))
+            .map(f64::to_degrees),
     }
-    headings.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut pairs = Vec::new();
-    let mut no_date = false;
-    for (k, f) in fixes.iter().enumerate() {
-        if f.sog_m_s < opts.min_speed_m_s {
-            continue;
-        }
-        stats.fast_enough += 1;
-        // Steady: the course from the previous fix (within 5 s) turns slowly enough.
-        let steady = k > 0 && {
-            let p = &fixes[k - 1];
-            let dt = f.t_s - p.t_s;
-            dt > 0.0
-                && dt <= 5.0
-                && p.sog_m_s >= opts.min_speed_m_s
-                && (wrap_pi((f.cog_deg - p.cog_deg).to_radians()).to_degrees() / dt).abs()
-                    <= opts.max_turn_deg_s
-        };
-        if !steady {
-            continue;
-        }
-        stats.steady += 1;
-        let i = headings.partition_point(|h| h.0 < f.t_s);
-        let nearest = [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|j| headings.get(j))
-            .min_by(|a, b| (a.0 - f.t_s).abs().total_cmp(&(b.0 - f.t_s).abs()));
-        let Some(&(t_h, reading_deg, variation_deg)) = nearest else {
-            continue;
-        };
-        if (t_h - f.t_s).abs() > opts.max_dt_s {
-            continue;
-        }
-        let utc = f.utc_s.or(log.utc_at_t0_s.map(|u| u + f.t_s));
-        let decl_deg = match (opts.declination_deg, variation_deg) {
-            (Some(d), _) => Some(d),
-            (None, Some(v)) => Some(v),
-            (None, None) => utc
-                .and_then(|u| wmm_declination_rad(f.lat_deg, f.lon_deg, 0.0, u))
-                .map(f64::to_degrees),
-        };
-        let Some(decl_deg) = decl_deg else {
-            no_date = true;
-            continue;
-        };
-        stats.paired += 1;
-        pairs.push(Pair {
-            compass_deg: reading_deg,
-            magnetic_deg: (f.cog_deg - decl_deg).rem_euclid(360.0),
-        });
-    }
-    if pairs.is_empty() {
-        return Err(CalibError::Data(if no_date {
-            "no date for the World Magnetic Model's declination (the log has no UTC date): give --decl-deg".to_string()
-        } else {
-            format!(
-                "no compass reading pairs with a steady fix at speed: {} fixes with course, {} at {} m/s or more, {} steady (turning at most {} deg/s), none with a compass reading within {} s",
-                stats.with_course, stats.fast_enough, opts.min_speed_m_s, stats.steady, opts.max_turn_deg_s, opts.max_dt_s
-            )
-        }));
-    }
-    // Outliers first (a gust, a wave): a pair more than MAX_DEVIATION_DEG away says nothing
-    // about deviation.
-    pairs.retain(|p| p.deviation_deg().abs() <= MAX_DEVIATION_DEG);
+}
+
+/// Why no pair was made: no date for the declination, or the counts of each step.
+fn no_pairs(stats: &GpsPairing, opts: &GpsOptions, no_date: bool) -> CalibError {
+    CalibError::Data(if no_date {
+        "no date for the World Magnetic Model's declination (the log has no UTC date): give --decl-deg".to_string()
+    } else {
+        format!(
+            "no compass reading pairs with a steady fix at speed: {} fixes with course, {} at {} m/s or more, {} steady (turning at most {} deg/s), none with a compass reading within {} s",
+            stats.with_course, stats.fast_enough, opts.min_speed_m_s, stats.steady, opts.max_turn_deg_s, opts.max_dt_s
+        )
+    })
+}
+
+/// One point per 10° sector of reading with at least `min_per_sector` pairs: the mean reading
+/// and the mean deviation of its pairs.
+fn sector_means(pairs: &[Pair], min_per_sector: usize) -> Vec<Pair> {
     let mut sectors = vec![Vec::new(); DEVIATION_ENTRIES];
-    for p in &pairs {
+    for p in pairs {
         let i = ((p.compass_deg / DEVIATION_STEP_DEG as f64) as usize).min(DEVIATION_ENTRIES - 1);
         sectors[i].push(*p);
     }
-    let points: Vec<Pair> = sectors
+    sectors
         .iter()
-        .filter(|s| s.len() >= opts.min_per_sector.max(1))
+        .filter(|s| s.len() >= min_per_sector.max(1))
         .map(|s| {
             // Circular means: a sector never straddles 0°, but a mean deviation stays small.
             let n = s.len() as f64;
@@ -460,9 +527,7 @@ pub fn pairs_from_log(
                 magnetic_deg: reading + dev,
             }
         })
-        .collect();
-    stats.sectors_used = points.len();
-    Ok((points, stats))
+        .collect()
 }
 
 #[cfg(test)]
