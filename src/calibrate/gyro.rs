@@ -80,6 +80,36 @@ fn std(v: &[Vector3<f64>]) -> Vector3<f64> {
 
 /// The biases of a recording at rest, or why it was not at rest. `cal_s` is SANS_CAL_S.
 pub fn estimate(d: &RestData, cal_s: f64) -> Result<GyroBias, CalibError> {
+    let duration_s = check_samples(d)?;
+    let n = d.gyro_rad_s.len();
+    let bias = mean(&d.gyro_rad_s);
+    let rate_std = std(&d.gyro_rad_s);
+    check_rates(&bias, &rate_std)?;
+    let (accel_std, accel_norm, tilt) = if d.accel_m_s2.is_empty() {
+        (None, None, None)
+    } else {
+        let (s, norm, change) = accel_at_rest(&d.accel_m_s2)?;
+        (Some(s), Some(norm), Some(change))
+    };
+    let t0 = d.t_s[0];
+    let first_n = d.t_s.partition_point(|t| t - t0 < cal_s).max(1);
+    Ok(GyroBias {
+        bias_rad_s: bias,
+        std_error_rad_s: std_error(&d.gyro_rad_s),
+        rate_std_rad_s: rate_std,
+        first_cal_s_bias_rad_s: mean(&d.gyro_rad_s[..first_n]),
+        cal_s,
+        samples: n,
+        duration_s,
+        accel_std_m_s2: accel_std,
+        accel_mean_norm_m_s2: accel_norm,
+        tilt_change_deg: tilt,
+    })
+}
+
+/// The recording's duration, s; refused with too few samples, too short, or a sample not
+/// finite.
+fn check_samples(d: &RestData) -> Result<f64, CalibError> {
     let n = d.gyro_rad_s.len();
     if n < MIN_SAMPLES {
         return Err(CalibError::Data(format!(
@@ -99,13 +129,17 @@ pub fn estimate(d: &RestData, cal_s: f64) -> Result<GyroBias, CalibError> {
     {
         return Err(CalibError::Data("a sample is not a finite number".into()));
     }
-    let bias = mean(&d.gyro_rad_s);
-    let rate_std = std(&d.gyro_rad_s);
-    let axes = ["x", "y", "z"];
+    Ok(duration_s)
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+
+/// Refused: a rate that varies (`rate_std`, rad/s) or a mean rate (`bias`) too large for rest.
+fn check_rates(bias: &Vector3<f64>, rate_std: &Vector3<f64>) -> Result<(), CalibError> {
     if let Some(i) = (0..3).find(|&i| rate_std[i] > MAX_RATE_STD_RAD_S) {
         return Err(CalibError::Data(format!(
             "not at rest: the {} rate varies by {:.4} rad/s ({:.2} deg/s) standard deviation, more than {MAX_RATE_STD_RAD_S} rad/s",
-            axes[i],
+            AXES[i],
             rate_std[i],
             rate_std[i].to_degrees()
         )));
@@ -113,42 +147,48 @@ pub fn estimate(d: &RestData, cal_s: f64) -> Result<GyroBias, CalibError> {
     if let Some(i) = (0..3).find(|&i| bias[i].abs() > MAX_BIAS_RAD_S) {
         return Err(CalibError::Data(format!(
             "not at rest: the mean {} rate is {:.4} rad/s ({:.2} deg/s), more than a gyro bias ({MAX_BIAS_RAD_S} rad/s): the vehicle was turning",
-            axes[i],
+            AXES[i],
             bias[i],
             bias[i].to_degrees()
         )));
     }
-    let (mut accel_std, mut accel_norm, mut tilt) = (None, None, None);
-    if !d.accel_m_s2.is_empty() {
-        let s = std(&d.accel_m_s2);
-        if let Some(i) = (0..3).find(|&i| s[i] > MAX_ACCEL_STD_M_S2) {
-            return Err(CalibError::Data(format!(
-                "not at rest: the {} specific force varies by {:.3} m/s² standard deviation, more than {MAX_ACCEL_STD_M_S2} m/s² (vibration, waves, handling)",
-                axes[i], s[i]
-            )));
-        }
-        let norm = mean(&d.accel_m_s2).norm();
-        if !(8.8..=10.8).contains(&norm) {
-            return Err(CalibError::Data(format!(
-                "the mean specific force is {norm:.2} m/s², not gravity's 9.81: is the accelerometer in m/s²?"
-            )));
-        }
-        let k = d.accel_m_s2.len() / BLOCKS;
-        let first = mean(&d.accel_m_s2[..k.max(1)]);
-        let last = mean(&d.accel_m_s2[d.accel_m_s2.len() - k.max(1)..]);
-        let change = first.angle(&last).to_degrees();
-        if change > MAX_TILT_CHANGE_DEG {
-            return Err(CalibError::Data(format!(
-                "not at rest: gravity's direction turned {change:.2}° between the start and the end (at most {MAX_TILT_CHANGE_DEG}°): a slow rotation"
-            )));
-        }
-        accel_std = Some(s);
-        accel_norm = Some(norm);
-        tilt = Some(change);
+    Ok(())
+}
+
+/// The specific force's per-axis standard deviation (m/s²), mean magnitude (m/s²) and the
+/// turn of gravity's direction between the first and last block (degrees); refused when any
+/// says the vehicle moved, or the magnitude is not gravity's.
+fn accel_at_rest(accel: &[Vector3<f64>]) -> Result<(Vector3<f64>, f64, f64), CalibError> {
+    let s = std(accel);
+    if let Some(i) = (0..3).find(|&i| s[i] > MAX_ACCEL_STD_M_S2) {
+        return Err(CalibError::Data(format!(
+            "not at rest: the {} specific force varies by {:.3} m/s² standard deviation, more than {MAX_ACCEL_STD_M_S2} m/s² (vibration, waves, handling)",
+            AXES[i], s[i]
+        )));
     }
-    let k = n / BLOCKS;
+    let norm = mean(accel).norm();
+    if !(8.8..=10.8).contains(&norm) {
+        return Err(CalibError::Data(format!(
+            "the mean specific force is {norm:.2} m/s², not gravity's 9.81: is the accelerometer in m/s²?"
+        )));
+    }
+    let k = accel.len() / BLOCKS;
+    let first = mean(&accel[..k.max(1)]);
+    let last = mean(&accel[accel.len() - k.max(1)..]);
+    let change = first.angle(&last).to_degrees();
+    if change > MAX_TILT_CHANGE_DEG {
+        return Err(CalibError::Data(format!(
+            "not at rest: gravity's direction turned {change:.2}° between the start and the end (at most {MAX_TILT_CHANGE_DEG}°): a slow rotation"
+        )));
+    }
+    Ok((s, norm, change))
+}
+
+/// The bias's standard error from the means of [`BLOCKS`] consecutive blocks, rad/s.
+fn std_error(gyro: &[Vector3<f64>]) -> Vector3<f64> {
+    let k = gyro.len() / BLOCKS;
     let blocks: Vec<Vector3<f64>> = (0..BLOCKS)
-        .map(|b| mean(&d.gyro_rad_s[b * k..(b + 1) * k]))
+        .map(|b| mean(&gyro[b * k..(b + 1) * k]))
         .collect();
     let block_mean = mean(&blocks);
     let block_var = blocks
@@ -156,21 +196,7 @@ pub fn estimate(d: &RestData, cal_s: f64) -> Result<GyroBias, CalibError> {
         .map(|x| (x - block_mean).component_mul(&(x - block_mean)))
         .sum::<Vector3<f64>>()
         / (BLOCKS - 1) as f64;
-    let std_error = block_var.map(|v| (v / BLOCKS as f64).sqrt());
-    let t0 = d.t_s[0];
-    let first_n = d.t_s.partition_point(|t| t - t0 < cal_s).max(1);
-    Ok(GyroBias {
-        bias_rad_s: bias,
-        std_error_rad_s: std_error,
-        rate_std_rad_s: rate_std,
-        first_cal_s_bias_rad_s: mean(&d.gyro_rad_s[..first_n]),
-        cal_s,
-        samples: n,
-        duration_s,
-        accel_std_m_s2: accel_std,
-        accel_mean_norm_m_s2: accel_norm,
-        tilt_change_deg: tilt,
-    })
+    block_var.map(|v| (v / BLOCKS as f64).sqrt())
 }
 
 /// The IMU samples of a log `sans replay` reads (body FRD, after the inputs' mounting).
