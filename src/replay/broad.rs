@@ -88,40 +88,12 @@ pub fn read(path: &std::path::Path) -> Result<Trial, LogError> {
 /// movement mask 0 or 1. Truth and movement are optional together: both or neither. `path` is
 /// for the messages, which name the line and the column.
 pub fn parse(text: &str, path: &str) -> Result<Trial, LogError> {
-    let content = |why: String| LogError::Content {
-        path: path.to_string(),
-        why,
-    };
     let mut lines = text.lines().enumerate();
-    let header: Vec<&str> = match lines.next() {
-        Some((_, h)) => h.trim_end_matches('\r').split(',').map(str::trim).collect(),
-        None => return Err(content("empty file: no header line".into())),
+    let Some((_, first)) = lines.next() else {
+        return Err(content(path, "empty file: no header line".into()));
     };
-    let find = |name: &str| header.iter().position(|h| *h == name);
-    let missing = |name: &str| {
-        content(format!(
-            "no column '{name}' in the header (line 1; a BROAD CSV has t_s, gyr_*_rad_s, acc_*_m_s2, mag_*_ut, opt_q*, movement)"
-        ))
-    };
-    let need = |name: &str| find(name).ok_or_else(|| missing(name));
-    let sensor_idx = SENSOR_COLUMNS
-        .iter()
-        .map(|c| need(c))
-        .collect::<Result<Vec<_>, _>>()?;
-    let truth_idx: Vec<Option<usize>> = TRUTH_COLUMNS.iter().map(|c| find(c)).collect();
-    let movement_idx = find(MOVEMENT_COLUMN);
-    let has_truth = truth_idx.iter().all(Option::is_some) && movement_idx.is_some();
-    if !has_truth && (truth_idx.iter().any(Option::is_some) || movement_idx.is_some()) {
-        // Half a truth would be silently ignored: say which part is missing.
-        let absent = TRUTH_COLUMNS
-            .iter()
-            .chain([MOVEMENT_COLUMN].iter())
-            .zip(truth_idx.iter().chain([movement_idx].iter()))
-            .find(|(_, i)| i.is_none())
-            .map_or(MOVEMENT_COLUMN, |(c, _)| *c);
-        return Err(missing(absent));
-    }
-
+    let columns = Columns::read(first, path)?;
+    let has_truth = columns.truth.is_some();
     let mut trial = Trial {
         t_s: Vec::new(),
         gyro_s_rad_s: Vec::new(),
@@ -130,20 +102,111 @@ pub fn parse(text: &str, path: &str) -> Result<Trial, LogError> {
         truth_es: has_truth.then(Vec::new),
         movement: has_truth.then(Vec::new),
     };
-    let mut fields: Vec<&str> = Vec::with_capacity(header.len());
+    let mut fields: Vec<&str> = Vec::with_capacity(columns.header.len());
     for (i, line) in lines {
-        let line_no = i + 1;
         let line = line.trim_end_matches('\r');
         if line.trim().is_empty() {
             continue;
         }
         let at = |why: String| LogError::Line {
             path: path.to_string(),
-            line: line_no,
+            line: i + 1,
             why,
         };
         fields.clear();
         fields.extend(line.split(','));
+        let (s, truth) = columns.row(&fields, trial.t_s.last().copied(), &at)?;
+        trial.t_s.push(s[0]);
+        trial.gyro_s_rad_s.push(Vector3::new(s[1], s[2], s[3]));
+        trial.accel_s_m_s2.push(Vector3::new(s[4], s[5], s[6]));
+        trial.mag_s_ut.push(Vector3::new(s[7], s[8], s[9]));
+        if let (Some(all_q), Some(all_moving), Some((q, moving))) =
+            (trial.truth_es.as_mut(), trial.movement.as_mut(), truth)
+        {
+            all_q.push(q);
+            all_moving.push(moving);
+        }
+    }
+    if trial.t_s.is_empty() {
+        return Err(content(path, "no samples after the header".into()));
+    }
+    Ok(trial)
+}
+
+fn content(path: &str, why: String) -> LogError {
+    LogError::Content {
+        path: path.to_string(),
+        why,
+    }
+}
+
+/// One sample line: the sensor values in [`SENSOR_COLUMNS`] order, and the truth quaternion
+/// and movement flag when the file has them.
+type Row = ([f64; 10], Option<(Quat, bool)>);
+
+/// A BROAD CSV's header: where each column the replay reads is.
+struct Columns<'a> {
+    /// The header's names, trimmed.
+    header: Vec<&'a str>,
+    /// The fields of [`SENSOR_COLUMNS`], in that order.
+    sensors: Vec<usize>,
+    /// The fields of [`TRUTH_COLUMNS`] and of [`MOVEMENT_COLUMN`], when the file has them.
+    truth: Option<([usize; 4], usize)>,
+}
+
+impl<'a> Columns<'a> {
+    /// The header line `line` (line 1): every sensor column, and the truth and movement both
+    /// or neither.
+    fn read(line: &'a str, path: &str) -> Result<Self, LogError> {
+        let header: Vec<&str> = line
+            .trim_end_matches('\r')
+            .split(',')
+            .map(str::trim)
+            .collect();
+        let find = |name: &str| header.iter().position(|h| *h == name);
+        let missing = |name: &str| {
+            content(path, format!(
+                "no column '{name}' in the header (line 1; a BROAD CSV has t_s, gyr_*_rad_s, acc_*_m_s2, mag_*_ut, opt_q*, movement)"
+            ))
+        };
+        let need = |name: &str| find(name).ok_or_else(|| missing(name));
+        let sensors = SENSOR_COLUMNS
+            .iter()
+            .map(|c| need(c))
+            .collect::<Result<Vec<_>, _>>()?;
+        let truth_idx: Vec<Option<usize>> = TRUTH_COLUMNS.iter().map(|c| find(c)).collect();
+        let movement_idx = find(MOVEMENT_COLUMN);
+        let has_truth = truth_idx.iter().all(Option::is_some) && movement_idx.is_some();
+        if !has_truth && (truth_idx.iter().any(Option::is_some) || movement_idx.is_some()) {
+            // Half a truth would be silently ignored: say which part is missing.
+            let absent = TRUTH_COLUMNS
+                .iter()
+                .chain([MOVEMENT_COLUMN].iter())
+                .zip(truth_idx.iter().chain([movement_idx].iter()))
+                .find(|(_, i)| i.is_none())
+                .map_or(MOVEMENT_COLUMN, |(c, _)| *c);
+            return Err(missing(absent));
+        }
+        let truth = match (truth_idx.as_slice(), movement_idx) {
+            ([Some(w), Some(x), Some(y), Some(z)], Some(m)) => Some(([*w, *x, *y, *z], m)),
+            _ => None,
+        };
+        Ok(Columns {
+            header,
+            sensors,
+            truth,
+        })
+    }
+
+    /// One sample line's `fields`: the sensor values (finite, `t_s` after `last_t_s`), and the
+    /// truth quaternion and movement flag when the file has them; `at` makes the line's error.
+    fn row(
+        &self,
+        fields: &[&str],
+        last_t_s: Option<f64>,
+        at: &dyn Fn(String) -> LogError,
+    ) -> Result<Row, LogError> {
+        let header = &self.header;
         if fields.len() != header.len() {
             return Err(at(format!(
                 "{} fields, but the header names {} columns",
@@ -156,22 +219,18 @@ pub fn parse(text: &str, path: &str) -> Result<Trial, LogError> {
             s.parse::<f64>()
                 .map_err(|_| at(format!("column '{}': '{s}' is not a number", header[col])))
         };
-        let finite = |col: usize| -> Result<f64, LogError> {
-            let v = number(col)?;
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(at(format!(
-                    "column '{}': {v} is not a finite number (only the truth may be NaN)",
-                    header[col]
-                )))
-            }
-        };
         let mut s = [0.0; 10];
-        for (k, col) in sensor_idx.iter().enumerate() {
-            s[k] = finite(*col)?;
+        for (k, col) in self.sensors.iter().enumerate() {
+            let v = number(*col)?;
+            if !v.is_finite() {
+                return Err(at(format!(
+                    "column '{}': {v} is not a finite number (only the truth may be NaN)",
+                    header[*col]
+                )));
+            }
+            s[k] = v;
         }
-        if let Some(&last) = trial.t_s.last() {
+        if let Some(last) = last_t_s {
             if s[0] <= last {
                 return Err(at(format!(
                     "column 't_s': {} is not after the previous sample's {last}",
@@ -179,37 +238,27 @@ pub fn parse(text: &str, path: &str) -> Result<Trial, LogError> {
                 )));
             }
         }
-        trial.t_s.push(s[0]);
-        trial.gyro_s_rad_s.push(Vector3::new(s[1], s[2], s[3]));
-        trial.accel_s_m_s2.push(Vector3::new(s[4], s[5], s[6]));
-        trial.mag_s_ut.push(Vector3::new(s[7], s[8], s[9]));
-        if let (Some(truth), Some(movement)) = (trial.truth_es.as_mut(), trial.movement.as_mut()) {
-            let mut q = [0.0; 4];
-            for (k, col) in truth_idx.iter().enumerate() {
-                let col = col.expect("has_truth");
-                let v = number(col)?;
-                // NaN is the optical system's lost body; an infinity is not a quaternion.
-                if v.is_infinite() {
-                    return Err(at(format!(
-                        "column '{}': {v} is not a quaternion component",
-                        header[col]
-                    )));
-                }
-                q[k] = v;
+        let Some((truth_cols, movement_col)) = self.truth else {
+            return Ok((s, None));
+        };
+        let mut q = [0.0; 4];
+        for (k, col) in truth_cols.into_iter().enumerate() {
+            let v = number(col)?;
+            // NaN is the optical system's lost body; an infinity is not a quaternion.
+            if v.is_infinite() {
+                return Err(at(format!(
+                    "column '{}': {v} is not a quaternion component",
+                    header[col]
+                )));
             }
-            truth.push(q);
-            let col = movement_idx.expect("has_truth");
-            let m = number(col)?;
-            if m != 0.0 && m != 1.0 {
-                return Err(at(format!("column '{MOVEMENT_COLUMN}': {m} is not 0 or 1")));
-            }
-            movement.push(m == 1.0);
+            q[k] = v;
         }
+        let m = number(movement_col)?;
+        if m != 0.0 && m != 1.0 {
+            return Err(at(format!("column '{MOVEMENT_COLUMN}': {m} is not 0 or 1")));
+        }
+        Ok((s, Some((q, m == 1.0))))
     }
-    if trial.t_s.is_empty() {
-        return Err(content("no samples after the header".into()));
-    }
-    Ok(trial)
 }
 
 /// A vector of the sensor frame S (z up) in the unit's body frame FRD: 180° about x.
