@@ -20,7 +20,7 @@
 use super::{Event, Log, LogError};
 use crate::inputs::mavlink::RawImuScaling;
 use crate::inputs::{Format, InputDecoder, InputSpec, Mounting, Source, Tuning};
-use crate::mavlink::dialect::sans::{MavAutopilot, MavMessage};
+use crate::mavlink::dialect::sans::{MavAutopilot, MavMessage, GPS_RAW_INT_DATA};
 use crate::mavlink::frame::Framer;
 use crate::measurement::{FixType, Sample, Sensor};
 
@@ -79,50 +79,20 @@ fn from_ardupilot(frames: &[(f64, &[u8])]) -> bool {
 
 pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError> {
     let (frames, skipped_bytes) = records(bytes);
-    let mut mounting = Mounting::default();
-    if from_ardupilot(&frames) {
-        mounting.raw_imu = RawImuScaling::ARDUPILOT;
-    }
-    let spec = InputSpec {
-        name: "tlog".into(),
-        url: Source::Log,
-        format: Format::Mavlink,
-        feeds: vec![
-            Sensor::Imu,
-            Sensor::Compass,
-            Sensor::Depth,
-            Sensor::WaterSpeed,
-            Sensor::Gps,
-        ],
-        mounting,
-        table: toml::Table::new(),
-    };
-    let mut decoder = InputDecoder::new(spec);
+    let mut decoder = InputDecoder::new(input_spec(&frames));
     let mut out = Vec::new();
     let records = frames.len() as u64;
     let first_t = frames.first().map(|(t, _)| *t);
-    let mut recent_fixes: Vec<(f64, i32, i32)> = Vec::new();
-    let mut newest_utc_us = 0u64;
+    let mut relays = Relays::default();
     let mut relayed = 0u64;
     for (t_s, frame) in &frames {
         let mut framer = Framer::new();
         framer.push(frame);
         if let Some((_, MavMessage::GPS_RAW_INT(g), _)) = framer.next_message_in_complete_input() {
-            recent_fixes.retain(|f| t_s - f.0 < RELAYED_WITHIN_S);
-            let utc = g.time_usec >= UNIX_2000_US;
-            let repeat = if utc {
-                g.time_usec <= newest_utc_us
-            } else {
-                recent_fixes.iter().any(|f| (f.1, f.2) == (g.lat, g.lon))
-            };
-            if repeat {
+            if relays.is_repeat(*t_s, &g) {
                 relayed += 1;
                 continue;
             }
-            if utc {
-                newest_utc_us = g.time_usec;
-            }
-            recent_fixes.push((*t_s, g.lat, g.lon));
         }
         // A frame on its own, as a datagram: a bad one never swallows the next record.
         decoder.feed(*t_s, frame, true, tuning, &mut out);
@@ -159,4 +129,59 @@ pub fn parse(bytes: &[u8], path: &str, tuning: &Tuning) -> Result<Log, LogError>
             s.used, s.unused, s.malformed
         ),
     })
+}
+
+/// The decoder's input: every sensor a MAVLink log may carry, RAW_IMU scaled as ArduPilot's
+/// when one of its autopilots is in the log.
+fn input_spec(frames: &[(f64, &[u8])]) -> InputSpec {
+    let mut mounting = Mounting::default();
+    if from_ardupilot(frames) {
+        mounting.raw_imu = RawImuScaling::ARDUPILOT;
+    }
+    InputSpec {
+        name: "tlog".into(),
+        url: Source::Log,
+        format: Format::Mavlink,
+        feeds: vec![
+            Sensor::Imu,
+            Sensor::Compass,
+            Sensor::Depth,
+            Sensor::WaterSpeed,
+            Sensor::Gps,
+        ],
+        mounting,
+        table: toml::Table::new(),
+    }
+}
+
+/// The GPS_RAW_INTs seen, to tell a fix taken from the same fix relayed again.
+#[derive(Default)]
+struct Relays {
+    /// (t_s, lat, lon) of the fixes of the last RELAYED_WITHIN_S.
+    recent_fixes: Vec<(f64, i32, i32)>,
+    newest_utc_us: u64,
+}
+
+impl Relays {
+    /// Whether `g`, logged at `t_s`, repeats a fix taken: a UTC time not after the newest one,
+    /// or without UTC the position of a recent fix. A new fix is noted.
+    fn is_repeat(&mut self, t_s: f64, g: &GPS_RAW_INT_DATA) -> bool {
+        self.recent_fixes.retain(|f| t_s - f.0 < RELAYED_WITHIN_S);
+        let utc = g.time_usec >= UNIX_2000_US;
+        let repeat = if utc {
+            g.time_usec <= self.newest_utc_us
+        } else {
+            self.recent_fixes
+                .iter()
+                .any(|f| (f.1, f.2) == (g.lat, g.lon))
+        };
+        if repeat {
+            return true;
+        }
+        if utc {
+            self.newest_utc_us = g.time_usec;
+        }
+        self.recent_fixes.push((t_s, g.lat, g.lon));
+        false
+    }
 }
