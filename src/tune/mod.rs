@@ -502,30 +502,14 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
     let mut iterations = 0;
     let mut stopped = String::new();
     for round in 0..MAX_ROUNDS {
-        let result = Executor::new(
-            problem,
-            NelderMead::new(simplex_around(&best_u))
-                .with_sd_tolerance(tolerance)
-                .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?,
-        )
-        .configure(|s| s.max_iters(req.max_iters - iterations))
-        .add_observer(
-            Progress {
-                bar: bar.clone(),
-                unit: req.objective.unit(),
-                done_iters: iterations,
-            },
-            ObserverMode::Always,
-        )
-        .run()
-        .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?;
-        let state = result.state();
-        iterations += state.get_iter();
-        let gain = best_cost - state.get_best_cost();
+        let (round_iters, round_best, round_u) =
+            nelder_mead_round(problem, &best_u, tolerance, iterations, bar)?;
+        iterations += round_iters;
+        let gain = best_cost - round_best;
         if gain > 0.0 {
-            if let Some(u) = state.get_best_param() {
-                best_u = u.clone();
-                best_cost = state.get_best_cost();
+            if let Some(u) = round_u {
+                best_u = u;
+                best_cost = round_best;
             }
         }
         if iterations >= req.max_iters {
@@ -542,17 +526,8 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
         stopped = format!("stopped after {MAX_ROUNDS} rounds");
     }
     bar.finish_and_clear();
-    let mut candidate = req.start.clone();
-    for (def, u) in req.tuned.iter().zip(&best_u) {
-        candidate.set(def.name, round_significant(def, from_u(def, *u)))?;
-    }
-    let after = evaluate(req.log, &candidate, &req.objective);
+    let (params, error_after, improved) = keep_if_better(req, &best_u, error_before)?;
     evaluations.set(evaluations.get() + replays_per_evaluation);
-    let (params, error_after, improved) = match after {
-        Ok((e, _)) if e < error_before => (candidate, e, true),
-        // Never worse than where it started: the starting values stand.
-        _ => (req.start.clone(), error_before, false),
-    };
     Ok(Tuned {
         values: req
             .tuned
@@ -567,6 +542,61 @@ pub fn tune(req: &TuneRequest, bar: &indicatif::ProgressBar) -> Result<Tuned, Tu
         evaluations: evaluations.get(),
         stopped,
         improved,
+    })
+}
+
+/// One Nelder-Mead round from `start_u` with a fresh simplex, stopping when its vertices'
+/// errors agree to `tolerance` or at the iterations left after `done_iters`: its iterations,
+/// best error and best point.
+fn nelder_mead_round(
+    problem: Problem,
+    start_u: &[f64],
+    tolerance: f64,
+    done_iters: u64,
+    bar: &indicatif::ProgressBar,
+) -> Result<(u64, f64, Option<Vec<f64>>), TuneError> {
+    let req = problem.req;
+    let result = Executor::new(
+        problem,
+        NelderMead::new(simplex_around(start_u))
+            .with_sd_tolerance(tolerance)
+            .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?,
+    )
+    .configure(|s| s.max_iters(req.max_iters - done_iters))
+    .add_observer(
+        Progress {
+            bar: bar.clone(),
+            unit: req.objective.unit(),
+            done_iters,
+        },
+        ObserverMode::Always,
+    )
+    .run()
+    .map_err(|e| TuneError::Unmeasurable(format!("Nelder-Mead: {e}")))?;
+    let state = result.state();
+    Ok((
+        state.get_iter(),
+        state.get_best_cost(),
+        state.get_best_param().cloned(),
+    ))
+}
+
+/// The values at `best_u`, rounded, with their error (one more evaluation) when that beats
+/// `error_before`; else the starting values: (values, error, improved).
+fn keep_if_better(
+    req: &TuneRequest,
+    best_u: &[f64],
+    error_before: f64,
+) -> Result<(Params, f64, bool), TuneError> {
+    let mut candidate = req.start.clone();
+    for (def, u) in req.tuned.iter().zip(best_u) {
+        candidate.set(def.name, round_significant(def, from_u(def, *u)))?;
+    }
+    let after = evaluate(req.log, &candidate, &req.objective);
+    Ok(match after {
+        Ok((e, _)) if e < error_before => (candidate, e, true),
+        // Never worse than where it started: the starting values stand.
+        _ => (req.start.clone(), error_before, false),
     })
 }
 
