@@ -7,6 +7,7 @@
 
 use super::{PlotError, Table};
 use crate::estimator::geo::{GeoPoint, LocalFrame};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::element::{Drawable, PointCollection};
 use plotters::prelude::*;
@@ -891,91 +892,113 @@ fn render<DB: DrawingBackend>(
     let body = root.titled(&fig.title, (FONT, TITLE_PT).into_font().color(&BLACK))?;
     let areas = body.split_evenly((fig.panels.len().max(1), 1));
     for (area, p) in areas.iter().zip(&fig.panels) {
-        let (w, h) = area.dim_in_pixel();
-        let caption_px = if p.caption.is_some() {
-            CAPTION_PT + 10
-        } else {
-            0
-        };
-        let plot_px = (
-            w.saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX),
-            h.saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX + caption_px),
-        );
-        let (x, y) = limits(p, plot_px);
-        let mut builder = ChartBuilder::on(area);
-        builder
-            .margin(MARGIN_PX)
-            .x_label_area_size(X_LABEL_AREA_PX)
-            .y_label_area_size(Y_LABEL_AREA_PX);
-        if let Some(c) = &p.caption {
-            builder.caption(c, (FONT, CAPTION_PT));
-        }
-        let mut chart = builder.build_cartesian_2d(x.0..x.1, y.0..y.1)?;
-        let (x_px, y_px) = chart.plotting_area().get_pixel_range();
-        plot_areas.push(PlotArea { x_px, y_px });
-        let mut mesh = chart.configure_mesh();
-        mesh.x_desc(&p.x_label)
-            .y_desc(&p.y_label)
-            .label_style((FONT, LABEL_PT))
-            .axis_desc_style((FONT, AXIS_DESC_PT))
-            .x_label_formatter(&tick)
-            .y_label_formatter(&tick)
-            .x_max_light_lines(2)
-            .y_max_light_lines(2)
-            .light_line_style(RGBColor(238, 238, 238))
-            .bold_line_style(RGBColor(205, 205, 205));
-        mesh.draw()?;
-        for (k, &(a, b)) in p.shaded.iter().enumerate() {
-            let style = DEAD_RECKONING.mix(0.12).filled();
-            let drawn =
-                chart.draw_series(std::iter::once(Rectangle::new([(a, y.0), (b, y.1)], style)))?;
-            if k == 0 {
-                drawn.label(&p.shaded_label).legend(move |(lx, ly)| {
-                    Rectangle::new([(lx, ly - 6), (lx + 20, ly + 6)], style)
-                });
-            }
-        }
-        for s in &p.series {
-            let color = s.color;
-            match s.mark {
-                Mark::Line(width) => {
-                    let style = color.stroke_width(width);
-                    for (k, part) in s.parts.iter().enumerate() {
-                        let drawn = chart.draw_series(std::iter::once(Stroke {
-                            points: part.clone(),
-                            color,
-                            width_px: width,
-                            drawing,
-                        }))?;
-                        if k == 0 {
-                            drawn.label(&s.label).legend(move |(lx, ly)| {
-                                PathElement::new(vec![(lx, ly), (lx + 20, ly)], style)
-                            });
-                        }
-                    }
-                }
-                Mark::Dot(r) | Mark::Ring(r) => {
-                    let style = if matches!(s.mark, Mark::Dot(_)) {
-                        color.filled()
-                    } else {
-                        color.stroke_width(2)
-                    };
-                    let points = s.parts.iter().flatten().copied();
-                    chart
-                        .draw_series(points.map(|pt| Circle::new(pt, r, style)))?
-                        .label(&s.label)
-                        .legend(move |(lx, ly)| Circle::new((lx + 10, ly), r + 1, style));
-                }
-            }
-        }
-        chart
-            .configure_series_labels()
-            .position(legend_corner(p, x, y))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(120, 120, 120))
-            .label_font((FONT, LABEL_PT))
-            .draw()?;
+        plot_areas.push(render_panel(area, p, drawing)?);
     }
     root.present()?;
     Ok(plot_areas)
+}
+
+/// The chart of one panel: f64 on both axes.
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws one panel in `area`: its mesh, shaded spans, series and legend; its plotting area.
+fn render_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    p: &Panel,
+    drawing: LineDrawing,
+) -> Result<PlotArea, DrawingAreaErrorKind<DB::ErrorType>> {
+    let (w, h) = area.dim_in_pixel();
+    let caption_px = if p.caption.is_some() {
+        CAPTION_PT + 10
+    } else {
+        0
+    };
+    let plot_px = (
+        w.saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX),
+        h.saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX + caption_px),
+    );
+    let (x, y) = limits(p, plot_px);
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin(MARGIN_PX)
+        .x_label_area_size(X_LABEL_AREA_PX)
+        .y_label_area_size(Y_LABEL_AREA_PX);
+    if let Some(c) = &p.caption {
+        builder.caption(c, (FONT, CAPTION_PT));
+    }
+    let mut chart = builder.build_cartesian_2d(x.0..x.1, y.0..y.1)?;
+    let (x_px, y_px) = chart.plotting_area().get_pixel_range();
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(&p.x_label)
+        .y_desc(&p.y_label)
+        .label_style((FONT, LABEL_PT))
+        .axis_desc_style((FONT, AXIS_DESC_PT))
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .x_max_light_lines(2)
+        .y_max_light_lines(2)
+        .light_line_style(RGBColor(238, 238, 238))
+        .bold_line_style(RGBColor(205, 205, 205));
+    mesh.draw()?;
+    for (k, &(a, b)) in p.shaded.iter().enumerate() {
+        let style = DEAD_RECKONING.mix(0.12).filled();
+        let drawn =
+            chart.draw_series(std::iter::once(Rectangle::new([(a, y.0), (b, y.1)], style)))?;
+        if k == 0 {
+            drawn
+                .label(&p.shaded_label)
+                .legend(move |(lx, ly)| Rectangle::new([(lx, ly - 6), (lx + 20, ly + 6)], style));
+        }
+    }
+    for s in &p.series {
+        draw_series(&mut chart, s, drawing)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(legend_corner(p, x, y))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(120, 120, 120))
+        .label_font((FONT, LABEL_PT))
+        .draw()?;
+    Ok(PlotArea { x_px, y_px })
+}
+
+/// Draws one series (lines as `drawing` says, or dots or rings) with its legend entry.
+fn draw_series<DB: DrawingBackend>(
+    chart: &mut Chart<DB>,
+    s: &Series,
+    drawing: LineDrawing,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let color = s.color;
+    match s.mark {
+        Mark::Line(width) => {
+            let style = color.stroke_width(width);
+            for (k, part) in s.parts.iter().enumerate() {
+                let drawn = chart.draw_series(std::iter::once(Stroke {
+                    points: part.clone(),
+                    color,
+                    width_px: width,
+                    drawing,
+                }))?;
+                if k == 0 {
+                    drawn.label(&s.label).legend(move |(lx, ly)| {
+                        PathElement::new(vec![(lx, ly), (lx + 20, ly)], style)
+                    });
+                }
+            }
+        }
+        Mark::Dot(r) | Mark::Ring(r) => {
+            let style = if matches!(s.mark, Mark::Dot(_)) {
+                color.filled()
+            } else {
+                color.stroke_width(2)
+            };
+            let points = s.parts.iter().flatten().copied();
+            chart
+                .draw_series(points.map(|pt| Circle::new(pt, r, style)))?
+                .label(&s.label)
+                .legend(move |(lx, ly)| Circle::new((lx + 10, ly), r + 1, style));
+        }
+    }
+    Ok(())
 }
