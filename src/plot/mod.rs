@@ -57,6 +57,46 @@ pub struct Table {
     columns: Vec<Vec<f64>>,
 }
 
+/// A csv crate error as the CSV's refusal: a read failure, or the record at fault.
+fn csv_error(path: &Path, e: csv::Error) -> PlotError {
+    match e.kind() {
+        csv::ErrorKind::Io(_) => PlotError::Read {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        },
+        _ => PlotError::Csv {
+            path: path.to_path_buf(),
+            line: e.position().map_or(0, |p| p.line()),
+            // The csv crate's message says what is wrong with the record; its position is
+            // given as the line above.
+            message: match e.kind() {
+                csv::ErrorKind::UnequalLengths {
+                    expected_len, len, ..
+                } => format!("{len} fields where the header has {expected_len}"),
+                csv::ErrorKind::Utf8 { .. } => "not UTF-8 text".into(),
+                _ => e.to_string(),
+            },
+        },
+    }
+}
+
+/// A cell's value: NaN when empty, else a finite number (refused otherwise, naming the line
+/// and the column).
+fn cell_value(cell: &str, path: &Path, line: u64, column: &str) -> Result<f64, PlotError> {
+    if cell.is_empty() {
+        return Ok(f64::NAN);
+    }
+    match cell.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(PlotError::NotANumber {
+            path: path.to_path_buf(),
+            line,
+            column: column.to_string(),
+            value: cell.to_string(),
+        }),
+    }
+}
+
 impl Table {
     /// Reads a CSV with a header row. Refused: a missing or unreadable file, no header, no
     /// `t_s` column, no rows, a row of another length than the header, a cell that is neither
@@ -71,32 +111,13 @@ impl Table {
 
     /// [`Table::read`] from any reader; `path` names it in errors.
     pub fn from_reader<R: std::io::Read>(path: &Path, reader: R) -> Result<Table, PlotError> {
-        let csv_error = |e: csv::Error| match e.kind() {
-            csv::ErrorKind::Io(_) => PlotError::Read {
-                path: path.to_path_buf(),
-                source: std::io::Error::other(e.to_string()),
-            },
-            _ => PlotError::Csv {
-                path: path.to_path_buf(),
-                line: e.position().map_or(0, |p| p.line()),
-                // The csv crate's message says what is wrong with the record; its position is
-                // given as the line above.
-                message: match e.kind() {
-                    csv::ErrorKind::UnequalLengths {
-                        expected_len, len, ..
-                    } => format!("{len} fields where the header has {expected_len}"),
-                    csv::ErrorKind::Utf8 { .. } => "not UTF-8 text".into(),
-                    _ => e.to_string(),
-                },
-            },
-        };
         let mut r = csv::ReaderBuilder::new()
             .has_headers(true)
             .trim(csv::Trim::All)
             .from_reader(reader);
         let names: Vec<String> = r
             .headers()
-            .map_err(csv_error)?
+            .map_err(|e| csv_error(path, e))?
             .iter()
             .map(str::to_string)
             .collect();
@@ -114,24 +135,10 @@ impl Table {
             })?;
         let mut columns = vec![Vec::new(); names.len()];
         let mut record = csv::StringRecord::new();
-        while r.read_record(&mut record).map_err(csv_error)? {
+        while r.read_record(&mut record).map_err(|e| csv_error(path, e))? {
             let line = record.position().map_or(0, |p| p.line());
             for (j, cell) in record.iter().enumerate() {
-                let v = if cell.is_empty() {
-                    f64::NAN
-                } else {
-                    match cell.parse::<f64>() {
-                        Ok(v) if v.is_finite() => v,
-                        _ => {
-                            return Err(PlotError::NotANumber {
-                                path: path.to_path_buf(),
-                                line,
-                                column: names[j].clone(),
-                                value: cell.to_string(),
-                            })
-                        }
-                    }
-                };
+                let v = cell_value(cell, path, line, &names[j])?;
                 if j == t_col && v.is_nan() {
                     return Err(PlotError::NoTimeValue {
                         path: path.to_path_buf(),
