@@ -88,6 +88,12 @@ pub struct Tcm2Reading {
 
 /// Decodes one TCM2 standard output sentence (with or without its line ending).
 pub fn decode(line: &str) -> Result<Tcm2Reading, DecodeError> {
+    fields(body(line)?)
+}
+
+/// The sentence's fields (between `$` and `*`), its checksum checked when it has one; a line
+/// that is empty, the prompt, not printable or not a sentence refused.
+fn body(line: &str) -> Result<&str, DecodeError> {
     let line = line.trim_end_matches(['\r', '\n']).trim();
     if line.is_empty() {
         return Err(DecodeError::Unused("empty line".into()));
@@ -116,7 +122,12 @@ pub fn decode(line: &str) -> Result<Tcm2Reading, DecodeError> {
     if body.is_empty() {
         return Err(DecodeError::Syntax(NAME));
     }
+    Ok(body)
+}
 
+/// The fields of a sentence's body: each a letter and a decimal number, at most once, the
+/// error code (hex) last; angles to radians, the field all three axes or none.
+fn fields(body: &str) -> Result<Tcm2Reading, DecodeError> {
     let mut r = Tcm2Reading::default();
     let (mut x, mut y, mut z) = (None, None, None);
     let mut rest = body;
