@@ -9,6 +9,7 @@ included and the doc comment above it not. Test code is left out: a `#[cfg(test)
 and comments are not counted. Exit status 1 when any function is over N lines (default: none
 is checked, every function is listed).
 """
+import argparse
 import os
 import re
 import signal
@@ -114,11 +115,18 @@ def functions(path):
 
 
 def main(argv):
-    over = None
-    if len(argv) >= 2 and argv[0] == "--over":
-        over, argv = int(argv[1]), argv[2:]
+    parser = argparse.ArgumentParser(
+        description="Each Rust function's length in lines, from `fn` to its closing brace, "
+        "longest first; test code left out.")
+    parser.add_argument("--over", type=int, metavar="N",
+                        help="only the functions over N lines; exit 1 if there is one")
+    parser.add_argument("paths", nargs="+", help=".rs files or directories")
+    args = parser.parse_args(argv)
+    over, argv = args.over, args.paths
     files = []
     for a in argv:
+        if not os.path.exists(a):
+            sys.exit(f"fn-lengths.py: {a}: no such file or directory")
         if os.path.isdir(a):
             for root, _, names in os.walk(a):
                 files += [os.path.join(root, f) for f in names if f.endswith(".rs")]
