@@ -529,14 +529,17 @@ def test_a_dropped_link_and_a_rebooted_autopilot_and_its_clock_jumping(runs):
     assert len(reboot["reset_counters"]) == 2, f
     # A new EKF, from 10 s after it took the unit's navigation again: measured 1.2-1.5 m
     # (it weights its fresh IMU more at first).
-    assert reboot["settled_pos_diff_m"]["median"] < 2.5 and abs(reboot["settled_clock_diff_ms"]) < 60, f
+    # The clock difference pairs the unit's stamps with the autopilot's by their arrival in this
+    # process, so the test's own scheduling is in it: 90 ms once at load 10 from builds beside
+    # it. A clock not followed after a reboot or a jump is off by seconds (the jump is 1.5 s).
+    assert reboot["settled_pos_diff_m"]["median"] < 2.5 and abs(reboot["settled_clock_diff_ms"]) < 250, f
     assert runs["faults"]["ap_origins"] == [first], f
     # Its clock stalled 1.5 s (heartbeats within the timeout): the unit's TIMESYNC every 10 s
     # finds the jump and follows it; a clock that went on is no reboot: nothing else changes.
     assert "autopilot clock jumped -1.5 s" in pause["unit_texts"] or any(
         t.startswith("autopilot clock jumped -1.") for t in pause["unit_texts"]), f
     assert pause["origin_sets"] == [] and len(pause["reset_counters"]) == 1, f
-    assert abs(pause["settled_clock_diff_ms"]) < 60, f
+    assert abs(pause["settled_clock_diff_ms"]) < 250, f
 
 
 def test_closed_loop_the_unit_navigates_from_ardusubs_own_sensors_through_two_dives(runs):
