@@ -3,6 +3,7 @@
 //! trials, the complementary filter's on all nine, and `sans replay --format broad` on a short
 //! cut of a trial and on bad files.
 
+use super::common::sans;
 use sans::compare::{Split, BROAD_PEERS, BROAD_TRIALS};
 use sans::params::Params;
 use sans::replay::broad::{self, Quat, Rmse, Trial};
@@ -275,13 +276,6 @@ fn kalman_filter_broad_mean_total_rmse_reaches_the_causal_vqf() {
     let mean = totals.iter().sum::<f64>() / 3.0;
     eprintln!("Kalman mean total RMSE {mean:.3}° ({totals:.3?})");
     assert!(mean <= 2.59, "Kalman mean total RMSE {mean:.3}° > 2.59°");
-}
-
-fn sans(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
 }
 
 /// The first `n` lines (header included) of trial 01, written to the temp dir.

@@ -1,6 +1,7 @@
 //! `sans calibrate`: the deviation table from a swing and from GPS course, hard and soft iron
 //! from an ellipsoid fit, gyro biases at rest; known values recovered, bad data refused.
 
+use super::common::{sans, stderr};
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -8,24 +9,10 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use sans::calibrate::compass::{self, Coefficients, Pair};
 use sans::calibrate::{gyro, mag};
 use sans::config::Config;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
-fn sans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sans-calib-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+fn tmp(name: &str) -> std::path::PathBuf {
+    super::common::tmp_file("calib", name)
 }
 
 /// The paper's Fig. 11 in shape: the largest deviation north–south (a cos ψ term of 2°), a

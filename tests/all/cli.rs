@@ -1,23 +1,11 @@
 //! The `sans` command line, run as a user runs it.
 
+use super::common::{sans, stderr};
 use crate::common;
-use std::process::{Command, Output};
-
-fn sans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use std::process::Command;
 
 fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("sans-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    super::common::tmp_file("cli", name)
 }
 
 #[test]

@@ -161,3 +161,28 @@ pub fn survey(sets: &[(&str, f64)], seconds: f64, edit: Edit, look: Look) {
         look(&mut f, &s, true_ne, truth);
     }
 }
+
+/// `sans ARGS`, the binary under test, from the test's directory.
+pub fn sans(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_sans"))
+        .args(args)
+        .output()
+        .expect("sans runs")
+}
+
+/// Bytes of an output as text.
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// A command's standard error as text.
+pub fn stderr(o: &std::process::Output) -> String {
+    text(&o.stderr)
+}
+
+/// `name` in a temp folder of this test process for `topic` (created).
+pub fn tmp_file(topic: &str, name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("sans-{topic}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}

@@ -1,21 +1,11 @@
 //! `sans plot`: the figures of a simulation's and a replay's CSV, as a user runs it.
 
+use super::common::{sans, text};
 use sans::plot::figures::{self, DEAD_RECKONING, ESTIMATE, FIX_FUSED, FIX_WITHHELD, TRUTH};
 use sans::plot::Table;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
 use std::sync::OnceLock;
-
-fn sans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir()

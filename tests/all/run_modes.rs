@@ -2,25 +2,13 @@
 //! item 2): `--out`, `--record` and `--duration` on the simulation give what `sans sim` gives,
 //! and `--duration` is the unit's own seconds of data in both modes.
 
+use super::common::{sans, stderr};
 use std::net::UdpSocket;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-fn sans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sans-run-modes-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+fn tmp(name: &str) -> std::path::PathBuf {
+    super::common::tmp_file("run-modes", name)
 }
 
 fn s(p: &std::path::Path) -> &str {

@@ -2,27 +2,14 @@
 //! ends worse than it started, writes a file that loads back to the same error, and refuses bad
 //! arguments by name.
 
+use super::common::{sans, text};
 use sans::offline::{run, RunRequest};
 use sans::params::Params;
 use sans::replay::{read_log, replay};
 use sans::tune::sim_record;
-use std::process::{Command, Output};
-
-fn sans(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sans"))
-        .args(args)
-        .output()
-        .expect("sans runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("sans-tune-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+    super::common::tmp_file("tune", name)
 }
 
 /// The value of `name` in the "after" column of `sans tune`'s table, and the same for "before".
