@@ -5,47 +5,15 @@
 //! filter's figures beside them. docs/performance.md holds the measured figures.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use nalgebra::Vector3;
 use sans::estimator::{Estimator, FilterConfig, FilterKind, NavFilter};
-use sans::measurement::{
-    CompassSample, HeadingNorth, ImuSample, Measurement, Sample, WaterSpeedSample,
-};
 use sans::offline::{run, RunRequest};
 use std::time::Duration;
 
-fn imu(t_s: f64, k: u64) -> Measurement {
-    let wobble = (k % 7) as f64 * 1e-4;
-    Measurement {
-        t_s,
-        sample: Sample::Imu(ImuSample {
-            gyro_rad_s: Vector3::new(0.01 + wobble, -0.02, 0.05),
-            accel_m_s2: Vector3::new(0.1, -0.05 + wobble, -9.8),
-        }),
-    }
-}
+mod steps;
+use steps::{compass, imu, speed};
 
-fn compass(t_s: f64) -> Measurement {
-    Measurement {
-        t_s,
-        sample: Sample::Compass(CompassSample {
-            heading_rad: 1.0,
-            north: HeadingNorth::Compass,
-            variation_rad: None,
-            pitch_rad: None,
-            roll_rad: None,
-        }),
-    }
-}
-
-fn speed(t_s: f64) -> Measurement {
-    Measurement {
-        t_s,
-        sample: Sample::WaterSpeed(WaterSpeedSample { speed_m_s: 1.5 }),
-    }
-}
-
-/// A filter past its calibration, with a compass and a water speed held: every IMU step then
-/// runs the whole attitude, bias and velocity path.
+/// A filter past its calibration (40 s), with a compass and a water speed held: every IMU step
+/// then runs the whole attitude, bias and velocity path. Returns it and its time, s.
 fn navigating_filter(kind: FilterKind) -> (NavFilter, f64) {
     let mut f = NavFilter::new(FilterConfig {
         kind,

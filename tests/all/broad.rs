@@ -58,36 +58,15 @@ fn runs() -> &'static [Run] {
     R.get_or_init(|| {
         let trials = trials();
         let jobs: Vec<(usize, f64)> = (0..3).flat_map(|t| [(t, 0.0), (t, 1.0)]).collect();
-        let mut runs: Vec<Run> = std::thread::scope(|s| {
-            let handles: Vec<_> = jobs
-                .chunks(3)
-                .map(|chunk| {
-                    s.spawn(move || {
-                        chunk
-                            .iter()
-                            .map(|&(t, f)| {
-                                let mut p = Params::default();
-                                for (n, v) in broad::DEFAULT_PARAMS {
-                                    p.set(n, v).unwrap();
-                                }
-                                p.set("SANS_FILTER", f).unwrap();
-                                let q_es = broad::replay(&trials[t], &p);
-                                let rmse = trials[t].rmse(&q_es).expect("movement with truth");
-                                Run {
-                                    trial: t,
-                                    filter: f,
-                                    q_es,
-                                    rmse,
-                                }
-                            })
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap())
-                .collect()
+        let mut runs: Vec<Run> = in_two_threads(&jobs, |&(t, f)| {
+            let q_es = broad::replay(&trials[t], &broad_params(f));
+            let rmse = trials[t].rmse(&q_es).expect("movement with truth");
+            Run {
+                trial: t,
+                filter: f,
+                q_es,
+                rmse,
+            }
         });
         runs.sort_by(|a, b| {
             (a.filter, a.trial)
@@ -203,26 +182,31 @@ fn broad_error_py_on_our_output_agrees_with_the_rust_metric() {
 /// The total RMSE (°) of `filter` (SANS_FILTER) on each of the nine shared trials, in
 /// `sans::compare::BROAD_TRIALS`'s order (the README's fixed split is in it), two threads.
 fn nine_trial_totals(filter: f64) -> Vec<f64> {
+    in_two_threads(&BROAD_TRIALS, |(name, _)| {
+        let trial = broad::read(&trial_path(name)).expect("the trial reads");
+        let q_es = broad::replay(&trial, &broad_params(filter));
+        trial.rmse(&q_es).expect("movement with truth").total_deg
+    })
+}
+
+/// The replay's BROAD parameters (`broad::DEFAULT_PARAMS`) with SANS_FILTER = `filter`.
+fn broad_params(filter: f64) -> Params {
+    Params::with_values(
+        broad::DEFAULT_PARAMS
+            .iter()
+            .chain(&[("SANS_FILTER", filter)]),
+    )
+    .expect("BROAD's parameters are registered")
+}
+
+/// `f` of each item, in order, on two threads (the machine's two cores): the trials take
+/// seconds each.
+fn in_two_threads<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let f = &f;
     std::thread::scope(|s| {
-        let handles: Vec<_> = BROAD_TRIALS
-            .chunks(5)
-            .map(|chunk| {
-                s.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|(name, _)| {
-                            let trial = broad::read(&trial_path(name)).expect("the trial reads");
-                            let mut p = Params::default();
-                            for (n, v) in broad::DEFAULT_PARAMS {
-                                p.set(n, v).unwrap();
-                            }
-                            p.set("SANS_FILTER", filter).unwrap();
-                            let q_es = broad::replay(&trial, &p);
-                            trial.rmse(&q_es).expect("movement with truth").total_deg
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
+        let handles: Vec<_> = items
+            .chunks(items.len().div_ceil(2).max(1))
+            .map(|chunk| s.spawn(move || chunk.iter().map(f).collect::<Vec<_>>()))
             .collect();
         handles
             .into_iter()

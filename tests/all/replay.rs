@@ -510,6 +510,28 @@ fn tlog_push(tlog: &mut Vec<u8>, t_s: f64, msg: &MavMessage) {
     tlog.extend(sans::mavlink::frame::encode(Default::default(), msg));
 }
 
+/// A simulated fix as a receiver's GPS_RAW_INT (DGPS, 9 satellites, no velocity).
+fn gps_raw_int(t_s: f64, g: &sans::measurement::GpsFix) -> GPS_RAW_INT_DATA {
+    GPS_RAW_INT_DATA {
+        time_usec: T0_US + (t_s * 1e6) as u64,
+        fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
+        lat: (g.lat_deg * 1e7).round() as i32,
+        lon: (g.lon_deg * 1e7).round() as i32,
+        eph: 90,
+        satellites_visible: 9,
+        vel: u16::MAX,
+        cog: u16::MAX,
+        ..Default::default()
+    }
+}
+
+/// The field (gauss, NED 0.2 north, 0.45 down) the body sees at its true attitude `e` (roll,
+/// pitch, yaw from magnetic north, rad).
+fn field_body(e: &nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+    nalgebra::Rotation3::from_euler_angles(e.x, e.y, e.z).transpose()
+        * nalgebra::Vector3::new(0.2, 0.0, 0.45)
+}
+
 /// GPS_RAW_INT, HIGHRES_IMU and SCALED_PRESSURE of a simulated drive, written as a .tlog.
 #[test]
 fn a_tlog_replays_through_the_mavlink_decoders() {
@@ -520,7 +542,6 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
     let mut buf = Vec::new();
     let mut last_truth = None;
     let mut last_depth_m = f64::NAN;
-    let field_ned = nalgebra::Vector3::new(0.2, 0.0, 0.45);
     for _ in 0..(120.0 / sim.dt_s()) as usize {
         buf.clear();
         let truth = sim.step(&mut buf);
@@ -528,9 +549,7 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
         for m in &buf {
             match &m.sample {
                 Sample::Imu(s) => {
-                    // The field the body sees at its true attitude (heading from magnetic north).
-                    let b = nalgebra::Rotation3::from_euler_angles(e.x, e.y, e.z).transpose()
-                        * field_ned;
+                    let b = field_body(&e);
                     push(
                         m.t_s,
                         MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
@@ -548,20 +567,7 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
                         }),
                     )
                 }
-                Sample::Gps(g) => push(
-                    m.t_s,
-                    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                        time_usec: T0_US + (m.t_s * 1e6) as u64,
-                        fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
-                        lat: (g.lat_deg * 1e7).round() as i32,
-                        lon: (g.lon_deg * 1e7).round() as i32,
-                        eph: 90,
-                        satellites_visible: 9,
-                        vel: u16::MAX,
-                        cog: u16::MAX,
-                        ..Default::default()
-                    }),
-                ),
+                Sample::Gps(g) => push(m.t_s, MavMessage::GPS_RAW_INT(gps_raw_int(m.t_s, g))),
                 Sample::Depth(d) => {
                     last_depth_m = d.depth_m;
                     push(
@@ -629,7 +635,6 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
     let mut buf = Vec::new();
     let mut last_truth = None;
     let (mut speeds, mut imus, mut fixes) = (0u64, 0u64, 0u64);
-    let field_ned = nalgebra::Vector3::new(0.2, 0.0, 0.45);
     let milli = |v: f64| (v * 1000.0).round() as i16;
     for _ in 0..(80.0 / sim.dt_s()) as usize {
         buf.clear();
@@ -638,8 +643,7 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
         for m in &buf {
             match &m.sample {
                 Sample::Imu(s) => {
-                    let b = nalgebra::Rotation3::from_euler_angles(e.x, e.y, e.z).transpose()
-                        * field_ned;
+                    let b = field_body(&e);
                     let a = s.accel_m_s2 / 9.80665;
                     imus += 1;
                     push(
@@ -675,17 +679,7 @@ fn an_ardupilot_tlog_has_its_raw_imu_scaled_and_airspeed_as_water_speed() {
                     // The fix, then a navigation unit's repeat of it a second later (same
                     // UTC time): one fix once.
                     fixes += 1;
-                    let raw = GPS_RAW_INT_DATA {
-                        time_usec: T0_US + (m.t_s * 1e6) as u64,
-                        fix_type: GpsFixType::GPS_FIX_TYPE_DGPS,
-                        lat: (g.lat_deg * 1e7).round() as i32,
-                        lon: (g.lon_deg * 1e7).round() as i32,
-                        eph: 90,
-                        satellites_visible: 9,
-                        vel: u16::MAX,
-                        cog: u16::MAX,
-                        ..Default::default()
-                    };
+                    let raw = gps_raw_int(m.t_s, g);
                     push(m.t_s, MavMessage::GPS_RAW_INT(raw.clone()));
                     push(m.t_s + 1.0, MavMessage::GPS_RAW_INT(raw));
                 }
