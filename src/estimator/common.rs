@@ -790,6 +790,9 @@ pub struct RestDetector {
     /// rate rad/s), `len` of them.
     history: [(f64, Vector3<f64>); REST_HISTORY],
     len: usize,
+    /// The low-pass's factor for the last step: (step s, factor). An IMU at a fixed rate gives
+    /// the same step every sample, and the exponential was a tenth of the filter step's time.
+    lp_factor: (f64, f64),
 }
 
 impl RestDetector {
@@ -810,7 +813,12 @@ impl RestDetector {
         let (g, f) = match self.lp {
             Some((g0, f0, t0)) => {
                 let dt = (t_s - t0).clamp(0.0, 1.0);
-                let a = -(-dt / REST_FILTER_TAU_S).exp_m1();
+                // Steps like k·0.01 s differ in their last bits: a relative 1e-9 changes the
+                // factor far below its own rounding (as the complementary filter's gains).
+                if (self.lp_factor.0 - dt).abs() > 1e-9 * dt {
+                    self.lp_factor = (dt, -(-dt / REST_FILTER_TAU_S).exp_m1());
+                }
+                let a = self.lp_factor.1;
                 (g0 + a * (gyro_rad_s - g0), f0 + a * (accel_m_s2 - f0))
             }
             None => (*gyro_rad_s, *accel_m_s2),

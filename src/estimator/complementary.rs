@@ -105,6 +105,16 @@ impl Core {
         }
     }
 
+    /// The yaw alone, rad [0, 2π): [`Core::yaw_rad`] on `q`'s rotation matrix, for a reference
+    /// that needs the heading and not the tilt (a derivation of all three angles costs about
+    /// three times one arctangent, and the compass comes ten times a second).
+    fn yaw(&self) -> f64 {
+        match self.euler_set_rad {
+            Some(e) => e.z,
+            None => self.yaw_rad(self.q.to_rotation_matrix().matrix()),
+        }
+    }
+
     /// Sets the attitude from roll, pitch (within ±π/2) and yaw (ZYX, rad), as the references
     /// give them. The angles are kept as given, not taken back from `q`: a reference that sets
     /// one of them (the accelerometers roll and pitch, the compass yaw) leaves the others bit
@@ -565,7 +575,7 @@ impl ComplementaryFilter {
     fn take_compass(&mut self, t_s: f64, s: CompassSample) -> Result<(), Rejection> {
         let held = resolve_heading(&self.cfg, &s);
         let psi_c = wrap_2pi(self.book.decl.true_heading_rad(&held));
-        let innovation_rad = wrap_pi(psi_c - self.core.euler().z);
+        let innovation_rad = wrap_pi(psi_c - self.core.yaw());
         let gate = self.cfg.heading_gate_rad;
         if self.book.align.done && self.yaw_initialised && self.book.live(Sensor::Imu) && gate > 0.0
         {
@@ -598,17 +608,24 @@ impl ComplementaryFilter {
             }
             self.core.set_euler(roll, pitch, psi_c);
         }
-        self.book.compass_innovation_rad = wrap_pi(psi_c - self.core.euler().z);
+        self.book.compass_innovation_rad = wrap_pi(psi_c - self.core.yaw());
         self.book.compass_heading_rad = Some(psi_c);
         self.book.compass = Some(Held { t_s, value: held });
         Ok(())
     }
 
     fn take_speed(&mut self, t_s: f64, reading_m_s: f64) -> Result<(), Rejection> {
-        let e = self.core.euler();
-        let cp = e.y.cos();
-        let (sy, cy) = e.z.sin_cos();
-        let along = self.core.vel_water_ne_m_s.dot(&Vector2::new(cy, sy)) / cp.max(1e-3);
+        // The body's x axis, north and east, is the first column of R, cos θ·(cos ψ, sin ψ): the
+        // velocity along the heading is its dot product over cos θ, the speed along the axis
+        // that over cos θ again (no angle derived, as in the IMU step).
+        let r = self.core.q.to_rotation_matrix();
+        let axis_ne = Vector2::new(r[(0, 0)], r[(1, 0)]);
+        let cp = axis_ne.norm();
+        let along = if cp > 0.0 {
+            self.core.vel_water_ne_m_s.dot(&axis_ne) / (cp * cp.max(1e-3))
+        } else {
+            0.0
+        };
         self.book.water_speed_innovation_m_s = reading_m_s * self.core.speed_scale - along;
         let verdict = self.book.log.check(
             t_s,
