@@ -14,7 +14,9 @@ MAVLink router would log them.
 Two units run on the same autopilot: unit A (the complementary filter, the default) feeds the
 autopilot; unit B (the Kalman filter, component 201) hears the same sensors and sends no
 navigation. The vehicle is driven with RC overrides in MANUAL through two survey dives, then
-held in POSHOLD on the unit's navigation alone, then unit A is stopped.
+held in POSHOLD on the unit's navigation alone, then unit A is stopped. With
+SANS_CLOSED_LOOP_HOLD_ONLY=1 the schedule is the station keeping alone: POSHOLD at the surface
+for SANS_CLOSED_LOOP_HOLD_SURFACE_S, then unit A stopped.
 
 Everything runs at 1x: the unit stamps real inputs with their arrival on its monotonic clock
 (src/run.rs, `take_bytes`; README "Stamped on arrival"), so a SITL at --speedup X would feed it
@@ -41,9 +43,15 @@ from pathlib import Path
 from conftest import BIN, ROOT, mavutil
 from sitl import DIALECT_LOCK, EXTERNAL_NAV, Sitl, free_instance, free_udp_port
 
-# Where this process picks its ports and SITL instance (test_ardusub.py's start at 21000 and 30).
-CLOSED_LOOP_UDP_START = 27000
-CLOSED_LOOP_INSTANCE_START = 200
+# The long station keeping (SANS_CLOSED_LOOP_HOLD_ONLY=1): no surface leg and no dives, POSHOLD
+# at the surface for HOLD_SURFACE_S, then the feed stopped; test_ardusub.py runs it beside the
+# whole schedule, so that the SITL tests still take one run's time.
+HOLD_ONLY = os.environ.get("SANS_CLOSED_LOOP_HOLD_ONLY") == "1"
+
+# Where this process picks its ports and SITL instance (test_ardusub.py's start at 21000 and 30;
+# the hold-only run beside the whole schedule has its own).
+CLOSED_LOOP_UDP_START = 28000 if HOLD_ONLY else 27000
+CLOSED_LOOP_INSTANCE_START = 250 if HOLD_ONLY else 200
 
 # ArduSub custom modes and RC channels (ArduSub's defaults: 3 throttle = vertical, 4 yaw,
 # 5 forward, 6 lateral; 1500 neutral).
@@ -368,6 +376,15 @@ class ClosedLoop:
         self.set_mode(MANUAL)
         self.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.wait(2)
+        if HOLD_ONLY:
+            self.marks["poshold"] = time.monotonic()
+            self.set_mode(POSHOLD)
+            self.wait(HOLD_SURFACE_S)
+            self.marks["poshold_dive"] = self.marks["feed_stop"] = time.monotonic()
+            self.units["A"].send_signal(signal.SIGINT)
+            self.wait(AFTER_FEED_S)
+            self.marks["end"] = time.monotonic()
+            return
         self.wait(SURFACE_LEG_S, lambda: self.set_rc(ch5=1700))
         for i, legs in enumerate(DIVES):
             self.marks[f"dive{i}"] = time.monotonic()
@@ -506,7 +523,8 @@ class ClosedLoop:
             # At the surface (from 5 s after POSHOLD was set: the vehicle stops first), and
             # submerged (from when the pilot let go at depth).
             hold["surface"] = held(self.marks["poshold"] + 5, self.marks["poshold_dive"])
-            hold["submerged"] = held(self.marks["poshold_submerged"], self.marks["feed_stop"])
+            if "poshold_submerged" in self.marks:
+                hold["submerged"] = held(self.marks["poshold_submerged"], self.marks["feed_stop"])
         # After the feed stopped: on the autopilot's clock (the last ODOMETRY's stamp is on it).
         after = {}
         if "feed_stop" in self.marks:

@@ -13,6 +13,7 @@ test's thresholds are on the autopilot's and the unit's own timestamps, never on
 
 import json
 import math
+import os
 import statistics
 import signal
 import subprocess
@@ -27,6 +28,9 @@ from conftest import BIN, ROOT, mavutil
 from closed_loop import POSHOLD
 from sitl import DIALECT_LOCK, EXTERNAL_NAV, Recorder, Sitl, UdpRelay, free_udp_port
 
+# The long POSHOLD at the surface (a third process of closed_loop.py), s: three minutes, which
+# its schedule fits beside the other runs within the SITL tests' budget.
+HOLD_LONG_S = 180
 RUN_S = 245  # simulated = wall seconds of the unit: the first dive and its surfacing fix
 AP_TYPES = ["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EKF_STATUS_REPORT", "STATUSTEXT", "HEARTBEAT",
             "GPS_GLOBAL_ORIGIN"]
@@ -324,6 +328,14 @@ def runs(tmp_path_factory):
     loop = subprocess.Popen([sys.executable, str(ROOT / "tests" / "mavlink" / "closed_loop.py"), str(loop_dir),
                              json.dumps({"EK3_SRC1_VELXY": 0})],
                             stdout=subprocess.DEVNULL, stderr=open(tmp_path / "loop.err", "w"))
+    # The long station keeping, in a third process: POSHOLD at the surface for HOLD_LONG_S,
+    # its own SITL and units, in the same period too.
+    hold_dir = tmp_path / "hold"
+    hold = subprocess.Popen([sys.executable, str(ROOT / "tests" / "mavlink" / "closed_loop.py"), str(hold_dir),
+                             json.dumps({"EK3_SRC1_VELXY": 0})],
+                            env={**os.environ, "SANS_CLOSED_LOOP_HOLD_ONLY": "1",
+                                 "SANS_CLOSED_LOOP_HOLD_SURFACE_S": str(HOLD_LONG_S)},
+                            stdout=subprocess.DEVNULL, stderr=open(tmp_path / "hold.err", "w"))
     try:
         # Configured at once: each is a parameter round and a reboot.
         with ThreadPoolExecutor(len(pairs)) as ex:
@@ -333,14 +345,19 @@ def runs(tmp_path_factory):
         for p in pairs:
             p.wait()
         driver.join(timeout=5)
-        try:
-            loop.wait(timeout=420)  # its schedule is some 260 s; a bound only
-        except subprocess.TimeoutExpired:
-            loop.send_signal(signal.SIGINT)
-            loop.wait(timeout=30)
-        result = loop_dir / "result.json"
-        out_loop = (json.loads(result.read_text()) if result.exists()
-                    else {"error": (tmp_path / "loop.err").read_text()[-2000:]})
+
+        def result_of(proc, folder, err):
+            try:
+                proc.wait(timeout=420)  # its schedule is some 260 s; a bound only
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGINT)
+                proc.wait(timeout=30)
+            result = folder / "result.json"
+            return (json.loads(result.read_text()) if result.exists()
+                    else {"error": (tmp_path / err).read_text()[-2000:]})
+
+        out_loop = result_of(loop, loop_dir, "loop.err")
+        out_hold = result_of(hold, hold_dir, "hold.err")
         for p in pairs:
             # The autopilot's origin now, read by the recorder.
             p.ap.conn.mav.command_long_send(p.sitl.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -349,6 +366,7 @@ def runs(tmp_path_factory):
         out = {p.name: summarise(p) for p in pairs}
         out["faults"]["log"] = fault_summary(faults, fault_log)
         out["closed_loop"] = out_loop
+        out["hold"] = out_hold
         (tmp_path / "summary.json").write_text(json.dumps(out, indent=1, default=str))
         print(json.dumps({k: {kk: vv for kk, vv in v.items() if kk not in ("ap_texts", "unit_texts")}
                           for k, v in out.items()}, indent=1, default=str))
@@ -357,9 +375,10 @@ def runs(tmp_path_factory):
         for p in pairs:
             p.stop()
         faults.relay.stop()
-        if loop.poll() is None:
-            loop.send_signal(signal.SIGINT)  # it stops its SITL and units on the way out
-            loop.wait(timeout=30)
+        for proc in (loop, hold):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # it stops its SITL and units on the way out
+                proc.wait(timeout=30)
 
 
 def fault_summary(p, log):
@@ -582,6 +601,22 @@ def test_closed_loop_poshold_holds_at_the_surface_and_runs_away_submerged(runs):
     # 7.8 m off in another): what holds is that it leaves, far beyond the surface's hold.
     assert u["seconds"] > 15 and u["wander_end_m"] > 5 and u["unit_err_end_m"] > 5, u
     assert 2.5 < u["depth_m"][0] and u["depth_m"][1] < 4.5, u
+
+
+def test_closed_loop_poshold_holds_station_at_the_surface_for_three_minutes(runs):
+    """The real use: the unit the autopilot's only position source, POSHOLD for HOLD_LONG_S."""
+    h = runs["hold"]
+    assert h.get("error") is None, h
+    s = h["poshold"]["surface"]
+    assert s["modes"] == [POSHOLD], s
+    assert s["seconds"] > HOLD_LONG_S - 10, s
+    # Measured: the largest distance from where the hold began in each minute 5.6, 7.3, 7.9,
+    # 8.8 m (235 s, docs/ardusub-closed-loop.md); the bound is the 55 s hold's, 15 m, in every
+    # minute: a hold that drifts on fails it however well it started.
+    minutes = s["wander_max_by_minute_m"]
+    assert len(minutes) >= 3 and max(minutes) < 15, s
+    # The unit still knows where the vehicle is (the fixes come through it every second).
+    assert s["unit_err_end_m"] is not None and s["unit_err_end_m"] < 10, s
 
 
 def test_closed_loop_when_the_feed_stops_ekf3_drops_position_and_nothing_else_happens(runs):
