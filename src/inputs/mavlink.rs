@@ -324,10 +324,21 @@ pub(super) fn frames(
         // holds up the next datagram's.
         *framer = Framer::new();
     }
-    let (skipped, bad) = (framer.skipped_bytes, framer.bad_frames);
+    let (skipped, bad, unknown) = (
+        framer.skipped_bytes,
+        framer.bad_frames,
+        framer.unknown_frames,
+    );
     framer.push(bytes);
     let mut messages = Vec::new();
-    while let Some((_, msg, _)) = framer.next_message() {
+    // A datagram is whole: a frame it cuts short is damage, and its last frame needs no next
+    // byte to be told from garbage.
+    let next = if datagram {
+        Framer::next_message_in_complete_input
+    } else {
+        Framer::next_message
+    };
+    while let Some((_, msg, _)) = next(framer) {
         messages.push(msg);
     }
     // A run of garbage counts once, as a bad line does; each bad frame (checksum) once, and
@@ -335,6 +346,9 @@ pub(super) fn frames(
     stats.malformed += (framer.bad_frames - bad)
         + u64::from(framer.skipped_bytes > skipped)
         + framer.take_undecodable().len() as u64;
+    // Another dialect's messages (an autopilot's own) are not damage: unused, as the known
+    // messages this input does not read.
+    stats.unused += framer.unknown_frames - unknown;
     for msg in messages {
         let mut readings = decode(&msg, &mounting.raw_imu);
         if let Some(kind) = imu_message_name(&msg) {

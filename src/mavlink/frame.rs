@@ -2,7 +2,8 @@
 //!
 //! One [`Framer`] per byte stream (serial, TCP); a fresh one per UDP datagram, so that a
 //! truncated or corrupted frame in one datagram can never hold up the next. Garbage before a
-//! frame, frames with a bad checksum and frames of unknown messages are skipped and counted.
+//! frame and frames with a bad checksum are skipped and counted; frames of messages the
+//! dialect does not have are skipped whole and counted apart.
 
 use super::dialect::sans::MavMessage;
 use mavlink_core::error::ParserError;
@@ -19,8 +20,12 @@ pub struct Framer {
     buf: Vec<u8>,
     /// Bytes skipped because they were not part of a valid frame.
     pub skipped_bytes: u64,
-    /// Frames that had the right shape but a bad checksum or an unknown message id.
+    /// Frames that had the right shape but a bad checksum.
     pub bad_frames: u64,
+    /// Whole frames of messages this dialect does not have (an autopilot's own: ArduPilot's
+    /// AHRS, SIM_STATE, MEMINFO...), skipped whole: their checksum cannot be checked without
+    /// the message's CRC_EXTRA, and they are not damage.
+    pub unknown_frames: u64,
     /// Whole frames (checksum right) dropped because a field holds a value the dialect lacks;
     /// taken by [`Framer::take_undecodable`].
     undecodable: Vec<Undecodable>,
@@ -92,11 +97,10 @@ impl Framer {
             let raw = match reader.read_raw_message::<MavMessage>(version) {
                 Ok(raw) => raw,
                 Err(_) => {
-                    // Not a frame after all (or a corrupt one): resynchronise one byte on.
-                    self.bad_frames += 1;
-                    self.skipped_bytes += 1;
-                    self.buf.drain(..1);
-                    continue;
+                    if self.skip_unreadable(total, v2, complete) {
+                        continue;
+                    }
+                    return None;
                 }
             };
             let header = MavHeader {
@@ -129,10 +133,55 @@ impl Framer {
         }
     }
 
+    /// Skips a frame of `total` bytes at the buffer's start that did not read (MAVLink 2 when
+    /// `v2`): whole when it is another dialect's message and what follows says it was a frame
+    /// (the next start byte, or the end of `complete` input), so that a false start byte in
+    /// garbage with an unknown id never swallows the real frame after it; else its start byte
+    /// alone, a bad frame (a corrupt one, or not a frame). Returns false when the next byte
+    /// must come first.
+    fn skip_unreadable(&mut self, total: usize, v2: bool, complete: bool) -> bool {
+        if !may_be_ours(&self.buf[..total], v2) {
+            match self.buf.get(total) {
+                Some(&b) if b == STX_V1 || b == STX_V2 => {
+                    self.unknown_frames += 1;
+                    self.buf.drain(..total);
+                    return true;
+                }
+                None if complete => {
+                    self.unknown_frames += 1;
+                    self.buf.clear();
+                    return false;
+                }
+                None => return false,
+                Some(_) => {}
+            }
+        }
+        // Not a frame after all (or a corrupt one): resynchronise one byte on.
+        self.bad_frames += 1;
+        self.skipped_bytes += 1;
+        self.buf.drain(..1);
+        true
+    }
+
     /// The frames dropped as undecodable since the last call.
     pub fn take_undecodable(&mut self) -> Vec<Undecodable> {
         std::mem::take(&mut self.undecodable)
     }
+}
+
+/// Whether `frame` (MAVLink 2 when `v2`) may be of a message the dialect has: its id is one of
+/// the dialect's, or its header is not a frame's at all (a MAVLink 2 incompatibility flag
+/// other than signing, which no sender sets).
+fn may_be_ours(frame: &[u8], v2: bool) -> bool {
+    let id = if v2 {
+        if frame[2] & !IFLAG_SIGNED != 0 {
+            return true;
+        }
+        u32::from_le_bytes([frame[7], frame[8], frame[9], 0])
+    } else {
+        u32::from(frame[5])
+    };
+    MavMessage::default_message_from_id(id).is_some()
 }
 
 /// A frame whose checksum was right but whose fields this dialect cannot represent (an enum
@@ -297,6 +346,53 @@ mod tests {
             "HEARTBEAT from 1/1: MavType 250 unknown"
         );
         assert!(f.take_undecodable().is_empty());
+    }
+
+    /// A MAVLink 2 frame of a message id the dialect does not have (ArduPilot's AHRS, 163),
+    /// its checksum made with some CRC_EXTRA, as its sender would.
+    fn foreign_frame(seq: u8, id: u32) -> Vec<u8> {
+        let payload = [7u8; 28];
+        let mut f = vec![STX_V2, payload.len() as u8, 0, 0, seq, 1, 1];
+        f.extend_from_slice(&id.to_le_bytes()[..3]);
+        f.extend_from_slice(&payload);
+        let crc = mavlink_core::calculate_crc(&f[1..], 127);
+        f.extend_from_slice(&crc.to_le_bytes());
+        f
+    }
+
+    #[test]
+    fn another_dialects_message_is_skipped_whole_and_not_counted_as_damage() {
+        assert!(MavMessage::default_message_from_id(163).is_none());
+        // On a stream, between two of ours, and at the end of a datagram.
+        let mut stream = encode(header(1), &heartbeat());
+        stream.extend_from_slice(&foreign_frame(2, 163));
+        stream.extend_from_slice(&encode(header(3), &heartbeat()));
+        stream.extend_from_slice(&foreign_frame(4, 163));
+        let (msgs, f) = parse_datagram(&stream);
+        let seqs: Vec<u8> = msgs.iter().map(|m| m.0.sequence).collect();
+        assert_eq!(seqs, vec![1, 3]);
+        assert_eq!((f.unknown_frames, f.bad_frames, f.skipped_bytes), (2, 0, 0));
+        // Split anywhere, a stream gives the same.
+        for cut in 0..stream.len() {
+            let mut f = Framer::new();
+            let mut seen = Vec::new();
+            for part in [&stream[..cut], &stream[cut..]] {
+                f.push(part);
+                while let Some((h, _, _)) = f.next_message() {
+                    seen.push(h.sequence);
+                }
+            }
+            assert_eq!(seen, vec![1, 3], "cut at {cut}");
+            assert_eq!(f.bad_frames, 0, "cut at {cut}");
+        }
+        // A start byte in garbage with an unknown id does not hide the frame inside it.
+        let mut garbage = vec![STX_V2, 40, 0, 0, 0, 1, 1, 0xA3, 0, 0];
+        garbage.extend_from_slice(&encode(header(5), &heartbeat()));
+        let (msgs, _) = parse_datagram(&garbage);
+        assert_eq!(
+            msgs.iter().map(|m| m.0.sequence).collect::<Vec<_>>(),
+            vec![5]
+        );
     }
 
     #[test]

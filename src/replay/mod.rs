@@ -21,7 +21,7 @@ use crate::estimator::geo::LocalFrame;
 use crate::estimator::{Estimator, FilterConfig, NavFilter, NavState};
 use crate::inputs::nmea::NmeaMounting;
 use crate::inputs::{InputDecoder, InputSpec, Tuning};
-use crate::measurement::{HeadingNorth, Measurement, Sample, Sensor};
+use crate::measurement::{FixType, HeadingNorth, Measurement, Sample, Sensor};
 use crate::offline::{Outage, Row};
 use crate::params::{ParamError, Params};
 use crate::sim::{Simulation, Truth};
@@ -315,6 +315,9 @@ impl Runner {
         }
         self.plain.advance(m.t_s);
         match &m.sample {
+            // A receiver without a fix (an autopilot's GPS_RAW_INT with no GPS fitted, at 0°,
+            // 0°) is no fix to withhold or to score: the filter rejects it, and counts it.
+            Sample::Gps(fix) if fix.fix == FixType::NoFix => self.filter.handle(m),
             Sample::Gps(fix) => {
                 let withheld = self.outages.iter().any(|o| o.contains(m.t_s));
                 let s = self.filter.state();

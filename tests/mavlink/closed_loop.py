@@ -599,30 +599,77 @@ def positions(csv_path: Path, utc_at_t0_s: float):
                 for r in csv.DictReader(f) if r["lat_deg"]]
 
 
-def replay_against_live(loop: "ClosedLoop"):
+def distance_m(lat_a, lon_a, lat_b, lon_b):
+    dn = math.radians(lat_b - lat_a) * 6378137.0
+    de = math.radians(lon_b - lon_a) * 6378137.0 * math.cos(math.radians(lat_a))
+    return math.hypot(dn, de)
+
+
+def spread(diffs):
+    diffs = sorted(diffs)
+    return {"n": len(diffs), "median_m": diffs[len(diffs) // 2] if diffs else None,
+            "p95_m": diffs[int(0.95 * len(diffs))] if diffs else None, "max_m": diffs[-1] if diffs else None}
+
+
+def replay_tlog(loop: "ClosedLoop", out: Path, *extra):
     """`sans replay` of the session's .tlog with unit A's configuration (its parameters; a
-    .tlog's inputs are its own), against unit A's live rows at the same UTC instants: the
-    live run's clock is its recording's utc0, the replay's the .tlog stamp of its first fix."""
-    out = loop.dir / "replay.csv"
+    .tlog's inputs are its own): its rows' (UTC s, lat, lon), on the .tlog stamp of the first
+    fix (the replay's t = 0), and the last lines it said."""
     r = subprocess.run([str(BIN), "replay", str(loop.tlog_path), "--config", str(loop.dir / "unitA.toml"),
-                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+                        "--out", str(out), *extra], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    rec = loop.dir / "unitA.rec"
-    utc0 = float(next(line.split()[1] for line in rec.read_text().splitlines() if line.startswith("utc0")))
-    live = positions(loop.dir / "unitA.csv", utc0)
-    rep = positions(out, loop.feeder.first_fix_utc)
+    return positions(out, loop.feeder.first_fix_utc), r.stderr.strip().splitlines()[-2:]
+
+
+def pair(live, rep, t_from=-math.inf, t_to=math.inf):
+    """Distances from each live row (UTC s, lat, lon) in [t_from, t_to) to the replay's row
+    at the same instant."""
     keys = [x[0] for x in rep]
     diffs = []
     for t, lat, lon in live:
         i = bisect.bisect_left(keys, t)
-        if 0 < i < len(rep) and rep[i][0] - t < 0.2:
-            dn = math.radians(rep[i][1] - lat) * 6378137.0
-            de = math.radians(rep[i][2] - lon) * 6378137.0 * math.cos(math.radians(lat))
-            diffs.append(math.hypot(dn, de))
-    diffs.sort()
-    return {"stderr": r.stderr.strip().splitlines()[-2:], "n": len(diffs), "live_rows": len(live),
-            "median_m": diffs[len(diffs) // 2] if diffs else None,
-            "p95_m": diffs[int(0.95 * len(diffs))] if diffs else None, "max_m": diffs[-1] if diffs else None}
+        if t_from <= t < t_to and 0 < i < len(rep) and rep[i][0] - t < 0.2:
+            diffs.append(distance_m(lat, lon, rep[i][1], rep[i][2]))
+    return diffs
+
+
+def replay_against_live(loop: "ClosedLoop"):
+    """The .tlog replayed against unit A's live rows at the same UTC instants (the live run's
+    clock is its recording's utc0): as recorded, and with GPS withheld from the first dive on."""
+    rec = loop.dir / "unitA.rec"
+    utc0 = float(next(line.split()[1] for line in rec.read_text().splitlines() if line.startswith("utc0")))
+    live = positions(loop.dir / "unitA.csv", utc0)
+    rep, said = replay_tlog(loop, loop.dir / "replay.csv")
+    out = {"stderr": said, "live_rows": len(live), **spread(pair(live, rep))}
+    if loop.dive_ends and "dive0" in loop.marks:
+        # Monotonic s here to UTC s: the first fix was stamped as it was sent.
+        first_mono = loop.feeder.fixes[0][0]
+
+        def utc(mono):
+            return loop.feeder.first_fix_utc + (mono - first_mono)
+
+        dive0_s = utc(loop.marks["dive0"]) - loop.feeder.first_fix_utc
+        fix_after = next(t for t, _, _ in loop.feeder.fixes if t > loop.dive_ends[0])
+        rep_w, said_w = replay_tlog(loop, loop.dir / "replay-withheld.csv", "--gps-outage", f"{dive0_s:.3f}:1e6")
+        # Until the first fix after the dive the live unit had no GPS either: the same rows.
+        same = spread(pair(live, rep_w, utc(loop.marks["dive0"]), utc(fix_after)))
+        # From then on the replay dead-reckons on ArduSub's recorded sensors and the log: its
+        # distance from the truth (SIM_STATE, on its arrival here) at each dive's end and at
+        # the last row before unit A stopped.
+        keys = [x[0] for x in rep_w]
+
+        def err_at(mono):
+            i = bisect.bisect_left(keys, utc(mono))
+            if not 0 < i < len(rep_w):
+                return None
+            truth = loop.truth_at(mono)
+            return distance_m(truth.lat_int * 1e-7, truth.lon_int * 1e-7, rep_w[i][1], rep_w[i][2])
+
+        end = loop.marks.get("feed_stop", loop.dive_ends[-1])
+        out["withheld"] = {"stderr": said_w, "from_s": dive0_s, "same_until_fix": same,
+                           "err_dive_ends_m": [err_at(t) for t in loop.dive_ends],
+                           "err_end_m": err_at(end - 0.5), "minutes": (end - loop.marks["dive0"]) / 60}
+    return out
 
 
 if __name__ == "__main__":

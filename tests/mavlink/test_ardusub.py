@@ -610,9 +610,10 @@ def test_closed_loop_poshold_holds_station_at_the_surface_for_three_minutes(runs
     s = h["poshold"]["surface"]
     assert s["modes"] == [POSHOLD], s
     assert s["seconds"] > HOLD_LONG_S - 10, s
-    # Measured: the largest distance from where the hold began in each minute 5.6, 7.3, 7.9,
-    # 8.8 m (235 s, docs/ardusub-closed-loop.md); the bound is the 55 s hold's, 15 m, in every
-    # minute: a hold that drifts on fails it however well it started.
+    # Measured: the largest distance from where the hold began in each minute 9.6, 10.3,
+    # 11.7 m (this run, 175 s; 5.6, 7.3, 7.9, 8.8 m over 235 s after the dives,
+    # docs/ardusub-closed-loop.md); the bound is the 55 s hold's, 15 m, in every minute: a hold
+    # that drifts on fails it however well it started.
     minutes = s["wander_max_by_minute_m"]
     assert len(minutes) >= 3 and max(minutes) < 15, s
     # The unit still knows where the vehicle is (the fixes come through it every second).
@@ -641,3 +642,23 @@ def test_closed_loop_tlog_replays_to_the_live_position(runs):
     # different arrival put the step at a different row) from the live unit A.
     assert r["n"] > 0.9 * r["live_rows"] and r["n"] > 1500, r
     assert r["median_m"] < 0.3 and r["p95_m"] < 1.0 and r["max_m"] < 6.0, r
+
+
+def test_closed_loop_tlog_replays_with_gps_withheld_from_the_first_dive(runs):
+    """`sans replay session.tlog --gps-outage S:1e6`, S the first dive's start: the live run
+    until the first surfacing fix (it had no GPS under water either), then dead reckoning on
+    ArduSub's recorded IMU, compass and pressure and the log, scored against SIM_STATE."""
+    w = runs["closed_loop"]["replay"]["withheld"]
+    said = w["stderr"][-1]
+    withheld = int(said.split("withheld ")[1].split(" ")[0])
+    # Only the feeder's fixes after S are withheld (38 of 70 measured), no autopilot no-fix
+    # message among them (it sends GPS_RAW_INT with no fix at 0°, 0°).
+    assert 20 < withheld < 60 and "max" in said and float(said.split("max ")[1].split(" ")[0]) < 50, w
+    # Measured: median 0.16 m, worst 0.34 m over 639 rows.
+    same = w["same_until_fix"]
+    assert same["n"] > 300 and same["median_m"] < 0.3 and same["max_m"] < 1.5, w
+    # Measured: 4.8 m and 6.6 m at the dives' ends, 22.0 m at the end, 3.1 min after the
+    # first dive began (the fixes between the dives withheld); the bounds are the live run's
+    # 20 m at a dive's end and 50 m over the three minutes.
+    assert all(e is not None and e < 20 for e in w["err_dive_ends_m"]), w
+    assert w["err_end_m"] is not None and w["err_end_m"] < 50 and w["minutes"] > 2.5, w
