@@ -22,6 +22,8 @@
 //! (leeway changes with each tack, a current with the tide), so their covariance grows with time
 //! and the newest fixes weigh most; every estimate is clamped to physical bounds after each
 //! update; without GPS nothing is updated, so the dead reckoning runs on the last estimate.
+//! Nor is anything learnt from a displacement over which the heading turned faster than
+//! [`LOGCAL_TURN_MAX_RAD_S`] on average: the model holds on a steady course only.
 //! The estimator is pure: time comes from its caller's timestamps only.
 
 use nalgebra::{SMatrix, SVector, Vector2};
@@ -51,6 +53,17 @@ const LOGCAL_VEL_CORR_S: f64 = 1.0;
 /// freedom: 0.9999 quantile ≈ 18.4); a fix that jumped, or a tack's few seconds of turning,
 /// is not learnt from.
 const LOGCAL_GATE_CHI2: f64 = 18.4;
+
+/// A displacement over which the heading turned faster than this on average (rad/s, 4°/s) is
+/// not learnt from. In a turn the model does not hold: the hull skids before its leeway settles
+/// on the new tack, the paddle wheel sees flow across it and reads low, a damped compass lags the
+/// turn (0.5 s of lag at 4°/s puts the track 2° off), and the heading sampled once a second is
+/// not the mean heading of the second. A tack (80–100° in 10–20 s) is well above it; a boat
+/// holding a course, with integer-degree headings stepping by 1° in a second, well below. The
+/// χ² gate does not catch these: the filter is uncertain enough of its offsets, early on or
+/// after its random walk has grown, to find a turn's displacement believable and learn from it.
+/// Chosen on the two Irene logs (docs/sailing-logs.md).
+pub const LOGCAL_TURN_MAX_RAD_S: f64 = 4.0 * std::f64::consts::PI / 180.0;
 
 /// The learning's configuration (SANS_LC_*), SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -86,6 +99,10 @@ pub struct LogCalibration {
     acc_dt_s: f64,
     /// False when a step since the last fix had no water speed (the model did not hold).
     acc_valid: bool,
+    /// Heading turned through since the last fix, rad (the sum of each step's |Δψ|).
+    acc_turn_rad: f64,
+    /// True heading at the last step integrated, rad.
+    last_psi_rad: Option<f64>,
     /// Time and position (north, east, m) of the last fix, the start of the displacement.
     last_fix: Option<(f64, Vector2<f64>)>,
     /// Fixes learnt from, and fixes refused by the gate.
@@ -103,6 +120,8 @@ impl LogCalibration {
             acc: Mat26::zeros(),
             acc_dt_s: 0.0,
             acc_valid: true,
+            acc_turn_rad: 0.0,
+            last_psi_rad: None,
             last_fix: None,
             updates: 0,
             gated: 0,
@@ -146,6 +165,10 @@ impl LogCalibration {
         if self.last_fix.is_none() || dt_s <= 0.0 {
             return;
         }
+        if let Some(prev) = self.last_psi_rad.replace(psi_rad) {
+            let turn = (psi_rad - prev).rem_euclid(std::f64::consts::TAU);
+            self.acc_turn_rad += turn.min(std::f64::consts::TAU - turn);
+        }
         let Some(w) = w_ne_m_s else {
             self.acc_valid = false;
             return;
@@ -166,19 +189,24 @@ impl LogCalibration {
         self.acc = Mat26::zeros();
         self.acc_dt_s = 0.0;
         self.acc_valid = true;
+        self.acc_turn_rad = 0.0;
+        self.last_psi_rad = None;
     }
 
     /// A GPS fix at `t_s`, north and east `z_ne_m` (m): the displacement since the last fix is
-    /// fused when the model held over it; returns whether it was.
+    /// fused when the model held over it (water speed throughout, a course held); returns
+    /// whether it was.
     pub fn fix(&mut self, cfg: &LogCalConfig, t_s: f64, z_ne_m: Vector2<f64>) -> bool {
         let prev = self.last_fix.replace((t_s, z_ne_m));
         let (acc, acc_dt, valid) = (self.acc, self.acc_dt_s, self.acc_valid);
+        let turning = self.acc_turn_rad > LOGCAL_TURN_MAX_RAD_S * acc_dt;
         self.acc = Mat26::zeros();
         self.acc_dt_s = 0.0;
         self.acc_valid = true;
+        self.acc_turn_rad = 0.0;
         let Some((t0, z0)) = prev else { return false };
         let dt = t_s - t0;
-        if !(valid && dt > 0.0 && dt <= LOGCAL_MAX_GAP_S && acc_dt > 0.5 * dt) {
+        if !(valid && !turning && dt > 0.0 && dt <= LOGCAL_MAX_GAP_S && acc_dt > 0.5 * dt) {
             return false;
         }
         // The parameters wandered over the interval.
@@ -391,8 +419,12 @@ mod tests {
         let mut lc = LogCalibration::new(&c);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
         let mut z = Vector2::zeros();
+        let mut heading = 0.0;
         for k in 0..5000u32 {
-            let heading = rng.random_range(0.0..std::f64::consts::TAU);
+            // Any course, held for 20 s legs (a turn is not learnt from at all).
+            if k % 20 == 0 {
+                heading = rng.random_range(0.0..std::f64::consts::TAU);
+            }
             lc.integrate(
                 1.0,
                 Some(Vector2::new(heading.cos(), heading.sin()) * 2.0),
@@ -408,6 +440,44 @@ mod tests {
             assert!(lc.current_ne_m_s().norm() <= 5.0 + 1e-9);
             assert!(lc.p.iter().all(|v| v.is_finite()));
         }
+        // The clamps were exercised: the odd fixes were learnt from, not all refused.
+        eprintln!("{} updates, {} gated", lc.updates, lc.gated);
+        assert!(lc.updates > 50, "{} updates", lc.updates);
+    }
+
+    #[test]
+    fn a_displacement_over_a_turn_is_not_learnt_from_and_one_on_a_course_held_is() {
+        let c = cfg();
+        let mut lc = LogCalibration::new(&c);
+        lc.fix(&c, 0.0, Vector2::zeros());
+        let (mut pos, mut t) = (Vector2::zeros(), 0.0);
+        // Four steps of 0.25 s at 2 m/s read; the boat makes good 2.2 m along the last heading
+        // (a scale of 1.1).
+        let mut second = |lc: &mut LogCalibration, psi_deg: [f64; 4]| {
+            for psi in psi_deg {
+                let psi = psi.to_radians();
+                lc.integrate(0.25, Some(Vector2::new(psi.cos(), psi.sin()) * 2.0), psi);
+            }
+            let psi = psi_deg[3].to_radians();
+            pos += Vector2::new(psi.cos(), psi.sin()) * 2.2;
+            t += 1.0;
+            lc.fix(&c, t, pos)
+        };
+        assert!(second(&mut lc, [90.0; 4]));
+        // Turning through 6.5° in the second (6.5°/s, a slow tack): not learnt from, nothing
+        // changes.
+        let before = lc.x;
+        assert!(!second(&mut lc, [88.0, 89.5, 91.0, 92.5]));
+        assert_eq!(lc.x, before);
+        // Back on course: 3.5° in the second (3.5°/s; its first step turns from the last heading
+        // of the second before), then steady: both learnt from.
+        assert!(second(&mut lc, [91.5, 90.5, 89.5, 89.0]));
+        assert!(second(&mut lc, [89.0; 4]));
+        // Heading north: 0° to 359° to 1°, 3° in a second the short way, not 357°.
+        assert!(!second(&mut lc, [0.0; 4]));
+        assert!(second(&mut lc, [359.5, 359.0, 0.0, 1.0]));
+        assert_eq!((lc.updates, lc.gated), (4, 0));
+        assert!(lc.scale() > 1.0, "{}", lc.scale());
     }
 
     #[test]

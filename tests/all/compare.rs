@@ -170,10 +170,10 @@ fn compare_prints_one_markdown_table_with_every_column_and_source() {
         let n = value("BROAD 28", filter, "mag rejected");
         assert!(n > 0.0 && n.fract() == 0.0, "{filter}: {n}");
     }
-    // The log: 18 windows of 192 s, the README's 19.1 m (the log's calibration learnt online,
+    // The log: 18 windows of 192 s, the README's 18.5 m (the log's calibration learnt online,
     // configs/sailing-log.toml) and 60.5 m for the complementary filter and plain dead reckoning.
     let c = cell("irene-2014-06-18.nmea", "complementary", "DR 3.2 min m");
-    assert!(c.starts_with("19.1 ± 14.2 (median "), "{c}");
+    assert!(c.starts_with("18.5 ± 14.2 (median "), "{c}");
     assert_eq!(
         value(
             "irene-2014-06-18.nmea",

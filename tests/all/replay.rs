@@ -90,15 +90,14 @@ fn dr_ratio_of_shared_log(name: &str, windows_expected: usize) -> f64 {
     ratio
 }
 
-// The SANS_LC_* noise figures were chosen on the two Irene logs; the two Psaros 33 logs (another
-// boat) are the report. Each bound is the figure reached, rounded up in the second decimal. The
-// Psaros figures were 0.49 and 0.47 while the stuck-log check misfired on their wheels' stalls
-// (no IMU, a zero after 1.0 kn) and held the last speed through some of them: which ones
-// depended on when the zero arrived; believing every stall's zero gives 0.563 and 0.494.
+// The SANS_LC_* noise figures and the turn-rate gate (LOGCAL_TURN_MAX_RAD_S) were chosen on the
+// two Irene logs; the two Psaros 33 logs (another boat) are the report. Each bound is the figure
+// reached, rounded up in the second decimal: 0.222, 0.226, 0.498, 0.471. Before the gate, which
+// keeps the calibration from learning over tacks and turns, they were 0.244, 0.226, 0.563, 0.494.
 
 #[test]
-fn irene_2014_06_18_dead_reckons_within_0_25_of_plain_with_the_one_surface_boat_config() {
-    assert!(dr_ratio_of_shared_log("irene-2014-06-18", 18) <= 0.25);
+fn irene_2014_06_18_dead_reckons_within_0_23_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("irene-2014-06-18", 18) <= 0.23);
 }
 
 #[test]
@@ -107,13 +106,13 @@ fn irene_2013_08_01_dead_reckons_within_0_23_of_plain_with_the_one_surface_boat_
 }
 
 #[test]
-fn psaros33_2014_06_24_dead_reckons_within_0_57_of_plain_with_the_one_surface_boat_config() {
-    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.57);
+fn psaros33_2014_06_24_dead_reckons_within_0_50_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-06-24", 33) <= 0.50);
 }
 
 #[test]
-fn psaros33_2014_08_21_dead_reckons_within_0_50_of_plain_with_the_one_surface_boat_config() {
-    assert!(dr_ratio_of_shared_log("psaros33-2014-08-21", 22) <= 0.50);
+fn psaros33_2014_08_21_dead_reckons_within_0_48_of_plain_with_the_one_surface_boat_config() {
+    assert!(dr_ratio_of_shared_log("psaros33-2014-08-21", 22) <= 0.48);
 }
 
 #[test]
