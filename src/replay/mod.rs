@@ -175,6 +175,50 @@ impl Runner {
         self.withheld_sensors = sensors.to_vec();
     }
 
+    /// Withholds every GPS fix whose time is `t_s` or later, to the end: one more outage, with
+    /// no end (compare's dead reckoning from a fix).
+    pub fn withhold_gps_from(&mut self, t_s: f64) {
+        self.outages.push(Outage {
+            start_s: t_s,
+            end_s: f64::INFINITY,
+        });
+    }
+
+    /// A copy of this runner as it is now (its rows not taken yet left to it), to be run on
+    /// beside it (compare's dead-reckoning copy, which then gets other outages). `None` when it
+    /// has decoders (real inputs, a recording), whose half-read frames are not copied: only a
+    /// runner that is handed measurements (a simulation's, [`crate::offline::Prepared::runner`])
+    /// forks.
+    pub fn fork(&self) -> Option<Runner> {
+        if !self.decoders.is_empty() {
+            return None;
+        }
+        // Every field by name (no `..`), so that a new one must be given a copy here.
+        Some(Runner {
+            filter: self.filter.clone(),
+            base: self.base.clone(),
+            params: self.params.clone(),
+            decoders: Vec::new(),
+            tuning: self.tuning,
+            outages: self.outages.clone(),
+            out_period_s: self.out_period_s,
+            next_row_s: self.next_row_s,
+            // The rows not taken yet are the original's.
+            rows: Vec::new(),
+            pending_fix: self.pending_fix,
+            fixes: self.fixes.clone(),
+            frame: self.frame,
+            plain: self.plain,
+            gps_withheld: self.gps_withheld,
+            fixes_at_last_row: self.fixes_at_last_row,
+            scratch: Vec::new(),
+            keep_fixes: self.keep_fixes,
+            withheld_sensors: self.withheld_sensors.clone(),
+            truth_frame: self.truth_frame,
+            open_instant_s: self.open_instant_s,
+        })
+    }
+
     fn config(&self) -> FilterConfig {
         self.base.with_params(&self.params)
     }

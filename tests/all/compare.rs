@@ -356,3 +356,77 @@ fn compare_finds_its_data_by_flag_then_environment_then_the_current_directory() 
     }
     std::fs::remove_dir_all(&empty).ok();
 }
+
+/// Compare's dead reckoning is the simulation's runner forked at a fix: until the next fix the
+/// fork makes the original's rows bit for bit (the same filter, the same measurements), then it
+/// fuses no more fixes while the original goes on fusing them; a runner with decoders does not
+/// fork (their half-read frames are not copied).
+#[test]
+fn compare_dead_reckoning_fork_is_the_runner_until_the_next_fix_then_gets_no_gps() {
+    use sans::measurement::Sample;
+    use sans::offline::{prepare, RunRequest, SimSource};
+    let req = RunRequest::new("golf-cart").duration(60.0);
+    let prepared = prepare(&req).unwrap();
+    let dt_s = prepared.sim.dt_s();
+    let mut runner = prepared.runner(&prepared.params.clone(), &req);
+    let mut source = SimSource::new(prepared, Some(req.duration_s));
+    let mut fork = None;
+    let (mut rows, mut fork_rows) = (Vec::new(), Vec::new());
+    let mut fixes_after_fork = 0;
+    let mut used_at_fork = 0;
+    let mut after_fork = false;
+    while let Some((truth, ms, sim)) = source.step_alone() {
+        let fix = ms.iter().find(|m| matches!(m.sample, Sample::Gps(_)));
+        runner.sim_step(truth, sim, ms);
+        match fork.as_mut() {
+            None if truth.t_s >= 20.0 && fix.is_some() => {
+                let mut f: sans::replay::Runner = runner.fork().expect("no decoders");
+                f.withhold_gps_from(fix.unwrap().t_s + 0.5 * dt_s);
+                used_at_fork = runner.state().gps_fixes_used;
+                assert_eq!(f.state(), runner.state(), "the fork is the runner");
+                fork = Some(f);
+                // The rows not taken yet stay with the original.
+                assert!(fork.as_mut().unwrap().take_rows().is_empty());
+            }
+            None => {}
+            Some(f) => {
+                f.sim_step(truth, sim, ms);
+                fork_rows.extend(f.take_rows());
+                fixes_after_fork += usize::from(fix.is_some());
+                if fixes_after_fork == 0 {
+                    assert_eq!(f.state(), runner.state(), "t = {} s", truth.t_s);
+                }
+            }
+        }
+        // From the step after the fork on, the rows of the two side by side.
+        let taken = runner.take_rows();
+        if after_fork {
+            rows.extend(taken);
+        }
+        after_fork = fork.is_some();
+    }
+    let fork = fork.expect("golf-cart has fixes after 20 s");
+    assert!(
+        fixes_after_fork >= 30,
+        "{fixes_after_fork} fixes after 20 s"
+    );
+    assert_eq!(fork.state().gps_fixes_used, used_at_fork);
+    assert!(runner.state().gps_fixes_used >= used_at_fork + 30);
+    // Rows at the same instants (the output rate is the runner's), the same until the next fix.
+    assert_eq!(
+        rows.iter().map(|r| r.t_s).collect::<Vec<_>>(),
+        fork_rows.iter().map(|r| r.t_s).collect::<Vec<_>>()
+    );
+    let first_apart = rows.iter().zip(&fork_rows).position(|(a, b)| a != b);
+    assert!(first_apart.is_some_and(|i| i > 0), "{first_apart:?}");
+    assert!(fork_rows.iter().all(|r| !r.gps_used));
+
+    let t: toml::Table = "url = \"udpin:127.0.0.1:1\"\nformat = \"line\""
+        .parse()
+        .unwrap();
+    let input = sans::inputs::InputSpec::from_toml(0, &t).unwrap();
+    let params = sans::params::Params::default();
+    let cfg = sans::estimator::FilterConfig::from_params(&params);
+    let with_decoder = sans::replay::Runner::new(params, cfg, vec![input], Vec::new());
+    assert!(with_decoder.fork().is_none());
+}
