@@ -4,8 +4,9 @@
 //! Three sources, each filter fed exactly the same measurements:
 //!
 //! * **the scenarios** (the simulator, Monte Carlo over seeds 1..=N): one simulation feeds both
-//!   filters, and from the last GPS fix at or before half the run a copy of each that gets no
-//!   more GPS (dead reckoning);
+//!   filters, each in its own [`Runner`] (the pipeline of `sans sim`), and from the last GPS fix
+//!   at or before half the run a fork of each runner that gets no more GPS (dead reckoning);
+//!   every metric is computed from the runners' rows;
 //! * **the real NMEA log** (`irene-2014-06-18.nmea`): [`crate::replay::dr_windows`], 192 s
 //!   windows without GPS, with `configs/sailing-log.toml`'s parameters;
 //! * **the BROAD recordings**: [`crate::replay::broad`], BROAD's orientation metric, with the
@@ -15,12 +16,11 @@
 
 use crate::config::Config;
 use crate::estimator::angles::wrap_pi;
-use crate::estimator::geo::LocalFrame;
-use crate::estimator::{Estimator, NavFilter, NavState, Rejection};
+use crate::estimator::{Rejection, Uncertainty};
 use crate::measurement::Sample;
-use crate::offline::{self, RunError, RunRequest};
+use crate::offline::{self, Row, RunError, RunRequest};
 use crate::params::{ParamError, Params};
-use crate::replay::{self, broad};
+use crate::replay::{self, broad, Runner};
 use crate::sim::{find_scenario, sensors::SpeedSensor};
 use nalgebra::{UnitQuaternion, Vector2};
 use std::path::{Path, PathBuf};
@@ -276,10 +276,9 @@ impl Inside {
     }
 }
 
-/// One filter's accumulators over a run with GPS.
+/// One filter's accumulators over a run with GPS, fed the runner's rows.
 #[derive(Debug, Default)]
 struct Track {
-    frame: Option<LocalFrame>,
     attitude: Rms,
     heading: Rms,
     inclination: Rms,
@@ -292,41 +291,38 @@ struct Track {
     has_covariance: bool,
 }
 
-/// The estimate's row (truth beside it, in the filter's frame) for a state.
-fn row_of(
-    s: &NavState,
-    truth: &crate::sim::Truth,
-    sim: &crate::sim::Simulation,
-    frame: &mut Option<LocalFrame>,
-) -> offline::Row {
-    if frame.map(|f| f.origin) != s.origin {
-        *frame = s.origin.map(LocalFrame::new);
-    }
-    offline::make_row(s, truth, sim, frame.as_ref(), false)
-}
-
-/// The attitude errors of a state against the truth: total rotation, yaw, tilt, rad.
-fn attitude_errors_rad(s: &NavState, truth: &crate::sim::Truth) -> (f64, f64, f64) {
-    let e = truth.vehicle.euler_rad;
-    let q_true = UnitQuaternion::from_euler_angles(e.x, e.y, e.z);
-    let q = |q: &UnitQuaternion<f64>| [q.w, q.i, q.j, q.k];
+/// The attitude errors of a row against its truth columns: total rotation, yaw, tilt, rad. The
+/// quaternions are rebuilt from the roll, pitch and yaw (Z-Y-X, body FRD to NED) of each side.
+fn attitude_errors_rad(row: &Row) -> (f64, f64, f64) {
+    let q = |roll_deg: f64, pitch_deg: f64, yaw_deg: f64| {
+        let q = UnitQuaternion::from_euler_angles(
+            roll_deg.to_radians(),
+            pitch_deg.to_radians(),
+            yaw_deg.to_radians(),
+        );
+        [q.w, q.i, q.j, q.k]
+    };
     // BROAD's split works in any frame whose third axis is the vertical (NED's down is).
-    let b = broad::sample_errors(&q(&s.attitude), &q(&q_true));
-    (b.total_rad, wrap_pi(s.yaw_rad - e.z), b.inclination_rad)
+    let b = broad::sample_errors(
+        &q(row.roll_deg, row.pitch_deg, row.yaw_deg),
+        &q(row.true_roll_deg, row.true_pitch_deg, row.true_yaw_deg),
+    );
+    let yaw_rad = wrap_pi((row.yaw_deg - row.true_yaw_deg).to_radians());
+    (b.total_rad, yaw_rad, b.inclination_rad)
 }
 
 impl Track {
-    /// Takes one sample; `current_ne_m_s` is the current the filter should have learnt.
+    /// Takes one row (the estimate with the truth beside it); `current_ne_m_s` is the current
+    /// the filter should have learnt at the row's instant, `uncertainty` the filter's own
+    /// covariance at that instant (a row does not carry it; `None` without one).
     fn sample(
         &mut self,
-        s: &NavState,
-        truth: &crate::sim::Truth,
-        sim: &crate::sim::Simulation,
+        row: &Row,
+        uncertainty: Option<&Uncertainty>,
         current_ne_m_s: Vector2<f64>,
         after_calibration: bool,
         second_half: bool,
     ) {
-        let row = row_of(s, truth, sim, &mut self.frame);
         let cur_err = (
             row.cur_n_m_s - current_ne_m_s.x,
             row.cur_e_m_s - current_ne_m_s.y,
@@ -344,11 +340,11 @@ impl Track {
         if !after_calibration {
             return;
         }
-        let (total, yaw, incl) = attitude_errors_rad(s, truth);
+        let (total, yaw, incl) = attitude_errors_rad(row);
         self.attitude.add(total);
         self.heading.add(yaw);
         self.inclination.add(incl);
-        if let Some(u) = &s.uncertainty {
+        if let Some(u) = uncertainty {
             self.has_covariance = true;
             let sd = |v: f64| v.max(0.0).sqrt();
             self.position_in
@@ -431,9 +427,59 @@ fn dr_start_s(req: &RunRequest) -> Result<(f64, Option<f64>), RunError> {
     Ok((half_s, dr_from_s))
 }
 
-/// One seed of one scenario: both filters on the same simulation, and each one's
-/// dead-reckoning copy from the last GPS fix at or before half the run. `[complementary,
-/// Kalman]`.
+/// One filter on one seed: its runner, the accumulators of its rows, and its dead-reckoning
+/// copy once forked.
+struct Lane {
+    runner: Runner,
+    track: Track,
+    /// The copy that gets no GPS after the fix; dropped once every horizon is measured.
+    dr: Option<Runner>,
+    dr_m: [Option<f64>; 3],
+}
+
+impl Lane {
+    /// The copy of this runner from now on, GPS withheld for every fix taken after the one at
+    /// `fix_stamp_s` (the fix just fused), with a row at every simulation step of `dt_s`.
+    fn fork_dead_reckoning(&mut self, fix_stamp_s: f64, dt_s: f64) {
+        let mut copy = self
+            .runner
+            .fork()
+            .expect("a simulation's runner has no decoders");
+        // Fixes are stamped at the simulation's steps, so the next one is a step later at
+        // least (the fixes in flight with SIM_GPS_LAT included): half a step sorts them.
+        copy.withhold_gps_from(fix_stamp_s + 0.5 * dt_s);
+        // The horizons are measured at the first simulation step at or after them: the copy's
+        // output rate is the step's (within SANS_OUT_HZ's range; at its top, the first row at
+        // or after the horizon).
+        let mut p = copy.params.clone();
+        let max_hz = crate::params::resolve("SANS_OUT_HZ").map_or(f64::INFINITY, |d| d.max);
+        p.set("SANS_OUT_HZ", (1.0 / dt_s).min(max_hz))
+            .expect("in SANS_OUT_HZ's range");
+        copy.set_params(p);
+        self.dr = Some(copy);
+    }
+
+    /// Takes the copy's rows of this step: the horizontal error at the first row at or after
+    /// each horizon from `from_s`.
+    fn dead_reckoning_rows(&mut self, from_s: f64) {
+        let Some(copy) = self.dr.as_mut() else { return };
+        for row in copy.take_rows() {
+            for (j, h) in DR_HORIZONS_S.iter().enumerate() {
+                if self.dr_m[j].is_none() && row.t_s >= from_s + h {
+                    self.dr_m[j] = Some(row.horizontal_error_m());
+                }
+            }
+        }
+        if self.dr_m.iter().all(Option::is_some) {
+            self.dr = None;
+        }
+    }
+}
+
+/// One seed of one scenario: both filters, each in its own [`Runner`], on the same simulation,
+/// and each one's dead-reckoning copy (the runner forked at the last GPS fix at or before half
+/// the run, GPS withheld from then on). Every metric comes from the runners' rows.
+/// `[complementary, Kalman]`.
 pub fn scenario_seed(
     scenario: &str,
     seed: u64,
@@ -452,63 +498,52 @@ pub fn scenario_seed(
         .speed;
     let prepared = offline::prepare(&req)?;
     let cal_s = prepared.params.get("SANS_CAL_S");
-    let out_every = ((1.0 / prepared.params.get("SANS_OUT_HZ")) / prepared.sim.dt_s())
-        .round()
-        .max(1.0) as u64;
-    let configs = [0.0, 1.0].map(|f| prepared.config_for(&with_filter(&prepared.params, f)));
+    let dt_s = prepared.sim.dt_s();
+    let mut lanes = [0.0, 1.0].map(|f| Lane {
+        runner: prepared.runner(&with_filter(&prepared.params, f), &req),
+        track: Track::default(),
+        dr: None,
+        dr_m: [None; 3],
+    });
     let mut source = offline::SimSource::new(prepared, Some(None));
-    let mut filters = configs.map(NavFilter::new);
-    let mut tracks = [Track::default(), Track::default()];
-    // The dead-reckoning copies, made when the stream passes the fix at `dr_from_s`.
-    let mut dr: Option<[NavFilter; 2]> = None;
-    let mut dr_frames: [Option<LocalFrame>; 2] = [None, None];
-    let mut dr_m = [[None; 3]; 2];
-    let mut tick = 0u64;
-    while let Some((truth, buf, sim)) = source.step_alone() {
-        let sample_due = tick % out_every == 0;
-        tick += 1;
-        for m in buf {
-            for f in filters.iter_mut() {
-                f.handle(m);
-            }
-            if let Some(d) = dr.as_mut() {
-                if !matches!(m.sample, Sample::Gps(_)) {
-                    for f in d.iter_mut() {
-                        f.handle(m);
-                    }
-                }
-            }
-        }
-        if dr.is_none() && dr_from_s == Some(truth.t_s) {
-            dr = Some(filters.clone());
-        }
-        // Dead reckoning is sampled at the simulation's own step, the rest at the output rate.
-        if let (Some(d), Some(from_s)) = (dr.as_ref(), dr_from_s) {
-            for (k, f) in d.iter().enumerate() {
-                for (j, h) in DR_HORIZONS_S.iter().enumerate() {
-                    if dr_m[k][j].is_none() && truth.t_s >= from_s + h {
-                        let row = row_of(&f.state(), truth, sim, &mut dr_frames[k]);
-                        dr_m[k][j] = Some(row.horizontal_error_m());
-                    }
-                }
-            }
-        }
-        if !sample_due {
-            continue;
-        }
+    while let Some((truth, ms, sim)) = source.step_alone() {
         let current = apparent_current_ne_m_s(truth, &told_speed);
-        for (f, track) in filters.iter().zip(tracks.iter_mut()) {
-            track.sample(
-                &f.state(),
-                truth,
-                sim,
-                current,
-                truth.t_s >= cal_s,
-                truth.t_s >= half_s,
-            );
+        // The fix the dead reckoning starts from is in this step's measurements.
+        let fork_at = dr_from_s
+            .filter(|&s| s == truth.t_s)
+            .and_then(|_| ms.iter().rev().find(|m| matches!(m.sample, Sample::Gps(_))))
+            .map(|m| m.t_s);
+        for lane in lanes.iter_mut() {
+            lane.runner.sim_step(truth, sim, ms);
+            if let Some(copy) = lane.dr.as_mut() {
+                copy.sim_step(truth, sim, ms);
+            }
+            if let Some(fix_stamp_s) = fork_at {
+                lane.fork_dead_reckoning(fix_stamp_s, dt_s);
+            }
+            if let Some(from_s) = dr_from_s {
+                lane.dead_reckoning_rows(from_s);
+            }
+            let rows = lane.runner.take_rows();
+            // A row is made at this step or not at all (one per output period, by time): the
+            // covariance is the runner's state now, the instant the row was made.
+            let uncertainty = if rows.is_empty() || truth.t_s < cal_s {
+                None
+            } else {
+                lane.runner.state().uncertainty
+            };
+            for row in &rows {
+                lane.track.sample(
+                    row,
+                    uncertainty.as_ref(),
+                    current,
+                    row.t_s >= cal_s,
+                    row.t_s >= half_s,
+                );
+            }
         }
     }
-    Ok([tracks[0].finish(dr_m[0]), tracks[1].finish(dr_m[1])])
+    Ok(lanes.map(|l| l.track.finish(l.dr_m)))
 }
 
 /// The NMEA log's dead-reckoning windows with SANS_FILTER = `filter`: (the filter's error at

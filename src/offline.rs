@@ -422,7 +422,7 @@ impl SimSource {
         Some(&self.buf)
     }
 
-    /// One step without a filter (a recording, a first pass, compare's several filters): the
+    /// One step without a filter (a recording, a first pass, compare's several runners): the
     /// truth, the measurements and the simulation, or `None` when the duration is over.
     pub fn step_alone(&mut self) -> Option<(&Truth, &[Measurement], &Simulation)> {
         self.advance()?;
