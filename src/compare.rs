@@ -555,11 +555,10 @@ pub fn nmea_windows(
 ) -> Result<(Vec<f64>, Vec<f64>), CompareError> {
     let config = Config::parse(SAILING_LOG_TOML, "configs/sailing-log.toml")
         .map_err(|e| CompareError::Request(e.to_string()))?;
-    let mut params = Params::default();
-    for (n, v) in config.params.iter().chain(sets) {
-        params.set(n, *v)?;
-    }
-    let params = with_filter(&params, filter);
+    let params = with_filter(
+        &Params::with_values(config.params.iter().chain(sets))?,
+        filter,
+    );
     let log = replay::read_log(path, &params, Default::default())?;
     let windows = replay::dr_windows(&log, &params, NMEA_FIRST_WINDOW_S, NMEA_WINDOW_S)?;
     Ok((
@@ -575,13 +574,8 @@ pub fn broad_trial(
     sets: &[(String, f64)],
 ) -> Result<[(broad::Rmse, u64); 2], CompareError> {
     let trial = broad::read(path)?;
-    let mut params = Params::default();
-    for (n, v) in broad::DEFAULT_PARAMS {
-        params.set(n, v)?;
-    }
-    for (n, v) in sets {
-        params.set(n, *v)?;
-    }
+    let sets: Vec<(&str, f64)> = sets.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+    let params = Params::with_values(broad::DEFAULT_PARAMS.iter().chain(&sets))?;
     let mut out = [None, None];
     for (k, f) in [0.0, 1.0].into_iter().enumerate() {
         let (q, counters) = broad::replay_counted(&trial, &with_filter(&params, f));
