@@ -537,10 +537,11 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
     let spec = sans::sim::find_scenario("golf-cart").unwrap().build();
     let mut sim = sans::sim::Simulation::new(spec, 1);
     let mut tlog = Vec::new();
-    let mut push = |t_s: f64, msg: MavMessage| tlog_push(&mut tlog, t_s, &msg);
+    let push = |tlog: &mut Vec<u8>, t_s: f64, msg: MavMessage| tlog_push(tlog, t_s, &msg);
     let mut buf = Vec::new();
     let mut last_truth = None;
     let mut last_depth_m = f64::NAN;
+    let (mut fixes_s, mut foreign_frames) = (Vec::new(), 0u64);
     for _ in 0..(120.0 / sim.dt_s()) as usize {
         buf.clear();
         let truth = sim.step(&mut buf);
@@ -550,6 +551,7 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
                 Sample::Imu(s) => {
                     let b = field_body(&e);
                     push(
+                        &mut tlog,
                         m.t_s,
                         MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
                             xacc: s.accel_m_s2.x as f32,
@@ -566,10 +568,30 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
                         }),
                     )
                 }
-                Sample::Gps(g) => push(m.t_s, MavMessage::GPS_RAW_INT(gps_raw_int(m.t_s, g))),
+                Sample::Gps(g) => {
+                    push(
+                        &mut tlog,
+                        m.t_s,
+                        MavMessage::GPS_RAW_INT(gps_raw_int(m.t_s, g)),
+                    );
+                    fixes_s.push(m.t_s);
+                    // The autopilot's own GPS_RAW_INT with no GPS fitted (no fix, at 0°, 0°)
+                    // every other second, and a message of its own dialect (AHRS) each second.
+                    if fixes_s.len() % 2 == 0 {
+                        let no_fix = GPS_RAW_INT_DATA {
+                            time_usec: (m.t_s * 1e6) as u64,
+                            fix_type: GpsFixType::GPS_FIX_TYPE_NO_FIX,
+                            ..Default::default()
+                        };
+                        push(&mut tlog, m.t_s + 0.01, MavMessage::GPS_RAW_INT(no_fix));
+                    }
+                    foreign_frames += 1;
+                    tlog_push_raw(&mut tlog, m.t_s + 0.02, &ahrs_frame(foreign_frames as u8));
+                }
                 Sample::Depth(d) => {
                     last_depth_m = d.depth_m;
                     push(
+                        &mut tlog,
                         m.t_s,
                         MavMessage::SCALED_PRESSURE(SCALED_PRESSURE_DATA {
                             press_abs: ((101_325.0 + 1025.0 * 9.80665 * (d.depth_m + 2.0)) / 100.0)
@@ -612,6 +634,64 @@ fn a_tlog_replays_through_the_mavlink_decoders() {
         "yaw error {:.2}°",
         yaw_err.to_degrees()
     );
+    // The autopilot's no-fix messages are rejected by the filter, never fused, and its own
+    // dialect's messages are not damage: only the garbage at the end is.
+    let no_fixes = (fixes_s.len() / 2) as u64;
+    assert_eq!(c.of(Sensor::Gps).accepted, fixes_s.len() as u64, "{c:?}");
+    assert_eq!(c.of(Sensor::Gps).rejected, no_fixes, "{c:?}");
+    assert!(
+        out.fixes.iter().all(|f| f.lat_deg != 0.0),
+        "no (0°, 0°) among the scored fixes"
+    );
+    // "… frames: U with sensor data, O other messages, M malformed, …"
+    let count = |what: &str| -> u64 {
+        let before = log.summary.split(what).next().unwrap();
+        before.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    assert_eq!(count(" malformed"), 0, "{}", log.summary);
+    assert!(
+        count(" other messages") >= foreign_frames,
+        "{}",
+        log.summary
+    );
+    // GPS withheld from 60 s after the first fix: only the receiver's fixes are withheld, and a
+    // no-fix message is no fix to withhold (or to score, 0° 0° being thousands of km off).
+    let withheld = replay::replay(
+        &log,
+        &params,
+        &[sans::offline::Outage {
+            start_s: 60.0,
+            end_s: f64::INFINITY,
+        }],
+    )
+    .unwrap();
+    let after: Vec<f64> = fixes_s
+        .iter()
+        .filter(|t| **t - fixes_s[0] >= 60.0)
+        .copied()
+        .collect();
+    assert_eq!(withheld.gps_withheld, after.len() as u64);
+    let worst = withheld
+        .fixes
+        .iter()
+        .filter(|f| f.withheld)
+        .filter_map(|f| f.err_m);
+    assert!(worst.fold(0.0, f64::max) < 500.0);
+}
+
+/// A MAVLink 2 frame of ArduPilot's AHRS (id 163), a message this dialect does not have, with
+/// its sender's checksum.
+fn ahrs_frame(seq: u8) -> Vec<u8> {
+    let mut f = vec![0xFD, 28, 0, 0, seq, 1, 1, 163, 0, 0];
+    f.extend_from_slice(&[0u8; 28]);
+    let crc = mavlink_core::calculate_crc(&f[1..], 127);
+    f.extend_from_slice(&crc.to_le_bytes());
+    f
+}
+
+fn tlog_push_raw(tlog: &mut Vec<u8>, t_s: f64, frame: &[u8]) {
+    tlog.extend_from_slice(&(T0_US + (t_s * 1e6) as u64).to_be_bytes());
+    tlog.extend_from_slice(frame);
 }
 
 /// An ArduSub's .tlog as QGroundControl writes it: the autopilot's HEARTBEAT, its RAW_IMU (which
