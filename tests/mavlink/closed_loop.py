@@ -635,7 +635,8 @@ def pair(live, rep, t_from=-math.inf, t_to=math.inf):
 
 def replay_against_live(loop: "ClosedLoop"):
     """The .tlog replayed against unit A's live rows at the same UTC instants (the live run's
-    clock is its recording's utc0): as recorded, and with GPS withheld from the first dive on."""
+    clock is its recording's utc0): as recorded, and with GPS withheld from the first dive on
+    (from half a second after the last fix before it went under)."""
     rec = loop.dir / "unitA.rec"
     utc0 = float(next(line.split()[1] for line in rec.read_text().splitlines() if line.startswith("utc0")))
     live = positions(loop.dir / "unitA.csv", utc0)
@@ -648,14 +649,20 @@ def replay_against_live(loop: "ClosedLoop"):
         def utc(mono):
             return loop.feeder.first_fix_utc + (mono - first_mono)
 
-        dive0_s = utc(loop.marks["dive0"]) - loop.feeder.first_fix_utc
-        fix_after = next(t for t, _, _ in loop.feeder.fixes if t > loop.dive_ends[0])
-        rep_w, said_w = replay_tlog(loop, loop.dir / "replay-withheld.csv", "--gps-outage", f"{dive0_s:.3f}:1e6")
+        # From half a second after the last fix before the first dive went under: the sub sinks
+        # some seconds after the pilot starts the dive, and the live unit fused those fixes.
+        fixes = [t for t, _, _ in loop.feeder.fixes]
+        last_surface = max(t for t in fixes if t < loop.dive_ends[0])
+        from_mono = last_surface + 0.5
+        from_s = utc(from_mono) - loop.feeder.first_fix_utc
+        fix_after = next(t for t in fixes if t > loop.dive_ends[0])
+        rep_w, said_w = replay_tlog(loop, loop.dir / "replay-withheld.csv", "--gps-outage", f"{from_s:.3f}:1e6")
         # Until the first fix after the dive the live unit had no GPS either: the same rows.
-        same = spread(pair(live, rep_w, utc(loop.marks["dive0"]), utc(fix_after)))
+        same = spread(pair(live, rep_w, utc(from_mono), utc(fix_after)))
         # From then on the replay dead-reckons on ArduSub's recorded sensors and the log: its
         # distance from the truth (SIM_STATE, on its arrival here) at each dive's end and at
-        # the last row before unit A stopped.
+        # the survey's end, when POSHOLD is set (after it, under water, the sub is pushed
+        # sideways where the log cannot see it).
         keys = [x[0] for x in rep_w]
 
         def err_at(mono):
@@ -665,10 +672,10 @@ def replay_against_live(loop: "ClosedLoop"):
             truth = loop.truth_at(mono)
             return distance_m(truth.lat_int * 1e-7, truth.lon_int * 1e-7, rep_w[i][1], rep_w[i][2])
 
-        end = loop.marks.get("feed_stop", loop.dive_ends[-1])
-        out["withheld"] = {"stderr": said_w, "from_s": dive0_s, "same_until_fix": same,
+        end = loop.marks.get("poshold", loop.dive_ends[-1])
+        out["withheld"] = {"stderr": said_w, "from_s": from_s, "same_until_fix": same,
                            "err_dive_ends_m": [err_at(t) for t in loop.dive_ends],
-                           "err_end_m": err_at(end - 0.5), "minutes": (end - loop.marks["dive0"]) / 60}
+                           "err_survey_end_m": err_at(end), "minutes": (end - loop.marks["dive0"]) / 60}
     return out
 
 

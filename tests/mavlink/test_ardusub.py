@@ -645,20 +645,22 @@ def test_closed_loop_tlog_replays_to_the_live_position(runs):
 
 
 def test_closed_loop_tlog_replays_with_gps_withheld_from_the_first_dive(runs):
-    """`sans replay session.tlog --gps-outage S:1e6`, S the first dive's start: the live run
-    until the first surfacing fix (it had no GPS under water either), then dead reckoning on
-    ArduSub's recorded IMU, compass and pressure and the log, scored against SIM_STATE."""
+    """`sans replay session.tlog --gps-outage S:1e6`, S half a second after the last fix before
+    the first dive went under: the live run until the first surfacing fix (it had no GPS under
+    water either), then dead reckoning on ArduSub's recorded IMU, compass and pressure and the
+    log, scored against SIM_STATE."""
     w = runs["closed_loop"]["replay"]["withheld"]
     said = w["stderr"][-1]
     withheld = int(said.split("withheld ")[1].split(" ")[0])
-    # Only the feeder's fixes after S are withheld (38 of 70 measured), no autopilot no-fix
+    # Only the feeder's fixes after S are withheld (40 of 73 measured), no autopilot no-fix
     # message among them (it sends GPS_RAW_INT with no fix at 0°, 0°).
     assert 20 < withheld < 60 and "max" in said and float(said.split("max ")[1].split(" ")[0]) < 50, w
-    # Measured: median 0.16 m, worst 0.34 m over 639 rows.
+    # Measured: median 0.003 m, worst 0.12 m over 627 rows.
     same = w["same_until_fix"]
     assert same["n"] > 300 and same["median_m"] < 0.3 and same["max_m"] < 1.5, w
-    # Measured: 4.8 m and 6.6 m at the dives' ends, 22.0 m at the end, 3.1 min after the
-    # first dive began (the fixes between the dives withheld); the bounds are the live run's
-    # 20 m at a dive's end and 50 m over the three minutes.
-    assert all(e is not None and e < 20 for e in w["err_dive_ends_m"]), w
-    assert w["err_end_m"] is not None and w["err_end_m"] < 50 and w["minutes"] > 2.5, w
+    # Measured in three runs: 6.8 and 10.5 m at the dives' ends, 11.3 m at the survey's end
+    # (when POSHOLD is set, 2.2 min after the first dive began); 4.8, 6.6, 7.1 m; 9.5, 14.9,
+    # 16.2 m. The fixes at the surface between the dives are withheld: the bounds are above
+    # the live run's 20 m at a dive's end.
+    assert len(w["err_dive_ends_m"]) == 2 and all(e is not None and e < 25 for e in w["err_dive_ends_m"]), w
+    assert w["err_survey_end_m"] is not None and w["err_survey_end_m"] < 30 and w["minutes"] > 2, w
