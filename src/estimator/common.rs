@@ -762,6 +762,13 @@ pub fn reference_field_ned(norm: f64, dip_rad: f64, declination_rad: f64) -> Vec
     Vector3::new(norm * cd * ce, norm * cd * se, norm * sd)
 }
 
+/// Whether a step of `dt_s` is the one a factor was cached for (`cached_s`; NaN: none yet).
+/// Timestamps like k·0.01 s give steps that differ in their last bits; a relative 1e-9 changes
+/// a factor 1 − e^(−Δt/τ) by far less than its own rounding, and saves an exponential a step.
+pub fn same_step(cached_s: f64, dt_s: f64) -> bool {
+    (cached_s - dt_s).abs() <= 1e-9 * dt_s
+}
+
 /// The low-pass of the gyro and accelerometer that rest detection compares each sample with, s.
 const REST_FILTER_TAU_S: f64 = 0.5;
 /// The rate given as the bias at rest is the low-pass of this long ago (s), kept every
@@ -813,9 +820,7 @@ impl RestDetector {
         let (g, f) = match self.lp {
             Some((g0, f0, t0)) => {
                 let dt = (t_s - t0).clamp(0.0, 1.0);
-                // Steps like k·0.01 s differ in their last bits: a relative 1e-9 changes the
-                // factor far below its own rounding (as the complementary filter's gains).
-                if (self.lp_factor.0 - dt).abs() > 1e-9 * dt {
+                if !same_step(self.lp_factor.0, dt) {
                     self.lp_factor = (dt, -(-dt / REST_FILTER_TAU_S).exp_m1());
                 }
                 let a = self.lp_factor.1;

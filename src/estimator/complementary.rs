@@ -16,9 +16,9 @@
 
 use super::angles::{wrap_2pi, wrap_pi};
 use super::common::{
-    reference_field_ned, resolve_heading, Clock, CompassHeld, HardIron, LogVerdict, MagFieldCheck,
-    MagVerdict, RestDetector, COMPASS_TIMEOUT_S, GPS_DELAY_MAX_S, GRAVITY_M_S2, IMU_HOLD_S,
-    REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
+    reference_field_ned, resolve_heading, same_step, Clock, CompassHeld, HardIron, LogVerdict,
+    MagFieldCheck, MagVerdict, RestDetector, COMPASS_TIMEOUT_S, GPS_DELAY_MAX_S, GRAVITY_M_S2,
+    IMU_HOLD_S, REST_MAX_SPEED_M_S, REST_MAX_VELOCITY_M_S, SPEED_TIMEOUT_S,
 };
 use super::interface::{Bookkeeping, Held, Solution};
 use super::logcal::LogCalibration;
@@ -109,10 +109,7 @@ impl Core {
     /// that needs the heading and not the tilt (a derivation of all three angles costs about
     /// three times one arctangent, and the compass comes ten times a second).
     fn yaw(&self) -> f64 {
-        match self.euler_set_rad {
-            Some(e) => e.z,
-            None => self.yaw_rad(self.q.to_rotation_matrix().matrix()),
-        }
+        self.yaw_rad(self.q.to_rotation_matrix().matrix())
     }
 
     /// Sets the attitude from roll, pitch (within ±π/2) and yaw (ZYX, rad), as the references
@@ -242,9 +239,7 @@ impl ComplementaryFilter {
     }
 
     fn factors(&mut self, dt_s: f64) -> GainFactors {
-        // Timestamps like k·0.01 give steps that differ in their last bits; a relative 1e-9
-        // changes the factors by far less than their own rounding, and saves three exp per step.
-        if (self.factors.dt_s - dt_s).abs() > 1e-9 * dt_s || self.factors.dt_s.is_nan() {
+        if !same_step(self.factors.dt_s, dt_s) {
             let f = |k: f64| -(-k * dt_s).exp_m1();
             self.factors = GainFactors {
                 dt_s,

@@ -505,8 +505,11 @@ const T0_US: u64 = 1_718_700_000_000_000;
 /// Appends `msg` to a .tlog as QGroundControl writes one: the UTC time in µs (big-endian), then
 /// the frame; `t_s` is from [`T0_US`].
 fn tlog_push(tlog: &mut Vec<u8>, t_s: f64, msg: &MavMessage) {
-    tlog.extend_from_slice(&(T0_US + (t_s * 1e6) as u64).to_be_bytes());
-    tlog.extend(sans::mavlink::frame::encode(Default::default(), msg));
+    tlog_push_raw(
+        tlog,
+        t_s,
+        &sans::mavlink::frame::encode(Default::default(), msg),
+    );
 }
 
 /// A simulated fix as a receiver's GPS_RAW_INT (DGPS, 9 satellites, no velocity).

@@ -380,10 +380,8 @@ class ClosedLoop:
             self.marks["poshold"] = time.monotonic()
             self.set_mode(POSHOLD)
             self.wait(HOLD_SURFACE_S)
-            self.marks["poshold_dive"] = self.marks["feed_stop"] = time.monotonic()
-            self.units["A"].send_signal(signal.SIGINT)
-            self.wait(AFTER_FEED_S)
-            self.marks["end"] = time.monotonic()
+            self.marks["poshold_dive"] = time.monotonic()
+            self.stop_feed()
             return
         self.wait(SURFACE_LEG_S, lambda: self.set_rc(ch5=1700))
         for i, legs in enumerate(DIVES):
@@ -413,8 +411,12 @@ class ClosedLoop:
         self.set_rc()
         self.marks["poshold_submerged"] = time.monotonic()
         self.wait(HOLD_SUBMERGED_S)
+        self.stop_feed()
+
+    def stop_feed(self):
+        """Unit A stopped (Ctrl-C: it writes its --out and stops), then what the autopilot does."""
         self.marks["feed_stop"] = time.monotonic()
-        self.units["A"].send_signal(signal.SIGINT)  # Ctrl-C: it writes its --out and stops
+        self.units["A"].send_signal(signal.SIGINT)
         self.wait(AFTER_FEED_S)
         self.marks["end"] = time.monotonic()
 
